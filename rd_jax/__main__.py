@@ -1,0 +1,3 @@
+from rd_jax.cli import main
+
+raise SystemExit(main())
