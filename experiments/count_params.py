@@ -1,0 +1,41 @@
+"""Print the parameter count of model presets (abstract init: no weights are materialised).
+
+usage: python experiments/count_params.py [preset ...]   (default: paper tiny)
+"""
+from __future__ import annotations
+
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rd_jax.model import RobustDancer, get_config
+
+
+def example_inputs(config, batch: int = 1, history_frames: int = 120) -> dict:
+    return dict(
+        motion_window=jnp.zeros((batch, config.window, config.frame_dim)),
+        beats=jnp.zeros((batch, config.tokens), jnp.int32),
+        music_exemplar=jnp.zeros((batch, config.window, config.music_dim)),
+        motion_exemplar=jnp.zeros((batch, config.window, config.frame_dim)),
+        history=jnp.zeros((batch, history_frames, config.frame_dim)),
+        history_mask=jnp.ones((batch, history_frames), bool))
+
+
+def parameter_counts(config) -> dict:
+    """{top-level module: parameter count} from jax.eval_shape of init."""
+    shapes = jax.eval_shape(lambda: RobustDancer(config).init(jax.random.key(0), **example_inputs(config)))
+    return {name: sum(int(np.prod(leaf.shape)) for leaf in jax.tree.leaves(subtree))
+            for name, subtree in shapes["params"].items()}
+
+
+def main(presets) -> None:
+    for preset in presets:
+        counts = parameter_counts(get_config(preset))
+        parts = ", ".join(f"{name} {count / 1e6:.3f} M" for name, count in sorted(counts.items()))
+        print(f"{preset}: {sum(counts.values()):,} parameters ({parts})")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:] or ["paper", "tiny"])

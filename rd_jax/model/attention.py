@@ -1,0 +1,56 @@
+"""Sinusoidal positions, masked softmax and multi-head self-attention."""
+from __future__ import annotations
+
+from typing import Any
+
+import flax.linen as nn
+import jax.numpy as jnp
+import numpy as np
+
+
+def sinusoidal_positions(length: int, dim: int) -> np.ndarray:
+    """(length, dim) float32 table: [p, 2i] = sin(p / 10000^(2i/dim)), [p, 2i+1] = cos(same)."""
+    position = np.arange(length, dtype=np.float64)[:, None]
+    frequency = np.power(10000.0, -np.arange(0, dim, 2, dtype=np.float64) / dim)
+    table = np.zeros((length, dim), dtype=np.float64)
+    table[:, 0::2] = np.sin(position * frequency)
+    table[:, 1::2] = np.cos(position * frequency[: dim // 2])
+    return table.astype(np.float32)
+
+
+def masked_softmax(scores, mask=None, axis=-1):
+    """Softmax of `scores` over `axis` restricted to entries where `mask` is True.
+
+    Masked entries get exactly zero weight; a row with no valid entry gets all zeros (not
+    NaN), so attention over an empty history contributes nothing. Computed in float32.
+    """
+    scores = scores.astype(jnp.float32)
+    if mask is None:
+        return nn.softmax(scores, axis=axis)
+    scores = jnp.where(mask, scores, -jnp.inf)
+    peak = jnp.max(scores, axis=axis, keepdims=True)
+    peak = jnp.where(jnp.isfinite(peak), peak, 0.0)
+    weights = jnp.where(mask, jnp.exp(scores - peak), 0.0)
+    total = jnp.sum(weights, axis=axis, keepdims=True)
+    return weights / jnp.where(total > 0, total, 1.0)
+
+
+class MultiHeadSelfAttention(nn.Module):
+    """Scaled dot-product self-attention with one fused QKV projection.
+
+    __call__(x (B, T, d), key_mask (B, T) bool or None) -> (B, T, d).
+    """
+    num_heads: int
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x, key_mask=None):
+        batch, length, dim = x.shape
+        head_dim = dim // self.num_heads
+        qkv = nn.Dense(3 * dim, dtype=self.dtype, name="qkv")(x)
+        q, k, v = jnp.moveaxis(qkv.reshape(batch, length, 3, self.num_heads, head_dim), 2, 0)
+        scores = jnp.einsum("bqhc,bkhc->bhqk", q, k) / np.sqrt(head_dim)
+        mask = None if key_mask is None else key_mask[:, None, None, :]
+        weights = masked_softmax(scores, mask).astype(v.dtype)
+        out = jnp.einsum("bhqk,bkhc->bqhc", weights, v).reshape(batch, length, dim)
+        return nn.Dense(dim, dtype=self.dtype, name="out")(out)

@@ -1,0 +1,111 @@
+"""Every dimension and switch of the Robust Dancer model (SPEC §2), with named presets.
+
+`get_config("paper")` follows the paper and SPEC §2; `get_config("tiny")` keeps the same
+structure at a few hundred thousand parameters for tests and CPU experiments.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+
+FUSIONS = ("cln", "mt")
+STYLE_POOLINGS = ("mean", "first")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    # Sequence layout (SPEC §2): w input frames, n predicted frames, m-frame history keys.
+    window: int = 40
+    predict: int = 7
+    key_window: int = 10
+    beat_cap: int = 40
+    frame_dim: int = 221
+    music_dim: int = 32
+    # Generator and motion style encoder Transformers.
+    model_dim: int = 640
+    num_heads: int = 10
+    ffn_dim: int = 1920
+    generator_layers: int = 12
+    motion_encoder_layers: int = 3
+    # Music style encoder; its output is projected to model_dim when music_encoder_dim differs.
+    music_encoder_dim: int = 640
+    music_encoder_heads: int = 10
+    music_encoder_ffn_dim: int = 1920
+    music_encoder_layers: int = 3
+    dropout: float = 0.1
+    layer_norm_eps: float = 1e-5
+    # Hidden width of the CLN's Δγ / Δβ MLPs.
+    cln_hidden_dim: int = 1920
+    # Long-history CNN_q / CNN_k kernel sizes; VALID convolutions, receptive field key_window.
+    history_conv_kernels: tuple = (6, 5)
+    mag_after_layer: int = 3
+    mag_beta: float = 0.1
+    mag_eps: float = 1e-6
+    # Ablation switches (SPEC §3, Table 2).
+    fusion: str = "cln"
+    use_long_history: bool = True
+    residual_on_last_frame: bool = True
+    style_pooling: str = "mean"
+    # Compute dtype of the dense layers; parameters stay float32.
+    dtype: str = "float32"
+
+    def __post_init__(self):
+        if self.fusion not in FUSIONS:
+            raise ValueError(f"fusion must be one of {FUSIONS}, got {self.fusion!r}")
+        if self.style_pooling not in STYLE_POOLINGS:
+            raise ValueError(f"style_pooling must be one of {STYLE_POOLINGS}, got {self.style_pooling!r}")
+        for dim, heads, what in ((self.model_dim, self.num_heads, "model_dim"),
+                                 (self.music_encoder_dim, self.music_encoder_heads, "music_encoder_dim")):
+            if dim % heads:
+                raise ValueError(f"{what}={dim} is not divisible by its {heads} heads")
+        receptive_field = sum(self.history_conv_kernels) - len(self.history_conv_kernels) + 1
+        if receptive_field != self.key_window:
+            raise ValueError(f"history_conv_kernels {self.history_conv_kernels} cover {receptive_field} "
+                             f"frames, key_window is {self.key_window}")
+        if self.use_long_history and not 1 <= self.mag_after_layer <= self.generator_layers:
+            raise ValueError(f"mag_after_layer={self.mag_after_layer} outside 1..{self.generator_layers}")
+        if self.beat_cap < 0 or self.window < self.key_window or self.predict < 1:
+            raise ValueError(f"invalid layout: window={self.window} predict={self.predict} "
+                             f"key_window={self.key_window} beat_cap={self.beat_cap}")
+        jnp.dtype(self.dtype)  # raises for an unknown dtype name
+
+    @property
+    def tokens(self) -> int:
+        """L = w + n generator tokens."""
+        return self.window + self.predict
+
+    @property
+    def compute_dtype(self):
+        return jnp.dtype(self.dtype)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["history_conv_kernels"] = list(self.history_conv_kernels)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ModelConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown model config fields: {sorted(unknown)}")
+        d = dict(d)
+        if "history_conv_kernels" in d:
+            d["history_conv_kernels"] = tuple(d["history_conv_kernels"])
+        return cls(**d)
+
+
+PRESETS = {
+    "paper": {},
+    "tiny": dict(model_dim=64, num_heads=4, ffn_dim=128, generator_layers=4, motion_encoder_layers=1,
+                 music_encoder_dim=64, music_encoder_heads=4, music_encoder_ffn_dim=128,
+                 music_encoder_layers=1, cln_hidden_dim=32, mag_after_layer=2),
+}
+
+
+def get_config(name: str, **overrides) -> ModelConfig:
+    """Preset `name` ("paper" or "tiny") with fields replaced by `overrides`."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown model preset {name!r}; choose one of {sorted(PRESETS)}")
+    return ModelConfig(**{**PRESETS[name], **overrides})

@@ -1,0 +1,70 @@
+"""The motion generator G (SPEC §2): a Transformer over the padded window predicting n frames.
+
+Tokens: the w input frames padded to L = w + n by repeating the last frame, embedded as
+Dense(frame) + sinusoidal position + padding embedding (0 real, 1 padded) + beat
+time-to-arrival embedding (frames to the next beat, clipped to [0, beat_cap]).
+Style enters every sub-layer through CLN (fusion "cln"), or as extra tokens appended to the
+motion tokens of a plain-LN Transformer (fusion "mt"). The long-history embedding enters
+through the MAG after layer `mag_after_layer`; only the n padded positions carry its rows.
+"""
+from __future__ import annotations
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+from rd_jax.model.attention import sinusoidal_positions
+from rd_jax.model.config import ModelConfig
+from rd_jax.model.mag import MultimodalAdaptationGate
+from rd_jax.model.transformer import TransformerBlock
+
+
+def pad_window(motion_window, predict: int):
+    """(B, W, F) -> (B, W + predict, F): the last frame repeated `predict` times."""
+    last = jnp.repeat(motion_window[:, -1:], predict, axis=1)
+    return jnp.concatenate([motion_window, last], axis=1)
+
+
+class Generator(nn.Module):
+    config: ModelConfig
+
+    @nn.compact
+    def __call__(self, motion_window, beats, style, history_embedding, *, deterministic: bool):
+        """
+        motion_window (B, W, F), beats (B, L) int frames-to-next-beat, style (B, d) for "cln" or
+        (B, S, d) style tokens for "mt", history_embedding (B, n, d) or None -> (B, n, F).
+        """
+        c = self.config
+        batch, window, _ = motion_window.shape
+        if window != c.window or beats.shape[1] != c.tokens:
+            raise ValueError(f"generator expects a {c.window}-frame window and {c.tokens} beat values, "
+                             f"got {motion_window.shape} and {beats.shape}")
+        if (history_embedding is not None) != c.use_long_history:
+            raise ValueError(f"use_long_history={c.use_long_history} but history_embedding is "
+                             f"{'missing' if history_embedding is None else 'given'}")
+        padded = pad_window(motion_window, c.predict)
+        is_padded = (jnp.arange(c.tokens) >= c.window).astype(jnp.int32)
+        x = (nn.Dense(c.model_dim, dtype=c.compute_dtype, name="embed")(padded)
+             + sinusoidal_positions(c.tokens, c.model_dim)
+             + nn.Embed(2, c.model_dim, name="padding_embedding")(is_padded)
+             + nn.Embed(c.beat_cap + 1, c.model_dim, name="beat_embedding")(jnp.clip(beats, 0, c.beat_cap)))
+        x = nn.Dropout(c.dropout)(x, deterministic=deterministic)
+        conditional = c.fusion == "cln"
+        if not conditional:
+            x = jnp.concatenate([x, style.astype(x.dtype)], axis=1)
+        if c.use_long_history:
+            # Zero rows for the w real positions (and any style tokens): only padded tokens
+            # receive history.
+            rows_before = jnp.zeros((batch, c.window, c.model_dim), history_embedding.dtype)
+            rows_after = jnp.zeros((batch, x.shape[1] - c.tokens, c.model_dim), history_embedding.dtype)
+            history_rows = jnp.concatenate([rows_before, history_embedding, rows_after], axis=1)
+        for layer in range(c.generator_layers):
+            x = TransformerBlock(c.num_heads, c.ffn_dim, c.dropout, conditional, c.cln_hidden_dim,
+                                 c.layer_norm_eps, c.compute_dtype, name=f"block_{layer}")(
+                x, style if conditional else None, deterministic=deterministic)
+            if c.use_long_history and layer + 1 == c.mag_after_layer:
+                x = MultimodalAdaptationGate(c, name="mag")(x, history_rows, deterministic=deterministic)
+        out = nn.Dense(c.frame_dim, dtype=c.compute_dtype, name="head")(x[:, c.window:c.tokens])
+        out = out.astype(jnp.float32)
+        if c.residual_on_last_frame:
+            out = out + padded[:, c.window:].astype(jnp.float32)
+        return out

@@ -1,0 +1,63 @@
+"""Training losses (SPEC §3): weighted reconstruction MSEs and a triplet loss on music style.
+
+total = 1 · MSE(rotations) + 0.2 · MSE(root) + 0.02 · MSE(contacts) + 0.1 · triplet(margin 3).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+
+from rd_jax import motion
+
+
+@dataclasses.dataclass(frozen=True)
+class LossWeights:
+    rotation: float = 1.0
+    root: float = 0.2
+    contact: float = 0.02
+    triplet: float = 0.1
+    margin: float = 3.0
+
+
+def reconstruction_losses(prediction, target) -> dict:
+    """(B, n, 221) predicted and target frames -> {"rotation", "root", "contact"} scalar MSEs.
+
+    Each is the mean squared error over batch, frames and that part's channels.
+    """
+    if prediction.shape != target.shape or prediction.shape[-1] != motion.FRAME_DIM:
+        raise ValueError(f"prediction {prediction.shape} and target {target.shape} must both be "
+                         f"(..., {motion.FRAME_DIM})")
+    error = jnp.square(prediction.astype(jnp.float32) - target.astype(jnp.float32))
+    return {"rotation": jnp.mean(error[..., motion.ROTATIONS]),
+            "root": jnp.mean(error[..., motion.ROOT]),
+            "contact": jnp.mean(error[..., motion.CONTACTS])}
+
+
+def euclidean_distance(a, b):
+    """(..., d), (..., d) -> (...) L2 distance, with a zero (not NaN) gradient at a == b."""
+    squared = jnp.sum(jnp.square(a - b), axis=-1)
+    positive = squared > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)
+
+
+def triplet_loss(anchor, positive, negative, margin: float = 3.0):
+    """mean_b max(‖a − p‖₂ − ‖a − n‖₂ + margin, 0) over (B, d) style vectors -> scalar."""
+    anchor, positive, negative = (x.astype(jnp.float32) for x in (anchor, positive, negative))
+    return jnp.mean(jnp.maximum(
+        euclidean_distance(anchor, positive) - euclidean_distance(anchor, negative) + margin, 0.0))
+
+
+def total_loss(prediction, target, anchor_style, positive_style, negative_style,
+               weights: LossWeights = LossWeights()):
+    """-> (scalar loss, {"rotation", "root", "contact", "triplet", "total"} terms).
+
+    prediction/target (B, n, 221); the three style vectors (B, d) are the music style of the
+    music exemplar, of a same-style window (positive) and of another style's window (negative).
+    """
+    terms = reconstruction_losses(prediction, target)
+    terms["triplet"] = triplet_loss(anchor_style, positive_style, negative_style, weights.margin)
+    total = (weights.rotation * terms["rotation"] + weights.root * terms["root"]
+             + weights.contact * terms["contact"] + weights.triplet * terms["triplet"])
+    terms["total"] = total
+    return total, terms

@@ -1,0 +1,92 @@
+"""RobustDancer: style encoders + long-history encoder + generator (SPEC §2).
+
+Every stage is a method, usable as `model.apply(params, ..., method=RobustDancer.<name>)`, and
+`__call__` composes them, so training and the rollout run the same code. `deterministic=True`
+disables dropout; otherwise `apply` needs an rng named "dropout".
+"""
+from __future__ import annotations
+
+import flax.linen as nn
+
+from rd_jax.model.config import ModelConfig
+from rd_jax.model.encoders import motion_style_encoder, music_style_encoder, pool_style
+from rd_jax.model.generator import Generator
+from rd_jax.model.history import LongHistoryEncoder, history_key_mask
+
+
+class RobustDancer(nn.Module):
+    config: ModelConfig
+
+    def setup(self):
+        c = self.config
+        self.music_encoder = music_style_encoder(c)
+        self.motion_encoder = motion_style_encoder(c)
+        if c.use_long_history:
+            self.history_encoder = LongHistoryEncoder(c)
+        self.generator = Generator(c)
+
+    def __call__(self, motion_window, beats, music_exemplar, motion_exemplar, history=None,
+                 history_mask=None, deterministic: bool = True):
+        """
+        motion_window (B, W, 221), beats (B, L) int32 frames-to-next-beat, music_exemplar
+        (B, W, 32), motion_exemplar (B, W, 221), history (B, H, 221) with history_mask (B, H)
+        bool (both ignored without the long-history encoder)
+        -> {"prediction": (B, n, 221), "music_style": (B, d)}.
+        """
+        c = self.config
+        style, music_style = self.encode_style(music_exemplar, motion_exemplar, deterministic)
+        history_embedding = None
+        if c.use_long_history:
+            if history is None or history_mask is None:
+                raise ValueError("this model uses the long-history encoder: pass history and history_mask")
+            if history.shape[1] < c.key_window + c.predict:
+                raise ValueError(f"history has {history.shape[1]} frames; at least "
+                                 f"{c.key_window + c.predict} are needed for one key")
+            history_embedding = self.attend_history(
+                self.history_query(motion_window), self.history_keys(history),
+                self.history_frame_values(history), history_key_mask(history_mask, c.key_window, c.predict))
+        prediction = self.generate(motion_window, beats, style, history_embedding, deterministic)
+        return {"prediction": prediction, "music_style": music_style}
+
+    def encode_music_style(self, music, deterministic: bool = True):
+        """(B, W, 32) -> (B, d) music style vector (the triplet loss acts on it)."""
+        return pool_style(self.music_encoder(music, deterministic=deterministic), self.config.style_pooling)
+
+    def encode_motion_style(self, motion, deterministic: bool = True):
+        """(B, W, 221) -> (B, d) motion style vector."""
+        return pool_style(self.motion_encoder(motion, deterministic=deterministic), self.config.style_pooling)
+
+    def encode_style(self, music_exemplar, motion_exemplar, deterministic: bool = True):
+        """-> (style, music_style (B, d)).
+
+        style is H_style: the sum of the music and motion style vectors, (B, d), for fusion "cln";
+        for fusion "mt" it is the sum of the two encoders' token matrices, (B, W, d), which the
+        generator appends to its motion tokens.
+        """
+        c = self.config
+        music_tokens = self.music_encoder(music_exemplar, deterministic=deterministic)
+        motion_tokens = self.motion_encoder(motion_exemplar, deterministic=deterministic)
+        music_style = pool_style(music_tokens, c.style_pooling)
+        if c.fusion == "mt":
+            return music_tokens + motion_tokens, music_style
+        return music_style + pool_style(motion_tokens, c.style_pooling), music_style
+
+    def history_keys(self, frames):
+        """(B, T, 221) -> (B, T - 9, d): key j summarises frames [j, j + 10)."""
+        return self.history_encoder.keys(frames)
+
+    def history_frame_values(self, frames):
+        """(B, T, 221) -> (B, T, d): the value of key j is rows [j + 10, j + 17)."""
+        return self.history_encoder.frame_values(frames)
+
+    def history_query(self, motion_window):
+        """(B, W, 221) -> (B, d) from the window's last 10 frames."""
+        return self.history_encoder.query(motion_window)
+
+    def attend_history(self, query, keys, frame_values, key_mask):
+        """(B, d), (B, K, d), (B, T, d), (B, K) bool -> E_hist (B, n, d)."""
+        return self.history_encoder.attend(query, keys, frame_values, key_mask)
+
+    def generate(self, motion_window, beats, style, history_embedding, deterministic: bool = True):
+        """(B, W, 221), (B, L) int, style, (B, n, d) or None -> (B, n, 221) predicted frames."""
+        return self.generator(motion_window, beats, style, history_embedding, deterministic=deterministic)

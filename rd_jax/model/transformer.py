@@ -1,0 +1,46 @@
+"""The Transformer block shared by the style encoders and the generator (SPEC §2).
+
+Each sub-layer is `x + norm(Dropout(F(x)))`: the residual stream itself is not normalised.
+The norm is a plain affine LN (encoders, and the generator under fusion "mt") or a CLN
+conditioned on the style vector (the generator under fusion "cln").
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+from rd_jax.model.attention import MultiHeadSelfAttention
+from rd_jax.model.cln import ConditionalLayerNorm
+
+
+class TransformerBlock(nn.Module):
+    """__call__(x (B, T, d), condition (B, c) or None, key_mask (B, T) or None) -> (B, T, d).
+
+    `condition` is required when `conditional` (CLN) and ignored otherwise.
+    """
+    num_heads: int
+    ffn_dim: int
+    dropout: float
+    conditional: bool = False
+    cln_hidden_dim: int = 0
+    epsilon: float = 1e-5
+    dtype: Any = jnp.float32
+
+    def norm(self, y, condition, name):
+        if self.conditional:
+            return ConditionalLayerNorm(self.cln_hidden_dim, self.epsilon, self.dtype, name=name)(y, condition)
+        return nn.LayerNorm(epsilon=self.epsilon, name=name)(y)
+
+    @nn.compact
+    def __call__(self, x, condition=None, key_mask=None, *, deterministic: bool):
+        if self.conditional and condition is None:
+            raise ValueError("a CLN Transformer block needs a condition vector")
+        dim = x.shape[-1]
+        drop = nn.Dropout(self.dropout)
+        y = MultiHeadSelfAttention(self.num_heads, self.dtype, name="attention")(x, key_mask)
+        x = x + self.norm(drop(y, deterministic=deterministic), condition, "attention_norm")
+        y = nn.Dense(self.ffn_dim, dtype=self.dtype, name="ffn_in")(x)
+        y = nn.Dense(dim, dtype=self.dtype, name="ffn_out")(nn.relu(y))
+        return x + self.norm(drop(y, deterministic=deterministic), condition, "ffn_norm")
