@@ -1,0 +1,146 @@
+"""Music features at exactly 20 fps (SPEC §1.4).
+
+Audio is loaded mono at 10240 Hz so that a hop of 512 samples is 1/20 s. Frame t is centred
+on sample 512 t (time t / 20 s) and exists while that time lies inside the audio, so a
+track of N samples has T = ceil(N / 512) frames (librosa's centred framing gives
+floor(N / 512) + 1, from which the trailing frame past the end is dropped).
+"""
+from __future__ import annotations
+
+import pathlib
+from typing import NamedTuple
+
+import numpy as np
+
+from rd_jax.data import aist
+from rd_jax.data.aist import DataError
+
+MUSIC_SR = 10240
+HOP = 512
+FPS = MUSIC_SR // HOP
+NUM_MFCC = 20
+NUM_CHROMA = 12
+FEATURE_DIM = NUM_MFCC + NUM_CHROMA
+SILENCE_PEAK = 1e-4       # peak amplitude (-80 dBFS) below which a track counts as silent
+MIN_DURATION_S = 2.0      # one 40-frame window: anything shorter cannot condition the model
+BEAT_TIGHTNESS = 100
+DEFAULT_START_BPM = 120.0
+BEAT_SOURCES = ("onset", "beat_track")
+
+
+class MusicAnalysis(NamedTuple):
+    features: np.ndarray             # (T, 32) float32: 20 MFCC then 12 chroma (CENS)
+    onset_frames: np.ndarray         # (K,) int64 onset frames (< T)
+    beat_frames: np.ndarray          # (M,) int64 librosa beat_track frames (< T)
+    frames_to_next_beat: np.ndarray  # (T,) int32 from the beat source chosen in analyze_music
+    duration_s: float
+
+
+def num_frames(num_samples: int) -> int:
+    """Frames of a track of `num_samples` at MUSIC_SR: ceil(num_samples / HOP)."""
+    return -(-int(num_samples) // HOP)
+
+
+def load_audio(path, min_duration_s: float = MIN_DURATION_S):
+    """Read any file librosa/soundfile can decode (wav, flac, ogg, mp3; any rate, mono or
+    stereo) as mono float32 at MUSIC_SR. Returns (samples (N,), MUSIC_SR).
+
+    Raises DataError naming the file when it is missing, unreadable, empty, non-finite,
+    silent (peak below -80 dBFS) or shorter than `min_duration_s`.
+    """
+    import librosa
+
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: audio file not found")
+    try:
+        samples, sr = librosa.load(path, sr=MUSIC_SR, mono=True)
+    except Exception as error:  # soundfile / audioread raise assorted types
+        raise DataError(f"{path}: cannot decode audio ({type(error).__name__}: {error})") from None
+    if samples.size == 0:
+        raise DataError(f"{path}: audio is empty (0 samples)")
+    if not np.all(np.isfinite(samples)):
+        raise DataError(f"{path}: audio contains NaN/inf samples")
+    if np.max(np.abs(samples)) < SILENCE_PEAK:
+        raise DataError(f"{path}: audio is silent (peak below {SILENCE_PEAK:g})")
+    duration = samples.size / sr
+    if duration < min_duration_s:
+        raise DataError(f"{path}: audio is too short ({duration:.2f} s < {min_duration_s:g} s)")
+    return samples.astype(np.float32), sr
+
+
+def music_features(samples) -> np.ndarray:
+    """(N,) mono samples at MUSIC_SR -> (ceil(N / 512), 32) float32: 20 MFCC + 12 chroma_cens."""
+    import librosa
+
+    y = np.asarray(samples, dtype=np.float32)
+    count = num_frames(len(y))
+    mfcc = librosa.feature.mfcc(y=y, sr=MUSIC_SR, n_mfcc=NUM_MFCC, hop_length=HOP)
+    chroma = librosa.feature.chroma_cens(y=y, sr=MUSIC_SR, hop_length=HOP, n_chroma=NUM_CHROMA)
+    return np.concatenate([mfcc[:, :count], chroma[:, :count]], axis=0).T.astype(np.float32)
+
+
+def onset_envelope(samples) -> np.ndarray:
+    """(N,) samples -> (ceil(N / 512),) onset strength envelope (librosa spectral flux)."""
+    import librosa
+
+    y = np.asarray(samples, dtype=np.float32)
+    return librosa.onset.onset_strength(y=y, sr=MUSIC_SR, hop_length=HOP)[:num_frames(len(y))]
+
+
+def onset_frames(samples, envelope=None) -> np.ndarray:
+    """Onset frames (int64, ascending) from librosa.onset.onset_detect on the onset envelope."""
+    import librosa
+
+    envelope = onset_envelope(samples) if envelope is None else envelope
+    frames = librosa.onset.onset_detect(onset_envelope=envelope, sr=MUSIC_SR, hop_length=HOP,
+                                        units="frames")
+    return np.asarray(frames, dtype=np.int64)
+
+
+def beat_track_frames(samples, start_bpm=None, envelope=None) -> np.ndarray:
+    """Beat frames (int64) from librosa.beat.beat_track (tightness 100; start_bpm default 120)."""
+    import librosa
+
+    envelope = onset_envelope(samples) if envelope is None else envelope
+    _, frames = librosa.beat.beat_track(onset_envelope=envelope, sr=MUSIC_SR, hop_length=HOP,
+                                        start_bpm=float(start_bpm or DEFAULT_START_BPM),
+                                        tightness=BEAT_TIGHTNESS, units="frames")
+    return np.asarray(frames, dtype=np.int64)
+
+
+def frames_to_next_beat(beat_frames, num_frames: int, cap: int = 40) -> np.ndarray:
+    """(num_frames,) int32: b_t = (first beat >= t) - t, capped at `cap` (also where no beat follows)."""
+    beats = np.unique(np.asarray(beat_frames, dtype=np.int64))
+    t = np.arange(num_frames)
+    following = np.searchsorted(beats, t, side="left")
+    padded = np.concatenate([beats, [np.iinfo(np.int64).max // 2]])
+    return np.minimum(padded[following] - t, cap).astype(np.int32)
+
+
+def start_bpm_for(path) -> float | None:
+    """The AIST Dance DB tempo when the file is named after a music id (mBR0.wav), else None."""
+    try:
+        return aist.music_tempo(pathlib.Path(path).stem)
+    except DataError:
+        return None
+
+
+def analyze_music(path, beat_source: str = "onset", beat_cap: int = 40,
+                  start_bpm=None) -> MusicAnalysis:
+    """Load a music file and compute everything the model and the cache need.
+
+    `beat_source` selects which events drive frames_to_next_beat: "onset" (the paper) or
+    "beat_track" (the release). Both event lists are returned. start_bpm for beat_track
+    defaults to the AIST++ tempo of the file's music id when its name is one.
+    """
+    if beat_source not in BEAT_SOURCES:
+        raise DataError(f"unknown beat source {beat_source!r} (choose from {', '.join(BEAT_SOURCES)})")
+    samples, sr = load_audio(path)
+    features = music_features(samples)
+    envelope = onset_envelope(samples)
+    onsets = onset_frames(samples, envelope)
+    beats = beat_track_frames(samples, start_bpm or start_bpm_for(path), envelope)
+    events = onsets if beat_source == "onset" else beats
+    return MusicAnalysis(features, onsets, beats,
+                         frames_to_next_beat(events, len(features), beat_cap), len(samples) / sr)
