@@ -1,0 +1,73 @@
+"""Shared pieces of every output writer: input validation and atomic file creation."""
+from __future__ import annotations
+
+import contextlib
+import os
+import secrets
+from pathlib import Path
+
+import numpy as np
+
+from rd_jax import motion, skeleton
+from rd_jax.cli import UserError
+
+
+class ExportError(UserError, ValueError):
+    """Bad input to an output writer or reader; the message names the file and the problem."""
+
+
+def check_frames(frames, *, name: str = "frames") -> np.ndarray:
+    """Validate a dance before it is written.
+
+    Args:
+      frames: (T, 219) or (T, 221) frame vectors (SPEC §1.2), any float-convertible array.
+      name: how the array is named in error messages (e.g. the output file).
+    Returns:
+      (T, 219|221) float64 copy.
+    Raises:
+      ExportError naming `name` and the problem (wrong shape, no frames, NaN or infinity).
+    """
+    array = np.asarray(frames)
+    if array.ndim != 2 or array.shape[-1] not in (motion.POSE_DIM, motion.FRAME_DIM):
+        raise ExportError(
+            f"{name}: expected frames of shape (T, {motion.POSE_DIM}) or (T, {motion.FRAME_DIM}), "
+            f"got {array.shape}")
+    if array.shape[0] == 0:
+        raise ExportError(f"{name}: no frames to write")
+    if not np.issubdtype(array.dtype, np.number):
+        raise ExportError(f"{name}: frames must be numeric, got dtype {array.dtype}")
+    array = array.astype(np.float64)
+    bad = ~np.isfinite(array)
+    if bad.any():
+        first = int(np.argwhere(bad.any(axis=-1))[0, 0])
+        raise ExportError(f"{name}: {int(bad.any(axis=-1).sum())} frame(s) contain NaN or infinity "
+                         f"(first at frame {first})")
+    return array
+
+
+def rigid_frames(frames: np.ndarray) -> np.ndarray:
+    """(T, 219|221) -> same shape with every rotation block projected onto the nearest rotation.
+
+    Predicted 3x3 blocks are only approximately orthonormal; Euler angles and axis-angle can
+    only describe rotations, so every format is written from the same projected motion.
+    """
+    root, rotations, contacts = motion.unpack_frames(frames)
+    return motion.pack_frames(root, skeleton.orthonormalize(rotations), contacts)
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Yield a temporary path next to `path`; move it onto `path` only if the block succeeds.
+
+    Readers never see a half-written file, and a failure leaves no partial output behind.
+    The temporary name keeps the final suffix so tools that infer the format still work. The
+    file is not created here, so whatever writes it gives it the usual permissions.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.stem}.{os.getpid()}-{secrets.token_hex(4)}.partial{path.suffix}")
+    try:
+        yield temporary
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
