@@ -1,0 +1,1 @@
+"""Training: configs, the jitted train step, orbax checkpoints, data-parallel sharding."""

@@ -1,0 +1,152 @@
+"""Training configuration: one frozen dataclass tree, named presets, `--set key=value` overrides.
+
+Presets live one per file in `rd_jax.training.configs` (big_vision style): each module defines
+`get_config() -> TrainConfig` and its docstring holds the exact command that trains it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import json
+import pkgutil
+from typing import Sequence
+
+from rd_jax.model.config import ModelConfig
+
+# Fields that may differ between a run and its resumption: extending a run's length does not
+# change its trajectory, because the learning-rate boundaries are absolute steps.
+RESUMABLE_FIELDS = ("steps",)
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """What the sampler draws (SPEC §3); `paired` is the paired-training ablation."""
+    paired: bool = False
+    history_frames: int = 120
+    mirror: bool = True
+    validation_split: str = "val"
+    validation_batch_size: int = 32
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    model: ModelConfig
+    data: DataConfig = DataConfig()
+    batch_size: int = 128
+    steps: int = 100_000
+    seed: int = 0
+    # Adam with a piecewise-constant schedule (SPEC §3): learning_rate, times lr_decay at each
+    # boundary step. The boundaries are absolute, never rescaled to `steps`.
+    learning_rate: float = 1e-4
+    lr_boundaries: tuple = (35_000, 60_000)
+    lr_decay: float = 0.1
+    grad_clip_norm: float = 1.0
+    log_every: int = 50
+    eval_every: int = 1000
+    checkpoint_every: int = 1000
+    keep_checkpoints: int = 3
+
+    def __post_init__(self):
+        positive = ("batch_size", "steps", "log_every", "eval_every", "checkpoint_every", "keep_checkpoints")
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if list(self.lr_boundaries) != sorted(self.lr_boundaries):
+            raise ValueError(f"lr_boundaries must be increasing, got {self.lr_boundaries}")
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["model"] = self.model.to_dict()
+        d["lr_boundaries"] = list(self.lr_boundaries)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        d = dict(d)
+        _reject_unknown(cls, d, "training")
+        _reject_unknown(DataConfig, d.get("data", {}), "data")
+        d["model"] = ModelConfig.from_dict(d["model"])
+        d["data"] = DataConfig(**d.get("data", {}))
+        if "lr_boundaries" in d:
+            d["lr_boundaries"] = tuple(d["lr_boundaries"])
+        return cls(**d)
+
+
+def _reject_unknown(cls, d: dict, what: str):
+    unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
+    if unknown:
+        raise ValueError(f"unknown {what} config fields: {sorted(unknown)}")
+
+
+def preset_names() -> list[str]:
+    from rd_jax.training import configs
+    return sorted(module.name for module in pkgutil.iter_modules(configs.__path__))
+
+
+def get_preset(name: str) -> TrainConfig:
+    """The preset `rd_jax/training/configs/<name>.py`."""
+    if name not in preset_names():
+        raise ValueError(f"unknown training config {name!r}; choose one of {preset_names()}")
+    return importlib.import_module(f"rd_jax.training.configs.{name}").get_config()
+
+
+def _parse_value(text: str, current, key: str):
+    """`text` as the type of the field's current value (bool, int, float, str or tuple)."""
+    if isinstance(current, bool):
+        lowered = text.strip().lower()
+        if lowered in ("true", "1", "yes"):
+            return True
+        if lowered in ("false", "0", "no"):
+            return False
+        raise ValueError(f"--set {key}: expected true or false, got {text!r}")
+    if isinstance(current, tuple):
+        element = current[0] if current else 0
+        return tuple(_parse_value(part, element, key) for part in text.split(",") if part.strip())
+    if isinstance(current, (int, float)):
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = None
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"--set {key}: expected a number, got {text!r}")
+        if isinstance(current, int) and value != int(value):
+            raise ValueError(f"--set {key}: expected an integer, got {text!r}")
+        return type(current)(value)
+    return text
+
+
+def _replace(node, path: Sequence[str], text: str, key: str):
+    name = path[0]
+    if not dataclasses.is_dataclass(node) or name not in {f.name for f in dataclasses.fields(node)}:
+        raise ValueError(f"--set {key}: no config field {name!r}")
+    current = getattr(node, name)
+    if len(path) == 1:
+        if dataclasses.is_dataclass(current):
+            raise ValueError(f"--set {key}: {name!r} is a group of fields, set one of them")
+        return dataclasses.replace(node, **{name: _parse_value(text, current, key)})
+    return dataclasses.replace(node, **{name: _replace(current, path[1:], text, key)})
+
+
+def apply_overrides(config: TrainConfig, overrides: Sequence[str]) -> TrainConfig:
+    """Apply `key=value` strings, e.g. "model.fusion=mt", "data.paired=true", "batch_size=8"."""
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set expects key=value, got {item!r}")
+        config = _replace(config, key.strip().split("."), text.strip(), key.strip())
+    return config
+
+
+def config_differences(saved: dict, current: dict, prefix: str = "") -> list[str]:
+    """Dotted names of fields whose values differ between two `to_dict()` trees, except
+    RESUMABLE_FIELDS at the top level."""
+    differences = []
+    for name in sorted(set(saved) | set(current)):
+        if not prefix and name in RESUMABLE_FIELDS:
+            continue
+        a, b = saved.get(name), current.get(name)
+        if isinstance(a, dict) and isinstance(b, dict):
+            differences += config_differences(a, b, f"{prefix}{name}.")
+        elif a != b:
+            differences.append(f"{prefix}{name}: {a!r} -> {b!r}")
+    return differences

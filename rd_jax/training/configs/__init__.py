@@ -1,0 +1,1 @@
+"""Training presets, one per module; each defines `get_config() -> TrainConfig`."""

@@ -1,0 +1,231 @@
+"""`python -m rd_jax train`: train Robust Dancer on a preprocessed cache, resumably.
+
+Workdir layout: `config.json` (the run's config), `metrics.jsonl` (one JSON record per logged
+step: training metrics, and `validation_*` records every eval_every steps), `checkpoints/`
+(orbax, see rd_jax.training.checkpoint). Rerunning the same command resumes from the newest
+readable checkpoint and reproduces the uninterrupted run bit for bit.
+"""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tqdm
+
+from rd_jax.cli import UserError
+from rd_jax.model.robust_dancer import RobustDancer
+from rd_jax.training import checkpoint, config as config_lib, objective, parallel, state as state_lib
+
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.jsonl"
+
+
+def _write_atomically(path: pathlib.Path, text: str):
+    temporary = path.with_name(path.name + ".tmp")
+    temporary.write_text(text)
+    os.replace(temporary, path)
+
+
+class MetricsLog:
+    """Append-only JSON lines. Opening it for a run resumed at `resume_step` drops the records
+    of later steps (written before an interruption; the resumed run writes them again) and a
+    line cut short by a kill."""
+
+    def __init__(self, path: pathlib.Path, resume_step: int):
+        kept = []
+        if path.exists():
+            for line in path.read_text().splitlines():
+                try:
+                    record = json.loads(line)
+                except json.JSONDecodeError:
+                    continue
+                if record.get("step", 0) <= resume_step:
+                    kept.append(line + "\n")
+        _write_atomically(path, "".join(kept))
+        self._file = open(path, "a")
+        self._tensorboard = _tensorboard_writer(path.parent)
+
+    def write(self, record: dict):
+        # json writes floats with repr, which round-trips float64 exactly.
+        self._file.write(json.dumps(record) + "\n")
+        self._file.flush()
+        if self._tensorboard is not None:
+            for name, value in record.items():
+                if name != "step":
+                    self._tensorboard.add_scalar(name, value, record["step"])
+
+    def close(self):
+        self._file.close()
+        if self._tensorboard is not None:
+            self._tensorboard.close()
+
+
+def _tensorboard_writer(workdir: pathlib.Path):
+    """A tensorboardX SummaryWriter when that package is installed (it is optional)."""
+    try:
+        from tensorboardX import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(str(workdir / "tensorboard"))
+
+
+def read_metrics(workdir) -> list[dict]:
+    """Every record of `<workdir>/metrics.jsonl`, in order."""
+    path = pathlib.Path(workdir) / METRICS_FILE
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def check_workdir_config(workdir: pathlib.Path, config: dict):
+    """A workdir belongs to one run: refuse a config that differs from the one it was started
+    with (except the fields that may change on resume, see config.RESUMABLE_FIELDS)."""
+    path = workdir / CONFIG_FILE
+    if not path.exists():
+        return
+    try:
+        saved = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise checkpoint.CheckpointError(f"{path} is not valid JSON ({error})") from None
+    differences = config_lib.config_differences(saved, config)
+    if differences:
+        raise checkpoint.CheckpointError(
+            f"{workdir} holds a run with a different config ({'; '.join(differences)}); use a new "
+            f"--workdir or the original settings")
+
+
+def evaluate(eval_step, params, sampler, data_config, mesh) -> dict:
+    """Teacher-forced validation metrics, averaged over every sample of the validation split."""
+    totals, count = {}, 0
+    batches = sampler.validation_batches(data_config.validation_split, data_config.validation_batch_size)
+    for batch in tqdm.tqdm(batches, desc="validation", unit="batch", leave=False,
+                           disable=jax.process_index() != 0):
+        size = len(batch["style"])
+        for name, value in jax.device_get(eval_step(params, parallel.place_batch(batch, mesh))).items():
+            totals[name] = totals.get(name, 0.0) + float(value) * size
+        count += size
+    if count == 0:
+        raise ValueError(f"the {data_config.validation_split!r} split has no validation samples")
+    return {name: total / count for name, total in totals.items()}
+
+
+def make_sampler(dataset, config: config_lib.TrainConfig):
+    from rd_jax.data.sampler import Sampler
+    c = config.model
+    return Sampler(dataset, split="train", batch_size=config.batch_size, seed=config.seed,
+                   paired=config.data.paired, history_frames=config.data.history_frames,
+                   mirror=config.data.mirror, window=c.window, predict=c.predict, beat_cap=c.beat_cap)
+
+
+def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
+                       devices: Sequence[jax.Device] | None = None) -> dict:
+    """Train to config.steps in `workdir`, resuming from its newest readable checkpoint.
+
+    dataset: an rd_jax.data.cache Dataset. devices: the data-parallel devices (default all).
+    Returns the last validation metrics.
+    """
+    workdir = pathlib.Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    config_dict = config.to_dict()
+    check_workdir_config(workdir, config_dict)
+    primary = jax.process_index() == 0
+
+    mesh = parallel.make_mesh(devices)
+    parallel.check_batch_size(config.batch_size, mesh)
+    replicated = parallel.replicated(mesh)
+    model = RobustDancer(config.model)
+    loss_fn = objective.make_loss_fn(model)
+    optimizer = state_lib.make_optimizer(config)
+    schedule = state_lib.learning_rate_schedule(config)
+    sampler = make_sampler(dataset, config)
+
+    init_rng, base_rng = jax.random.split(jax.random.key(config.seed))
+    init_params = lambda rng: objective.init_params(model, rng, config.data.history_frames)
+    abstract_params = jax.eval_shape(init_params, init_rng)
+    abstract_opt_state = jax.eval_shape(optimizer.init, abstract_params)
+
+    manager = checkpoint.open_manager(workdir, config.keep_checkpoints)
+    restored = checkpoint.restore_latest(manager, abstract_params, abstract_opt_state, config_dict, replicated)
+    if restored is None:
+        create = lambda rng: state_lib.create_train_state(init_params(rng), optimizer)
+        train_state = jax.jit(create, out_shardings=replicated)(init_rng)
+    else:
+        train_state = state_lib.TrainState(step=jax.device_put(jnp.int32(restored.step), replicated),
+                                           params=restored.params, opt_state=restored.opt_state)
+        base_rng = restored.base_rng
+        sampler.restore(restored.sampler_state)
+    start_step = 0 if restored is None else restored.step
+    base_rng = jax.device_put(base_rng, replicated)
+    if primary:
+        _write_atomically(workdir / CONFIG_FILE, json.dumps(config_dict, indent=2) + "\n")
+        log = MetricsLog(workdir / METRICS_FILE, start_step)
+
+    train_step = state_lib.make_train_step(loss_fn, optimizer, schedule, mesh)
+    eval_step = state_lib.make_eval_step(loss_fn)
+    validation = {}
+    bar = tqdm.tqdm(total=config.steps, initial=start_step, unit="step", desc="train", disable=not primary)
+    for step in range(start_step, config.steps):
+        batch = parallel.place_batch(sampler.next_batch(), mesh)
+        train_state, metrics = train_step(train_state, batch, base_rng)
+        done = step + 1
+        last = done == config.steps
+        if done % config.log_every == 0 or last:
+            record = {name: float(value) for name, value in jax.device_get(metrics).items()}
+            bar.set_postfix(loss=f"{record['loss']:.4f}", refresh=False)
+            if primary:
+                log.write({"step": done, **record})
+        validation_loss = None
+        if done % config.eval_every == 0 or last:
+            validation = evaluate(eval_step, train_state.params, sampler, config.data, mesh)
+            validation_loss = validation["loss"]
+            if primary:
+                log.write({"step": done, **{f"validation_{name}": value for name, value in validation.items()}})
+        if done % config.checkpoint_every == 0 or validation_loss is not None:
+            checkpoint.save(manager, train_state, base_rng, sampler.state(), config_dict, validation_loss)
+        bar.update(1)
+    bar.close()
+    manager.wait_until_finished()
+    manager.close()
+    if primary:
+        log.close()
+    return validation
+
+
+def add_arguments(parser):
+    parser.add_argument("--config", required=True,
+                        help=f"training preset: one of {', '.join(config_lib.preset_names())}")
+    parser.add_argument("--data", required=True, help="cache directory written by `python -m rd_jax preprocess`")
+    parser.add_argument("--workdir", required=True, help="run directory: config, metrics, checkpoints")
+    parser.add_argument("--steps", type=int, help="total steps (overrides the preset's)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config field, e.g. model.fusion=mt, data.paired=true, batch_size=8")
+
+
+def build_config(name: str, overrides: Sequence[str], steps: int | None = None) -> config_lib.TrainConfig:
+    """Preset `name` with `--set` overrides and --steps applied."""
+    overrides = list(overrides) + ([] if steps is None else [f"steps={steps}"])
+    try:
+        return config_lib.apply_overrides(config_lib.get_preset(name), overrides)
+    except (ValueError, TypeError) as error:
+        raise UserError(str(error)) from None
+
+
+def run(args):
+    parallel.initialize_distributed()
+    config = build_config(args.config, args.overrides, args.steps)
+    from rd_jax.data.cache import load_cache
+    data_dir = pathlib.Path(args.data)
+    if not data_dir.is_dir():
+        raise UserError(f"--data {data_dir}: no such cache directory")
+    try:
+        dataset = load_cache(data_dir)
+    except (OSError, ValueError) as error:
+        raise UserError(f"--data {data_dir}: {error}") from None
+    try:
+        train_and_evaluate(config, args.workdir, dataset)
+    except checkpoint.CheckpointError as error:
+        raise UserError(str(error)) from None
+    return 0

@@ -1,0 +1,82 @@
+"""Training presets, `--set` overrides and the config comparison used on resume."""
+import dataclasses
+import importlib
+import json
+
+import pytest
+
+from rd_jax.model.config import get_config as get_model_config
+from rd_jax.training import config as config_lib
+
+
+def test_paper_preset_follows_spec_section_3():
+    config = config_lib.get_preset("paper")
+    assert config.model == get_model_config("paper")
+    assert (config.batch_size, config.steps) == (128, 100_000)
+    assert (config.learning_rate, config.lr_boundaries, config.lr_decay) == (1e-4, (35_000, 60_000), 0.1)
+    assert config.grad_clip_norm == 1.0
+    assert (config.data.paired, config.model.fusion, config.model.use_long_history) == (False, "cln", True)
+
+
+def test_tiny_preset_uses_the_tiny_model_and_keeps_absolute_boundaries():
+    config = config_lib.get_preset("tiny")
+    assert config.model == get_model_config("tiny")
+    assert config.batch_size <= 8 and config.steps <= 500
+    assert config.lr_boundaries == (35_000, 60_000)
+
+
+@pytest.mark.parametrize("name", ["paper", "tiny"])
+def test_each_preset_docstring_holds_its_command(name):
+    assert name in config_lib.preset_names()
+    doc = importlib.import_module(f"rd_jax.training.configs.{name}").__doc__
+    assert f"python -m rd_jax train --config {name} --data " in doc
+
+
+def test_unknown_preset_names_the_choices():
+    with pytest.raises(ValueError, match="paper.*tiny"):
+        config_lib.get_preset("huge")
+
+
+def test_overrides_cover_the_ablation_switches_with_typed_values():
+    config = config_lib.apply_overrides(config_lib.get_preset("paper"), [
+        "model.fusion=mt", "data.paired=true", "model.use_long_history=false", "batch_size=8",
+        "learning_rate=3e-4", "lr_boundaries=100,200,300", "model.dropout=0"])
+    assert config.model.fusion == "mt" and config.data.paired is True
+    assert config.model.use_long_history is False and config.batch_size == 8
+    assert config.learning_rate == 3e-4 and config.lr_boundaries == (100, 200, 300)
+    assert config.model.dropout == 0.0 and isinstance(config.model.dropout, float)
+    # Everything not named keeps the preset's value.
+    assert config.model.model_dim == 640 and config.steps == 100_000
+
+
+@pytest.mark.parametrize("override, message", [
+    ("model.fussion=mt", "no config field 'fussion'"),
+    ("data.paired=maybe", "expected true or false"),
+    ("batch_size=2.5", "expected an integer"),
+    ("steps=many", "expected a number"),
+    ("model=tiny", "group of fields"),
+    ("batch_size", "key=value"),
+    ("model.fusion=concat", "fusion must be one of"),
+    ("lr_boundaries=600,100", "increasing"),
+    ("batch_size=0", "at least 1"),
+])
+def test_bad_overrides_raise_a_clear_error(override, message):
+    with pytest.raises(ValueError, match=message):
+        config_lib.apply_overrides(config_lib.get_preset("tiny"), [override])
+
+
+def test_config_round_trips_through_json():
+    config = config_lib.apply_overrides(config_lib.get_preset("tiny"), ["model.fusion=mt", "data.paired=true"])
+    restored = config_lib.TrainConfig.from_dict(json.loads(json.dumps(config.to_dict())))
+    assert restored == config
+    with pytest.raises(ValueError, match="unknown training config fields"):
+        config_lib.TrainConfig.from_dict({**config.to_dict(), "epochs": 3})
+
+
+def test_config_differences_ignore_steps_and_name_nested_fields():
+    base = config_lib.get_preset("tiny")
+    longer = dataclasses.replace(base, steps=base.steps * 10)
+    assert config_lib.config_differences(base.to_dict(), longer.to_dict()) == []
+    changed = config_lib.apply_overrides(base, ["model.fusion=mt", "seed=3"])
+    assert config_lib.config_differences(base.to_dict(), changed.to_dict()) == [
+        "model.fusion: 'cln' -> 'mt'", "seed: 0 -> 3"]
