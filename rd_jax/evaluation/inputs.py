@@ -1,0 +1,201 @@
+"""Reading what the evaluation scores: motion files as joints, music as beat one-hots.
+
+Motion files (one sequence each), matched to music by the AIST++ music id in their names:
+- `.npy` (T, 24, 3): FK joints, y up, metres, already at the protocol's fps;
+- `.npy` (T, 219) or (T, 221): our frame vectors at 20 fps (FK via rd_jax.motion);
+- `.pkl`: an AIST++ motion (60 fps unless it has an "fps" entry), FK of its SMPL poses.
+Music for a music id: `<music_id>.npy`, a beat one-hot at the protocol's fps (as the FACT and
+Bailando caches store them), or an audio file beat-tracked like the training data.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pathlib
+import re
+import tempfile
+
+import numpy as np
+
+from rd_jax import motion, skeleton
+from rd_jax.cli import UserError
+from rd_jax.data import aist, music
+from rd_jax.evaluation import features, protocols
+
+MOTION_EXTENSIONS = (".npy", ".pkl")
+# bump when feature code changes, so cached GT features are recomputed
+FEATURE_CACHE_VERSION = 1
+
+_MUSIC_ID_RE = re.compile(r"(?:^|_)(m[A-Z]{2}\d+)(?:_|$)")
+
+
+def list_motion_files(directory) -> list[pathlib.Path]:
+    """Sorted .npy / .pkl files of a directory; UserError if it is missing or has none."""
+    directory = pathlib.Path(directory)
+    if not directory.is_dir():
+        raise UserError(f"{directory}: no such directory")
+    files = sorted(p for p in directory.iterdir() if p.is_file() and p.suffix in MOTION_EXTENSIONS)
+    if not files:
+        raise UserError(f"{directory}: contains no .npy or .pkl motion files")
+    return files
+
+
+def music_id_of(path) -> str:
+    """The AIST++ music id in a file name ("gBR_sFM_cAll_d04_mBR0_ch01.pkl" -> "mBR0")."""
+    match = _MUSIC_ID_RE.search(pathlib.Path(path).stem)
+    if match is None:
+        raise UserError(f"{path}: no AIST++ music id (like mBR0) in the file name")
+    music_id = match.group(1)
+    aist.music_genre(music_id)  # unknown genre codes raise here
+    return music_id
+
+
+def genre_of(path) -> int:
+    """Genre index of the music a file is named after."""
+    return aist.genre_index(aist.music_genre(music_id_of(path)))
+
+
+def resample_joints(joints, source_fps, target_fps) -> np.ndarray:
+    """(T, J, 3) at source_fps -> (T', J, 3) at target_fps.
+
+    Integer ratios take every k-th frame (how AIST++ 60 fps becomes 20 fps); otherwise joint
+    positions are interpolated linearly at t / target_fps within the source duration.
+    """
+    joints = np.asarray(joints)
+    if source_fps == target_fps:
+        return joints
+    if source_fps % target_fps == 0:
+        return joints[::source_fps // target_fps]
+    count = int(np.floor((len(joints) - 1) * target_fps / source_fps + 1e-9)) + 1
+    position = np.arange(count) * (source_fps / target_fps)
+    lower = np.minimum(np.floor(position).astype(int), len(joints) - 1)
+    upper = np.minimum(lower + 1, len(joints) - 1)
+    weight = (position - lower)[:, None, None]
+    return (1.0 - weight) * joints[lower] + weight * joints[upper]
+
+
+def load_joints(path, fps) -> np.ndarray:
+    """One motion file as (T, 24, 3) float32 joints at `fps`; UserError naming the file if bad."""
+    path = pathlib.Path(path)
+    if path.suffix == ".pkl":
+        smpl = aist.read_smpl_motion(path)
+        joints = skeleton.smpl_poses_to_joints(smpl.poses.astype(np.float64),
+                                               smpl.translation.astype(np.float64))
+        source_fps = smpl.fps
+    elif path.suffix == ".npy":
+        try:
+            array = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as error:
+            raise UserError(f"{path}: cannot read .npy ({error})") from None
+        if array.ndim == 3 and array.shape[1:] == (skeleton.NUM_JOINTS, 3):
+            joints, source_fps = array, fps
+        elif array.ndim == 2 and array.shape[1] in (motion.POSE_DIM, motion.FRAME_DIM):
+            if not np.all(np.isfinite(array)):
+                raise UserError(f"{path}: frame vectors contain NaN or infinite values")
+            joints, source_fps = motion.frames_to_joints(array.astype(np.float64)), motion.FPS
+        else:
+            raise UserError(f"{path}: expected joints (T, 24, 3) or frame vectors (T, 219|221), "
+                            f"got shape {array.shape}")
+    else:
+        raise UserError(f"{path}: unsupported motion file (use .npy or .pkl)")
+    if not np.issubdtype(np.asarray(joints).dtype, np.number):
+        raise UserError(f"{path}: joints are not numeric")
+    if not np.all(np.isfinite(joints)):
+        raise UserError(f"{path}: joints contain NaN or infinite values")
+    joints = resample_joints(joints, source_fps, fps)
+    if len(joints) < 3:
+        raise UserError(f"{path}: only {len(joints)} frames at {fps} fps; need at least 3")
+    return np.asarray(joints, dtype=np.float32)
+
+
+def crop_for_scoring(path, joints, frame_range, zero_start) -> np.ndarray:
+    """The frames a protocol scores; UserError if fewer than 3 remain."""
+    cropped = protocols.crop(joints, frame_range, zero_start)
+    if len(cropped) < 3:
+        raise UserError(f"{path}: {len(joints)} frames leave {len(cropped)} to score in "
+                        f"[{frame_range[0]}:{frame_range[1] or ''}]; need at least 3")
+    return cropped
+
+
+def sequence_features(path, joints, protocol, frame_range) -> np.ndarray:
+    """[kinetic (72) ‖ manual (32)] float32 of one sequence's crop. -> (104,)."""
+    cropped = crop_for_scoring(path, joints, frame_range, protocol.zero_start)
+    result = features.motion_features(cropped, protocol.kinetic_variant)
+    return np.concatenate([result["kinetic"], result["manual"]])
+
+
+def default_cache_dir() -> pathlib.Path:
+    root = os.environ.get("XDG_CACHE_HOME") or pathlib.Path.home() / ".cache"
+    return pathlib.Path(root) / "rd_jax" / "eval_features"
+
+
+def _cache_key(path, protocol, frame_range) -> str:
+    digest = hashlib.sha256(pathlib.Path(path).read_bytes()).hexdigest()
+    settings = json.dumps({"version": FEATURE_CACHE_VERSION, "fps": protocol.fps,
+                           "range": list(frame_range), "zero_start": protocol.zero_start,
+                           "kinetic_variant": protocol.kinetic_variant, "suffix": pathlib.Path(path).suffix},
+                          sort_keys=True)
+    return hashlib.sha256((digest + settings).encode()).hexdigest()
+
+
+def cached_sequence_features(paths, protocol, frame_ranges, cache_dir, progress=None) -> list[np.ndarray]:
+    """Features of each file for each frame range, read from / written to `cache_dir`.
+
+    Keyed by file content and every setting that changes the features (fps, range, zero start,
+    kinetic variant). paths (N,) -> one (N, 104) float32 array per frame range.
+    """
+    cache_dir = None if cache_dir is None else pathlib.Path(cache_dir)
+    if cache_dir is not None:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+    results = [[] for _ in frame_ranges]
+    for path in (paths if progress is None else progress(paths)):
+        joints = None
+        for index, frame_range in enumerate(frame_ranges):
+            entry = None if cache_dir is None else cache_dir / f"{_cache_key(path, protocol, frame_range)}.npy"
+            if entry is not None and entry.is_file():
+                results[index].append(np.load(entry, allow_pickle=False))
+                continue
+            joints = load_joints(path, protocol.fps) if joints is None else joints
+            value = sequence_features(path, joints, protocol, frame_range)
+            if entry is not None:
+                fd, temporary = tempfile.mkstemp(suffix=".npy", dir=cache_dir)
+                with os.fdopen(fd, "wb") as handle:
+                    np.save(handle, value)
+                os.replace(temporary, entry)
+            results[index].append(value)
+    return [np.stack(values) for values in results]
+
+
+def beat_frames_to_onehot(beat_frames, num_frames) -> np.ndarray:
+    """Beat frame indices -> (num_frames,) bool one-hot (beats past the end are dropped)."""
+    beat_frames = np.asarray(beat_frames, dtype=np.int64)
+    onehot = np.zeros(num_frames, dtype=bool)
+    onehot[beat_frames[(beat_frames >= 0) & (beat_frames < num_frames)]] = True
+    return onehot
+
+
+def load_music_beats(music_dir, music_id, fps) -> np.ndarray:
+    """Music-beat one-hot (T,) bool at `fps` for a music id.
+
+    `<music_dir>/<music_id>.npy` is taken as a precomputed one-hot at `fps`; otherwise the audio
+    is beat-tracked (librosa beat_track, sr 10240, hop 512 = 20 fps, start_bpm = the music id's
+    tempo, tightness 100) and beat times are placed at round(t * fps).
+    """
+    music_dir = pathlib.Path(music_dir)
+    precomputed = music_dir / f"{music_id}.npy"
+    if precomputed.is_file():
+        try:
+            beats = np.load(precomputed, allow_pickle=False)
+        except (OSError, ValueError) as error:
+            raise UserError(f"{precomputed}: cannot read .npy ({error})") from None
+        beats = np.squeeze(beats)
+        if beats.ndim != 1 or not np.all(np.isin(beats, (0, 1))):
+            raise UserError(f"{precomputed}: expected a 1-D 0/1 beat one-hot at {fps} fps, "
+                            f"got shape {beats.shape}")
+        return beats.astype(bool)
+    audio_path = aist.find_music_file(music_dir, music_id)
+    samples, _ = music.load_audio(audio_path)
+    beat_frames = music.beat_track_frames(samples, start_bpm=aist.music_tempo(music_id))
+    num_frames = int(np.ceil(len(samples) / music.MUSIC_SR * fps))
+    return beat_frames_to_onehot(np.round(beat_frames * (fps / music.FPS)).astype(np.int64), num_frames)
