@@ -54,6 +54,20 @@ def test_write_read_round_trip(tmp_path, fps):
     np.testing.assert_allclose(back, frames, atol=1e-5)
 
 
+def test_spinning_root_gives_continuous_channels(tmp_path):
+    """Two full turns about y and z: no 360-degree jumps in the written angles."""
+    turns = np.linspace(0, 4 * np.pi, 60)
+    rotations = np.broadcast_to(np.eye(3), (60, 24, 3, 3)).copy()
+    rotations[:, 0] = skeleton.axis_angle_to_matrix(np.stack([np.zeros(60), 0.3 * np.ones(60), np.ones(60)], -1)
+                                                    * turns[:, None] / np.hypot(0.3, 1.0))
+    frames = motion.pack_frames(np.zeros((60, 3)), rotations)
+    mocap = parse_with_bvh_package(bvh.write_bvh(tmp_path / "spin.bvh", frames))
+    angles = np.array(mocap.frames_joint_channels("root", list(bvh.ROTATION_CHANNELS)))
+    assert np.abs(np.diff(angles, axis=0)).max() < 30.0
+    assert np.ptp(angles[:, 0]) > 600  # z really spins past +-180
+    np.testing.assert_allclose(bvh.read_bvh(tmp_path / "spin.bvh")[0], frames, atol=1e-5)
+
+
 def test_contacts_are_dropped(tmp_path):
     frames = random_frames(np.random.default_rng(2), 5, contacts=True)
     back, _ = bvh.read_bvh(bvh.write_bvh(tmp_path / "dance.bvh", frames))

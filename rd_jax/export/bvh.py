@@ -117,7 +117,9 @@ def _bvh_text(frames: np.ndarray, fps: float) -> str:
         lines.append(f"{pad}}}")
 
     emit(0, 0)
-    euler_degrees = np.degrees(matrix_to_euler_zyx(rotations[:, order]))  # (T, 24, 3)
+    # unwrapping over time keeps spinning joints continuous (179 -> 181, not -179) for viewers
+    # that interpolate channels; a multiple of 360 degrees on z or x leaves the rotation unchanged
+    euler_degrees = np.degrees(np.unwrap(matrix_to_euler_zyx(rotations[:, order]), axis=0))  # (T, 24, 3)
     values = np.concatenate([root * CENTIMETRES_PER_METRE, euler_degrees.reshape(len(frames), -1)], axis=1)
     lines += ["MOTION", f"Frames: {len(frames)}", f"Frame Time: {1.0 / fps:.8f}"]
     lines += [" ".join(f"{v:.6f}" for v in row) for row in values]
@@ -148,29 +150,34 @@ class _Joint:
 
 
 def _parse_hierarchy(tokens, path):
-    """Token list -> (joints in file order, index of the first token after MOTION)."""
-    joints, stack, position = [], [], 1
-    current = None
+    """Token list -> (joints in file order, index of the first token after MOTION).
+
+    `open_blocks` holds the joint of each open `{ }` block (None for an End Site), so OFFSET
+    and CHANNELS belong to the innermost block and a JOINT's parent is the enclosing joint.
+    """
+    joints, open_blocks, position = [], [], 1
+    declared = None  # the joint (or None for End Site) whose "{" comes next
     while position < len(tokens):
         token = tokens[position]
+        inner = open_blocks[-1] if open_blocks else None
         if token in ("ROOT", "JOINT"):
             if position + 1 >= len(tokens):
                 raise ExportError(f"{path}: {token} without a name")
-            if token == "ROOT" and joints:
-                raise ExportError(f"{path}: more than one ROOT (only one skeleton is supported)")
-            current = _Joint(tokens[position + 1], stack[-1] if stack else None)
-            joints.append(current)
+            if (token == "ROOT") != (not open_blocks) or (token == "ROOT" and joints):
+                raise ExportError(f"{path}: exactly one ROOT, enclosing every JOINT, is supported")
+            declared = _Joint(tokens[position + 1], inner)
+            joints.append(declared)
             position += 2
         elif token == "End":
-            current = None  # an End Site: its block carries only an OFFSET, which is ignored
+            declared = None  # End Site: only an OFFSET marking a bone tip, ignored
             position += 2
         elif token == "{":
-            stack.append(current)
+            open_blocks.append(declared)
             position += 1
         elif token == "}":
-            if not stack:
+            if not open_blocks:
                 raise ExportError(f"{path}: unbalanced '}}' in HIERARCHY")
-            stack.pop()
+            open_blocks.pop()
             position += 1
         elif token == "OFFSET":
             values = tokens[position + 1:position + 4]
@@ -178,17 +185,17 @@ def _parse_hierarchy(tokens, path):
                 offset = np.array([float(v) for v in values])
             except ValueError:
                 raise ExportError(f"{path}: malformed OFFSET {' '.join(values)}") from None
-            if current is not None:
-                current.offset = offset
+            if inner is not None:
+                inner.offset = offset
             position += 4
         elif token == "CHANNELS":
-            if current is None:
+            if inner is None:
                 raise ExportError(f"{path}: CHANNELS outside a joint")
             count = _integer(tokens[position + 1] if position + 1 < len(tokens) else "", "CHANNELS count", path)
-            current.channels = tokens[position + 2:position + 2 + count]
+            inner.channels = tokens[position + 2:position + 2 + count]
             position += 2 + count
         elif token == "MOTION":
-            if stack:
+            if open_blocks:
                 raise ExportError(f"{path}: unbalanced '{{' in HIERARCHY")
             return joints, position + 1
         else:
