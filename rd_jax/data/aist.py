@@ -97,11 +97,15 @@ _ALLOWED_GLOBALS = {
 }
 
 
+class _RefusedGlobal(pickle.UnpicklingError):
+    pass
+
+
 class _RestrictedUnpickler(pickle.Unpickler):
     def find_class(self, module, name):
         if (module, name) in _ALLOWED_GLOBALS:
             return super().find_class(module, name)
-        raise pickle.UnpicklingError(f"refusing to load global {module}.{name}")
+        raise _RefusedGlobal(f"refusing to load global {module}.{name}")
 
 
 def load_motion_pkl(path) -> dict:
@@ -118,7 +122,7 @@ def load_motion_pkl(path) -> dict:
         raise DataError(f"{path}: cannot read motion file ({error.strerror or error})") from None
     try:
         obj = _RestrictedUnpickler(io.BytesIO(data), encoding="latin1").load()
-    except pickle.UnpicklingError as error:
+    except _RefusedGlobal as error:
         raise DataError(f"{path}: not a safe AIST++ motion pickle ({error})") from None
     except Exception as error:  # truncated or garbage bytes raise many different types
         raise DataError(f"{path}: unreadable pickle ({type(error).__name__}: {error})") from None

@@ -8,6 +8,7 @@ floor(N / 512) + 1, from which the trailing frame past the end is dropped).
 from __future__ import annotations
 
 import pathlib
+import warnings
 from typing import NamedTuple
 
 import numpy as np
@@ -54,13 +55,21 @@ def load_audio(path, min_duration_s: float = MIN_DURATION_S):
     if not path.is_file():
         raise DataError(f"{path}: audio file not found")
     try:
-        samples, sr = librosa.load(path, sr=MUSIC_SR, mono=True)
+        with warnings.catch_warnings():
+            # librosa announces its audioread fallback; a failure is reported below instead
+            warnings.filterwarnings("ignore", message="PySoundFile failed")
+            warnings.filterwarnings("ignore", category=FutureWarning)
+            samples, native_sr = librosa.load(path, sr=None, mono=False)
     except Exception as error:  # soundfile / audioread raise assorted types
         raise DataError(f"{path}: cannot decode audio ({type(error).__name__}: {error})") from None
     if samples.size == 0:
         raise DataError(f"{path}: audio is empty (0 samples)")
     if not np.all(np.isfinite(samples)):
         raise DataError(f"{path}: audio contains NaN/inf samples")
+    samples = librosa.to_mono(samples)
+    sr = MUSIC_SR
+    if native_sr != MUSIC_SR:
+        samples = librosa.resample(samples, orig_sr=native_sr, target_sr=MUSIC_SR)
     if np.max(np.abs(samples)) < SILENCE_PEAK:
         raise DataError(f"{path}: audio is silent (peak below {SILENCE_PEAK:g})")
     duration = samples.size / sr
@@ -76,7 +85,10 @@ def music_features(samples) -> np.ndarray:
     y = np.asarray(samples, dtype=np.float32)
     count = num_frames(len(y))
     mfcc = librosa.feature.mfcc(y=y, sr=MUSIC_SR, n_mfcc=NUM_MFCC, hop_length=HOP)
-    chroma = librosa.feature.chroma_cens(y=y, sr=MUSIC_SR, hop_length=HOP, n_chroma=NUM_CHROMA)
+    with warnings.catch_warnings():
+        # the CQT's lowest octaves see a heavily decimated signal; librosa warns, harmlessly
+        warnings.filterwarnings("ignore", message="n_fft=.* is too large for input signal")
+        chroma = librosa.feature.chroma_cens(y=y, sr=MUSIC_SR, hop_length=HOP, n_chroma=NUM_CHROMA)
     return np.concatenate([mfcc[:, :count], chroma[:, :count]], axis=0).T.astype(np.float32)
 
 

@@ -1,0 +1,121 @@
+"""Music features at 20 fps on generated click tracks in several formats and rates."""
+import chex
+import numpy as np
+import pytest
+import soundfile
+
+from aist_fixture import click_track
+from rd_jax.data import music
+from rd_jax.data.aist import DataError
+
+BPM = 120.0  # one click every 10 frames at 20 fps
+
+
+def clicks_from(offset_s, seconds, rate, channels=1):
+    """A 120 BPM click track whose first click is at offset_s."""
+    track = click_track(BPM, seconds - offset_s, rate, channels=channels)
+    pad = np.zeros((int(round(offset_s * rate)),) + track.shape[1:], np.float32)
+    return np.concatenate([pad, track])
+
+
+@pytest.mark.parametrize("extension, rate, channels", [
+    ("wav", 22050, 1), ("flac", 44100, 2), ("ogg", 48000, 1), ("wav", 10240, 2),
+])
+def test_any_format_rate_and_channel_count(tmp_path, extension, rate, channels):
+    path = tmp_path / f"clicks.{extension}"
+    soundfile.write(path, clicks_from(0.25, 4.0, rate, channels), rate)
+    samples, sr = music.load_audio(path)
+    assert sr == music.MUSIC_SR
+    chex.assert_rank(samples, 1)
+    chex.assert_type(samples, np.float32)
+    assert abs(len(samples) - 4.0 * music.MUSIC_SR) <= 2
+    features = music.music_features(samples)
+    chex.assert_shape(features, (music.num_frames(len(samples)), 32))
+    assert np.isfinite(features).all()
+    onsets = music.onset_frames(samples)
+    clicks = np.arange(5, 80, 10)  # 0.25 s + k * 0.5 s at 20 fps
+    # librosa's onset envelope peaks at the click's frame or one frame (50 ms) after it
+    assert len(onsets) == len(clicks)
+    assert np.all((onsets - clicks >= 0) & (onsets - clicks <= 1)), onsets
+
+
+def test_frame_count_is_ceil_of_samples_over_hop():
+    for num_samples in (30720, 30721, 31231, 31232):
+        y = np.random.default_rng(0).normal(size=num_samples).astype(np.float32) * 0.1
+        expected = -(-num_samples // 512)
+        chex.assert_shape(music.music_features(y), (expected, 32))
+        chex.assert_shape(music.onset_envelope(y), (expected,))
+    assert music.num_frames(30720) == 60 and music.num_frames(30721) == 61
+
+
+def test_features_split_into_mfcc_and_chroma():
+    import librosa
+
+    y = clicks_from(0.0, 3.0, music.MUSIC_SR)
+    features = music.music_features(y)
+    mfcc = librosa.feature.mfcc(y=y, sr=music.MUSIC_SR, n_mfcc=20, hop_length=512)
+    np.testing.assert_allclose(features[:, :20], mfcc[:, :60].T, rtol=1e-5, atol=1e-3)
+    chroma = features[:, 20:]
+    assert (chroma >= 0).all() and (chroma <= 1 + 1e-6).all()
+
+
+def test_beat_track_follows_the_click_tempo():
+    y = clicks_from(0.0, 12.0, music.MUSIC_SR)
+    beats = music.beat_track_frames(y, start_bpm=BPM)
+    assert len(beats) >= 15
+    np.testing.assert_array_equal(np.diff(beats), 10)
+    assert np.all(beats % 10 <= 1)
+
+
+def slow_frames_to_next_beat(beats, num_frames, cap):
+    out = []
+    for t in range(num_frames):
+        later = [b - t for b in beats if b >= t]
+        out.append(min(min(later), cap) if later else cap)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("beats, num_frames, cap", [
+    ([3, 10, 55], 60, 40), ([0, 5, 5, 2], 12, 3), ([], 7, 40), ([100], 20, 40), ([59], 60, 40),
+])
+def test_frames_to_next_beat_matches_slow_reference(beats, num_frames, cap):
+    fast = music.frames_to_next_beat(np.array(beats, dtype=np.int64), num_frames, cap)
+    chex.assert_shape(fast, (num_frames,))
+    chex.assert_type(fast, np.int32)
+    np.testing.assert_array_equal(fast, slow_frames_to_next_beat(sorted(beats), num_frames, cap))
+
+
+def test_analyze_music_of_a_fixture_file(aist_tree):
+    path = aist_tree.music_dir / "mBR0.wav"  # 80 BPM: a click every 15 frames
+    onset = music.analyze_music(path)
+    chex.assert_shape(onset.features, (160, 32))
+    chex.assert_shape(onset.frames_to_next_beat, (160,))
+    assert onset.duration_s == pytest.approx(8.0, abs=1e-3)
+    np.testing.assert_array_equal(
+        onset.frames_to_next_beat, music.frames_to_next_beat(onset.onset_frames, 160, 40))
+    tracked = music.analyze_music(path, beat_source="beat_track", beat_cap=20)
+    np.testing.assert_array_equal(
+        tracked.frames_to_next_beat, music.frames_to_next_beat(tracked.beat_frames, 160, 20))
+    np.testing.assert_array_equal(np.diff(tracked.beat_frames), 15)
+    with pytest.raises(DataError, match="beat source"):
+        music.analyze_music(path, beat_source="drums")
+
+
+def test_bad_audio_gives_clear_errors(tmp_path):
+    rate = 22050
+    cases = {
+        "silent.wav": np.zeros(rate * 3, np.float32),
+        "short.wav": clicks_from(0.0, 1.0, rate),
+        "empty.wav": np.zeros(0, np.float32),
+    }
+    for name, samples in cases.items():
+        soundfile.write(tmp_path / name, samples, rate)
+    nan = clicks_from(0.0, 3.0, rate)
+    nan[100] = np.nan
+    soundfile.write(tmp_path / "nan.wav", nan, rate, subtype="FLOAT")
+    (tmp_path / "garbage.wav").write_bytes(b"RIFF\x00\x00not audio at all" * 10)
+    expected = {"silent.wav": "silent", "short.wav": "too short", "empty.wav": "empty",
+                "nan.wav": "NaN", "garbage.wav": "cannot decode", "missing.wav": "not found"}
+    for name, message in expected.items():
+        with pytest.raises(DataError, match=f"{name}: .*{message}"):
+            music.load_audio(tmp_path / name)
