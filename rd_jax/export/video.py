@@ -11,16 +11,14 @@ import tempfile
 from pathlib import Path
 
 import imageio_ffmpeg
-import matplotlib
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+from tqdm import tqdm
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
-import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
-from tqdm import tqdm  # noqa: E402
-
-from rd_jax import skeleton  # noqa: E402
-from rd_jax.export.files import ExportError, atomic_path  # noqa: E402
+from rd_jax import skeleton
+from rd_jax.export.files import ExportError, atomic_path
 
 WIDTH, HEIGHT = 640, 360  # even sizes: yuv420p needs them
 _DPI = 100
@@ -67,7 +65,9 @@ class _StickFigureCanvas:
     def __init__(self, joints: np.ndarray, fps: float, title: str | None):
         self.fps = fps
         self.views = _projections(joints)
-        self.figure = plt.figure(figsize=(WIDTH / _DPI, HEIGHT / _DPI), dpi=_DPI)
+        # a bare Agg canvas: no pyplot, so no global figure registry or GUI backend involved
+        self.figure = Figure(figsize=(WIDTH / _DPI, HEIGHT / _DPI), dpi=_DPI)
+        FigureCanvasAgg(self.figure)
         self.figure.patch.set_facecolor("white")
         self.collections = []
         floor = joints[..., 1].min()
@@ -101,9 +101,6 @@ class _StickFigureCanvas:
         self.clock.set_text(f"{frame / self.fps:6.2f} s")
         self.figure.draw_artist(self.clock)
         return np.asarray(canvas.buffer_rgba())[..., :3]
-
-    def close(self) -> None:
-        plt.close(self.figure)
 
 
 def _ffmpeg_command(output: Path, fps: float, duration: float, music_path: Path | None) -> list[str]:
@@ -139,27 +136,24 @@ def write_stick_figure_video(path, joints, fps: float, music_path=None, title: s
         raise ExportError(f"{music}: music file not found")
 
     canvas = _StickFigureCanvas(joints, fps, title)
-    try:
-        with atomic_path(path) as temporary, tempfile.TemporaryFile() as log:
-            command = _ffmpeg_command(temporary, fps, len(joints) / fps, music)
-            encoder = subprocess.Popen(command, stdin=subprocess.PIPE, stderr=log)
+    with atomic_path(path) as temporary, tempfile.TemporaryFile() as log:
+        command = _ffmpeg_command(temporary, fps, len(joints) / fps, music)
+        encoder = subprocess.Popen(command, stdin=subprocess.PIPE, stderr=log)
+        try:
+            for frame in tqdm(range(len(joints)), desc=f"video {path.name}", unit="frame",
+                              disable=not progress, leave=False):
+                encoder.stdin.write(canvas.render(frame).tobytes())
+        except BrokenPipeError:
+            pass  # ffmpeg stopped early; its exit status and log below say why
+        finally:
             try:
-                for frame in tqdm(range(len(joints)), desc=f"video {path.name}", unit="frame",
-                                  disable=not progress, leave=False):
-                    encoder.stdin.write(canvas.render(frame).tobytes())
+                encoder.stdin.close()
             except BrokenPipeError:
-                pass  # ffmpeg stopped early; its exit status and log below say why
-            finally:
-                try:
-                    encoder.stdin.close()
-                except BrokenPipeError:
-                    pass
-                status = encoder.wait()
-            if status != 0:
-                log.seek(0)
-                message = log.read().decode(errors="replace").strip().splitlines()
-                where = f" (music {music})" if music is not None else ""
-                raise ExportError(f"{path}: ffmpeg failed{where}: {message[-1] if message else f'exit {status}'}")
-    finally:
-        canvas.close()
+                pass
+            status = encoder.wait()
+        if status != 0:
+            log.seek(0)
+            message = log.read().decode(errors="replace").strip().splitlines()
+            where = f" (music {music})" if music is not None else ""
+            raise ExportError(f"{path}: ffmpeg failed{where}: {message[-1] if message else f'exit {status}'}")
     return path
