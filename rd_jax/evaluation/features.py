@@ -165,12 +165,19 @@ def _point(name, frames):
     return frames[:, _JOINT[name]]
 
 
+# written out per coordinate: numpy reductions over a length-3 last axis are several times slower
 def _dot(a, b):
-    return np.sum(a * b, axis=-1)
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 def _norm(a):
-    return np.linalg.norm(a, axis=-1)
+    return np.sqrt(_dot(a, a))
+
+
+def _cross(a, b):
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
 
 
 def _relation(kind, names, threshold, current, previous):
@@ -187,11 +194,11 @@ def _relation(kind, names, threshold, current, previous):
         if kind == "move":
             direction = points[1] - points[0]
         else:
-            direction = np.cross(points[2] - points[0], points[1] - points[0])
+            direction = _cross(points[2] - points[0], points[1] - points[0])
         return _dot(velocity, direction) / _norm(direction) / MANUAL_FRAME_TIME > threshold
     if kind == "plane":
         a, b, c, p = points
-        normal = np.cross(c - a, b - a)
+        normal = _cross(c - a, b - a)
         return _dot(normal, p - a) / _norm(normal) > threshold
     if kind == "nplane":
         n1, n2, a, p = points
