@@ -73,7 +73,9 @@ def write_outputs(frames, out_stem, formats=FORMATS, fps: float = motion.FPS, mu
       format -> path written.
     Raises:
       ExportError naming the output for an unknown format, bad frames (shape, NaN, empty),
-      bad fps or a missing music file; nothing is written in that case.
+      bad fps or a missing music file; nothing is written in that case. Formats are written in
+      the order of FORMATS (mp4 last, the only one that can still fail, e.g. on undecodable
+      music); files completed before a failure stay, and no partial file is left.
     """
     paths = output_paths(out_stem, formats)
     frames = check_frames(frames, name=str(out_stem))
