@@ -263,3 +263,21 @@ def test_longterm_writes_json_and_png_with_anchors_every_3s(golden, tmp_path):
     plot.unlink()
     code = main(["evaluate-longterm", "--pred", str(pred), "--gt", str(gt), "--json", str(out), "--plot", str(plot)])
     assert code == 2 and not out.exists() and not plot.exists()
+
+
+def test_joints_fps_resamples_generated_joint_files(golden, dirs, tmp_path):
+    upsampled = tmp_path / "up"
+    upsampled.mkdir()
+    for path in sorted(dirs["pred20"].iterdir()):
+        np.save(upsampled / path.name, inputs.resample_joints(np.load(path), 20, 60).astype(np.float32))
+    common = ("--gt", dirs["gt60"], "--protocol", "fact", "--seed-frames", 0, "--frames", "all", "--no-cache")
+    code, out = evaluate(tmp_path, "--pred", dirs["pred20"], "--joints-fps", 20, *common)
+    assert code == 0
+    resampled = json.loads(out.read_text())
+    code, out = evaluate(tmp_path, "--pred", upsampled, *common)
+    explicit = json.loads(out.read_text())
+    for key in ("FID_k", "FID_g", "Dist_k", "Dist_g"):
+        np.testing.assert_allclose(resampled[key], explicit[key], rtol=1e-6)
+    # read as if at 60 fps the same files give other numbers
+    code, out = evaluate(tmp_path, "--pred", dirs["pred20"], *common)
+    assert abs(json.loads(out.read_text())["FID_k"] - explicit["FID_k"]) > 1e-3 * explicit["FID_k"]

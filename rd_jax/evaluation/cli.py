@@ -35,6 +35,8 @@ def add_arguments(parser):
                                             "or audio (<id>.wav ...) to beat-track; enables BeatAlign")
     parser.add_argument("--style", action="store_true", help="also report Acc_S (linear SVC on GT genres)")
     parser.add_argument("--style-model", help="style classifier .npz: loaded if it exists, else trained on GT and saved")
+    parser.add_argument("--joints-fps", type=int,
+                        help="frame rate of generated (T, 24, 3) .npy joint files (default: the protocol's)")
     parser.add_argument("--seed-frames", type=int, help="override the protocol's skipped seed frames")
     parser.add_argument("--frames", help="override the protocol's scored frames: a number or 'all'")
     parser.add_argument("--cache-dir", default=None, help=f"GT feature cache (default {inputs.default_cache_dir()})")
@@ -143,6 +145,8 @@ def _style_classifier(args, gt_files, gt_style_features):
 
 def evaluate(args) -> dict:
     protocol = resolve_protocol(args)
+    if args.joints_fps is not None and args.joints_fps <= 0:
+        raise UserError(f"--joints-fps must be positive, got {args.joints_fps}")
     print(protocol.summary_line())
     pred_files = inputs.list_motion_files(args.pred)
     if len(pred_files) < 2:
@@ -158,7 +162,7 @@ def evaluate(args) -> dict:
     ranges = [protocol.score_range] + ([protocol.style_range] if args.style else [])
     pred_joints, pred_sets = [], [[] for _ in ranges]
     for path in tqdm(pred_files, desc="generated", unit="file"):
-        joints = inputs.load_joints(path, protocol.fps)
+        joints = inputs.load_joints(path, protocol.fps, args.joints_fps)
         pred_joints.append(joints)
         for index, frame_range in enumerate(ranges):
             pred_sets[index].append(inputs.sequence_features(path, joints, protocol, frame_range))

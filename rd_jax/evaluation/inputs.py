@@ -75,8 +75,12 @@ def resample_joints(joints, source_fps, target_fps) -> np.ndarray:
     return (1.0 - weight) * joints[lower] + weight * joints[upper]
 
 
-def load_joints(path, fps) -> np.ndarray:
-    """One motion file as (T, 24, 3) float32 joints at `fps`; UserError naming the file if bad."""
+def load_joints(path, fps, joints_fps=None) -> np.ndarray:
+    """One motion file as (T, 24, 3) float32 joints at `fps`; UserError naming the file if bad.
+
+    joints_fps: the rate of (T, 24, 3) .npy joint files (default `fps`); frame vectors are
+    always 20 fps and .pkl files carry theirs.
+    """
     path = pathlib.Path(path)
     if path.suffix == ".pkl":
         smpl = aist.read_smpl_motion(path)
@@ -89,7 +93,7 @@ def load_joints(path, fps) -> np.ndarray:
         except (OSError, ValueError) as error:
             raise UserError(f"{path}: cannot read .npy ({error})") from None
         if array.ndim == 3 and array.shape[1:] == (skeleton.NUM_JOINTS, 3):
-            joints, source_fps = array, fps
+            joints, source_fps = array, joints_fps or fps
         elif array.ndim == 2 and array.shape[1] in (motion.POSE_DIM, motion.FRAME_DIM):
             if not np.all(np.isfinite(array)):
                 raise UserError(f"{path}: frame vectors contain NaN or infinite values")
@@ -147,7 +151,10 @@ def cached_sequence_features(paths, protocol, frame_ranges, cache_dir, progress=
     """
     cache_dir = None if cache_dir is None else pathlib.Path(cache_dir)
     if cache_dir is not None:
-        cache_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            cache_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise UserError(f"{cache_dir}: cannot create the feature cache ({error.strerror or error})") from None
     results = [[] for _ in frame_ranges]
     for path in (paths if progress is None else progress(paths)):
         joints = None
