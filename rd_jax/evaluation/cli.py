@@ -210,5 +210,8 @@ def run(args):
     write_json_atomic(args.json, result)
     shown = [key for key in ("FID_k", "FID_g", "Dist_k", "Dist_g", "BeatAlign", "Acc_S") if key in result]
     print("  ".join(f"{key} {result[key]:.4f}" for key in shown))
+    imaginary = result["fid_max_imaginary"]
+    print(f"FID sqrtm: largest dropped imaginary part {imaginary['k']:.2g} (k), {imaginary['g']:.2g} (g)"
+          + ("; covariances regularised" if any(result["fid_regularised"].values()) else ""))
     print(f"wrote {args.json}")
     return 0
