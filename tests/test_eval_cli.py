@@ -61,7 +61,7 @@ def evaluate(tmp_path, *args):
 @pytest.mark.parametrize("protocol, beat_key", [("fact", "beat_align_fact"), ("bailando", "beat_align_bailando")])
 def test_evaluate_joint_dirs_reproduces_reference_numbers(golden, dirs, tmp_path, capsys, protocol, beat_key):
     code, out = evaluate(tmp_path, "--pred", dirs["pred60"], "--gt", dirs["gt60"], "--protocol", protocol,
-                         "--seed-frames", 0, "--frames", "all", "--music-dir", dirs["music60"])
+                         "--seed-frames", 0, "--frames", "all", "--music-dir", dirs["music60"], "--gt-beat-align")
     assert code == 0
     assert f"protocol {protocol}[seed=0,frames=all]: 60 fps" in capsys.readouterr().out
     result = json.loads(out.read_text())
@@ -74,6 +74,7 @@ def test_evaluate_joint_dirs_reproduces_reference_numbers(golden, dirs, tmp_path
     np.testing.assert_allclose([result["beat_scores"][name] for name in names],
                                golden[beat_key][~golden["is_gt"]], atol=1e-6)
     np.testing.assert_allclose(result["BeatAlign"], golden[beat_key][~golden["is_gt"]].mean(), atol=1e-6)
+    np.testing.assert_allclose(result["GT_BeatAlign"], golden[beat_key][golden["is_gt"]].mean(), atol=1e-6)
 
 
 def test_evaluate_robustdancer_at_20fps_beats_match_reference(golden, dirs, tmp_path):
@@ -209,6 +210,9 @@ def test_bad_inputs_fail_with_clear_errors_and_no_json(dirs, tmp_path, capsys):
     (unnamed / "dance.npy").write_bytes(sorted(unnamed.iterdir())[0].read_bytes())
     assert "dance.npy: no AIST++ music id" in run_failing(
         tmp_path, capsys, "--pred", unnamed, *common, "--music-dir", dirs["music60"])
+
+    assert "--gt-beat-align needs --music-dir" in run_failing(
+        tmp_path, capsys, "--pred", dirs["pred60"], *common, "--gt-beat-align")
 
     assert "--frames must be a number or 'all'" in run_failing(
         tmp_path, capsys, "--pred", dirs["pred60"], "--gt", gt, "--protocol", "fact", "--frames", "lots")

@@ -33,6 +33,8 @@ def add_arguments(parser):
     parser.add_argument("--protocol", required=True, choices=sorted(protocols.PROTOCOLS))
     parser.add_argument("--music-dir", help="music per music id: <id>.npy beat one-hots at the protocol's fps, "
                                             "or audio (<id>.wav ...) to beat-track; enables BeatAlign")
+    parser.add_argument("--gt-beat-align", action="store_true",
+                        help="also report the ground truth's BeatAlign (needs --music-dir with every GT music)")
     parser.add_argument("--style", action="store_true", help="also report Acc_S (linear SVC on GT genres)")
     parser.add_argument("--style-model", help="style classifier .npz: loaded if it exists, else trained on GT and saved")
     parser.add_argument("--joints-fps", type=int,
@@ -157,7 +159,10 @@ def evaluate(args) -> dict:
     if args.style:
         for path in list(pred_files) + list(gt_files):
             inputs.music_id_of(path)  # every file needs a genre label before any work starts
-    music_beats = _music_beats_for(pred_files, args.music_dir, protocol.fps) if args.music_dir else None
+    if args.gt_beat_align and not args.music_dir:
+        raise UserError("--gt-beat-align needs --music-dir")
+    beat_files = list(pred_files) + (list(gt_files) if args.gt_beat_align else [])
+    music_beats = _music_beats_for(beat_files, args.music_dir, protocol.fps) if args.music_dir else None
 
     ranges = [protocol.score_range] + ([protocol.style_range] if args.style else [])
     pred_joints, pred_sets = [], [[] for _ in ranges]
@@ -194,6 +199,10 @@ def evaluate(args) -> dict:
         result["BeatAlign"] = float(np.mean(list(scores.values())))
         result["beat_scores"] = scores
         result["counts"]["beat_scored"] = len(scores)
+    if args.gt_beat_align:
+        gt_scores = [beat_align(protocol, inputs.load_joints(path, protocol.fps), music_beats[inputs.music_id_of(path)])
+                     for path in tqdm(gt_files, desc="GT BeatAlign", unit="file")]
+        result["GT_BeatAlign"] = float(np.mean(gt_scores))
     if args.style:
         classifier, origin = _style_classifier(args, gt_files, gt_sets[1])
         labels = [inputs.genre_of(path) for path in pred_files]
@@ -208,7 +217,8 @@ def evaluate(args) -> dict:
 def run(args):
     result = evaluate(args)
     write_json_atomic(args.json, result)
-    shown = [key for key in ("FID_k", "FID_g", "Dist_k", "Dist_g", "BeatAlign", "Acc_S") if key in result]
+    shown = [key for key in ("FID_k", "FID_g", "Dist_k", "Dist_g", "BeatAlign", "Acc_S",
+                                        "GT_Dist_k", "GT_Dist_g", "GT_BeatAlign") if key in result]
     print("  ".join(f"{key} {result[key]:.4f}" for key in shown))
     imaginary = result["fid_max_imaginary"]
     print(f"FID sqrtm: largest dropped imaginary part {imaginary['k']:.2g} (k), {imaginary['g']:.2g} (g)"
