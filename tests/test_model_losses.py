@@ -1,0 +1,55 @@
+"""Losses of SPEC §3 on hand-made inputs whose values can be worked out by hand."""
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rd_jax.model.losses import LossWeights, reconstruction_losses, total_loss, triplet_loss
+
+
+def frames_with(root, rotation, contact, shape=(2, 7)):
+    """(B, n, 221) frames with constant root / rotation / contact channels."""
+    frames = np.zeros(shape + (221,), np.float32)
+    frames[..., 0:3], frames[..., 3:219], frames[..., 219:221] = root, rotation, contact
+    return frames
+
+
+def test_reconstruction_losses_are_per_part_mean_squared_errors():
+    target = frames_with(0.0, 0.0, 0.0)
+    prediction = frames_with(2.0, 0.5, 1.0)
+    prediction[0, 0, 219] = 3.0  # one contact error of 3 instead of 1: mean over 28 contact values
+    losses = reconstruction_losses(jnp.asarray(prediction), jnp.asarray(target))
+    assert set(losses) == {"rotation", "root", "contact"}
+    chex.assert_shape(list(losses.values()), [()] * 3)
+    np.testing.assert_allclose(losses["root"], 4.0)
+    np.testing.assert_allclose(losses["rotation"], 0.25)
+    np.testing.assert_allclose(losses["contact"], (27 * 1.0 + 9.0) / 28, rtol=1e-6)
+    with pytest.raises(ValueError, match="221"):
+        reconstruction_losses(jnp.zeros((2, 7, 219)), jnp.zeros((2, 7, 219)))
+
+
+def test_triplet_loss_uses_l2_distances_and_a_hinge_at_the_margin():
+    anchor = jnp.array([[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]])
+    positive = jnp.array([[3.0, 4.0], [1.0, 0.0], [1.0, 1.0]])  # distances 5, 1, 0
+    negative = jnp.array([[0.0, 6.0], [0.0, 10.0], [1.0, 3.0]])  # distances 6, 10, 2
+    # Hinges: max(5 - 6 + 3, 0) = 2, max(1 - 10 + 3, 0) = 0, max(0 - 2 + 3, 0) = 1.
+    np.testing.assert_allclose(triplet_loss(anchor, positive, negative), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(triplet_loss(anchor, positive, negative, margin=0.5), 0.0)
+    # Finite gradient even where anchor == positive (distance 0).
+    grad = jax.grad(lambda a: triplet_loss(a, positive, negative))(anchor)
+    chex.assert_tree_all_finite(grad)
+    np.testing.assert_allclose(grad[1], 0.0)  # inactive hinge: no gradient
+    np.testing.assert_allclose(grad[0], (-np.array([3.0, 4.0]) / 5 + np.array([0.0, 6.0]) / 6) / 3, rtol=1e-6)
+
+
+def test_total_loss_weights_the_terms_as_in_the_paper():
+    prediction, target = frames_with(1.0, 2.0, 3.0), frames_with(0.0, 0.0, 0.0)
+    anchor, positive, negative = jnp.zeros((2, 4)), jnp.ones((2, 4)), jnp.ones((2, 4)) * 2  # 2 - 4 + 3 = 1
+    loss, terms = total_loss(jnp.asarray(prediction), jnp.asarray(target), anchor, positive, negative)
+    np.testing.assert_allclose([terms["root"], terms["rotation"], terms["contact"], terms["triplet"]],
+                               [1.0, 4.0, 9.0, 1.0], rtol=1e-6)
+    np.testing.assert_allclose(loss, 1.0 * 4.0 + 0.2 * 1.0 + 0.02 * 9.0 + 0.1 * 1.0, rtol=1e-6)
+    np.testing.assert_allclose(terms["total"], loss)
+    weights = LossWeights(rotation=0.0, root=1.0, contact=0.0, triplet=0.0)
+    np.testing.assert_allclose(total_loss(prediction, target, anchor, positive, negative, weights)[0], 1.0)

@@ -1,0 +1,90 @@
+"""The Multimodal Adaptation Gate, against a numpy reference of SPEC §2:
+
+    g = ReLU(W_g [z; e] + b_g)         gate in [0, inf): a ReLU, so it can shut channels off
+    h = g ⊙ (W_h e) + b_h              gated history, plus a learned bias vector b_h
+    α = min(‖z‖ / (‖h‖ + 1e-6) · β, 1)  the history term is at most β times the token's norm
+    out = LN(z + α h)                   (then dropout in training)
+"""
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rd_jax.model.config import get_config
+from rd_jax.model.mag import MultimodalAdaptationGate, mag_scale
+
+DIM = 8
+CONFIG = get_config("tiny", model_dim=DIM)
+BATCH, TIME = 2, 5
+
+
+def numpy_affine_layer_norm(x, p, eps=1e-5):
+    mean = x.mean(-1, keepdims=True)
+    return (x - mean) / np.sqrt(((x - mean) ** 2).mean(-1, keepdims=True) + eps) * p["scale"] + p["bias"]
+
+
+def numpy_gate(p, z, e):
+    return np.maximum(np.concatenate([z, e], -1) @ p["gate"]["kernel"] + p["gate"]["bias"], 0)
+
+
+def numpy_mag(p, z, e, beta=0.1):
+    h = numpy_gate(p, z, e) * (e @ p["history"]["kernel"]) + p["history_bias"]
+    alpha = np.minimum(np.linalg.norm(z, axis=-1, keepdims=True)
+                       / (np.linalg.norm(h, axis=-1, keepdims=True) + 1e-6) * beta, 1)
+    return numpy_affine_layer_norm(z + alpha * h, p["norm"])
+
+
+def setup_mag():
+    rng = np.random.default_rng(0)
+    z = rng.normal(size=(BATCH, TIME, DIM)).astype(np.float32)
+    e = rng.normal(size=(BATCH, TIME, DIM)).astype(np.float32)
+    module = MultimodalAdaptationGate(CONFIG)
+    params = module.init(jax.random.key(0), z, e, deterministic=True)["params"]
+    params = jax.tree.map(lambda a: jnp.asarray(rng.normal(size=a.shape), jnp.float32), params)
+    apply = jax.jit(lambda params, z, e: module.apply({"params": params}, z, e, deterministic=True))
+    return z, e, params, apply
+
+
+def test_alpha_is_beta_times_norm_ratio_clipped_at_one():
+    z = jnp.array([[3.0, 4.0], [3.0, 4.0], [3.0, 4.0], [0.0, 0.0], [3.0, 4.0]])  # ‖z‖ = 5 (0 in row 3)
+    h = jnp.array([[0.0, 1.0], [30.0, 40.0], [0.0, 0.1], [1.0, 0.0], [0.0, 0.0]])  # ‖h‖ = 1, 50, 0.1, 1, 0
+    alpha = np.asarray(mag_scale(z, h, beta=0.1, eps=1e-6))
+    chex.assert_shape(alpha, (5, 1))
+    np.testing.assert_allclose(alpha[:, 0], [0.5 / (1 + 1e-6), 0.01, 1.0, 0.0, 1.0], rtol=1e-6)
+    # Clipping: 5 / 0.1 · 0.1 = 5 and 5 / 1e-6 · 0.1 both become exactly 1.
+    assert alpha[2, 0] == 1.0 and alpha[4, 0] == 1.0
+
+
+def test_mag_matches_numpy_reference():
+    z, e, params, apply = setup_mag()
+    out = apply(params, z, e)
+    chex.assert_shape(out, (BATCH, TIME, DIM))
+    chex.assert_type(out, jnp.float32)
+    np.testing.assert_allclose(out, numpy_mag(jax.tree.map(np.asarray, params), z, e), atol=1e-4)
+
+
+def test_mag_is_layer_norm_of_z_when_history_projection_is_zero():
+    z, e, params, apply = setup_mag()
+    params["history"]["kernel"] = jnp.zeros_like(params["history"]["kernel"])
+    params["history_bias"] = jnp.zeros_like(params["history_bias"])
+    expected = numpy_affine_layer_norm(z, jax.tree.map(np.asarray, params["norm"]))
+    np.testing.assert_allclose(apply(params, z, e), expected, atol=1e-5)
+
+
+def test_gate_is_a_relu():
+    z, e, params, apply = setup_mag()
+    p = jax.tree.map(np.asarray, params)
+    pre_activation = np.concatenate([z, e], -1) @ p["gate"]["kernel"] + p["gate"]["bias"]
+    gate = numpy_gate(p, z, e)
+    # Where the pre-activation is negative the gate is exactly 0, elsewhere it passes unchanged.
+    assert (pre_activation < 0).any() and (pre_activation > 0).any()
+    np.testing.assert_array_equal(gate[pre_activation < 0], 0.0)
+    np.testing.assert_array_equal(gate[pre_activation > 0], pre_activation[pre_activation > 0])
+    # A gate bias far below zero shuts every channel: h = b_h whatever e is.
+    params["gate"]["bias"] = jnp.full_like(params["gate"]["bias"], -1e4)
+    closed = np.asarray(apply(params, z, e))
+    np.testing.assert_allclose(closed, np.asarray(apply(params, z, e * 5 + 1)), atol=1e-6)
+    h = np.broadcast_to(p["history_bias"], z.shape)
+    alpha = np.minimum(np.linalg.norm(z, axis=-1, keepdims=True) / (np.linalg.norm(h, axis=-1, keepdims=True) + 1e-6)
+                       * 0.1, 1)
+    np.testing.assert_allclose(closed, numpy_affine_layer_norm(z + alpha * h, p["norm"]), atol=1e-5)
