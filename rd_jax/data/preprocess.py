@@ -1,0 +1,179 @@
+"""`python -m rd_jax preprocess`: an AIST++ tree -> the training cache (see rd_jax.data.cache).
+
+Per sequence: FK joints at the 60 fps source rate, foot contacts and motion beats there,
+OR-pooled to 20 fps next to the decimated frames. Per music piece: the 32 features, onsets
+and beat_track beats. Work is spread over processes; every output file is written atomically
+and reused on a re-run when it is complete and was made with the same settings, so an
+interrupted run resumes where it stopped. Ignored sequences are skipped; sequences shorter
+than a training window are kept and flagged `too_short` in the index.
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import pathlib
+
+import numpy as np
+from tqdm import tqdm
+
+from rd_jax import skeleton
+from rd_jax.data import aist, cache, labels, music
+from rd_jax.data.aist import DataError
+
+
+def add_arguments(parser):
+    parser.add_argument("--aist", required=True, type=pathlib.Path,
+                        help="AIST++ root holding motions/, splits/ and ignore_list.txt")
+    parser.add_argument("--music", required=True, type=pathlib.Path,
+                        help="folder of <music_id>.wav (or .flac/.ogg/.mp3)")
+    parser.add_argument("--out", required=True, type=pathlib.Path, help="cache directory to write")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                        help="worker processes (default: all cores)")
+    parser.add_argument("--beat-source", choices=music.BEAT_SOURCES, default="onset",
+                        help="music events behind the music frames-to-next-beat (default: onset)")
+    parser.add_argument("--contact-threshold", type=float, default=labels.CONTACT_THRESHOLD_M_S,
+                        help="ankle speed in m/s below which a foot is in contact (default 0.6)")
+
+
+def run(args):
+    summary = preprocess(args.aist, args.music, args.out, workers=args.workers,
+                         beat_source=args.beat_source, contact_threshold_m_s=args.contact_threshold)
+    print(f"{summary['sequences']} sequences ({summary['computed_sequences']} computed, "
+          f"{summary['too_short']} too short), {summary['music']} music pieces "
+          f"({summary['computed_music']} computed), {summary['ignored']} ignored -> "
+          f"{pathlib.Path(args.out) / cache.INDEX_NAME}")
+    return 0
+
+
+def sequence_settings(contact_threshold_m_s: float) -> dict:
+    return {"version": cache.CACHE_VERSION, "contact_threshold_m_s": float(contact_threshold_m_s)}
+
+
+def music_settings() -> dict:
+    return {"version": cache.CACHE_VERSION, "sr": music.MUSIC_SR, "hop": music.HOP}
+
+
+def compute_sequence(pkl_path, out_path, contact_threshold_m_s: float) -> None:
+    """One AIST++ motion -> motions/<name>.npz: frames (T20, 221) with contacts, motion beats."""
+    smpl = aist.read_smpl_motion(pkl_path)
+    joints = skeleton.smpl_poses_to_joints(smpl.poses.astype(np.float64),
+                                           smpl.translation.astype(np.float64))
+    contacts, beats = labels.sequence_labels(joints, smpl.fps, contact_threshold_m_s)
+    step = smpl.fps // 20
+    poses = aist.smpl_to_frames(smpl.poses[::step], smpl.translation[::step])
+    frames = np.concatenate([poses, contacts.astype(np.float32)], axis=1)
+    cache.atomic_savez(out_path, frames=frames, motion_beats=beats,
+                       settings=json.dumps(sequence_settings(contact_threshold_m_s)))
+
+
+def compute_music(audio_path, out_path) -> None:
+    """One music file -> music/<music_id>.npz: features, onsets, beat_track beats, duration."""
+    analysis = music.analyze_music(audio_path)
+    cache.atomic_savez(out_path, features=analysis.features, onset_frames=analysis.onset_frames,
+                       beat_frames=analysis.beat_frames, duration_s=np.float64(analysis.duration_s),
+                       settings=json.dumps(music_settings()))
+
+
+def _run_job(job):
+    kind, source, target, threshold = job
+    if kind == "music":
+        compute_music(source, target)
+    else:
+        compute_sequence(source, target, threshold)
+    return kind
+
+
+def _remove_stale_temporaries(out_dir: pathlib.Path) -> None:
+    for folder in (out_dir, out_dir / "motions", out_dir / "music"):
+        for leftover in folder.glob(".*.tmp"):
+            leftover.unlink(missing_ok=True)
+
+
+def preprocess(aist_dir, music_dir, out_dir, *, workers: int = 1, beat_source: str = "onset",
+               contact_threshold_m_s: float = labels.CONTACT_THRESHOLD_M_S,
+               progress: bool = True) -> dict:
+    """Build or complete the cache in `out_dir`; returns counts of what was (re)computed."""
+    aist_dir, music_dir, out_dir = map(pathlib.Path, (aist_dir, music_dir, out_dir))
+    if beat_source not in music.BEAT_SOURCES:
+        raise DataError(f"unknown beat source {beat_source!r} (choose from {', '.join(music.BEAT_SOURCES)})")
+    if not music_dir.is_dir():
+        raise DataError(f"{music_dir}: music directory not found")
+    motion_files = aist.list_motion_files(aist_dir)
+    splits = aist.read_splits(aist_dir)
+    ignored = aist.read_ignore_list(aist_dir)
+    for path in motion_files:
+        try:
+            aist.parse_sequence_name(path.stem)
+        except DataError as error:
+            raise DataError(f"{path}: {error}") from None
+    kept = [path for path in motion_files if path.stem not in ignored]
+    music_ids = sorted({aist.parse_sequence_name(path.stem).music_id for path in kept})
+    music_files = {music_id: aist.find_music_file(music_dir, music_id) for music_id in music_ids}
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _remove_stale_temporaries(out_dir)
+    seq_settings, mus_settings = sequence_settings(contact_threshold_m_s), music_settings()
+    jobs = []
+    for music_id, path in music_files.items():  # the longer jobs first, for load balance
+        target = out_dir / "music" / f"{music_id}.npz"
+        if not cache.is_complete(target, cache.MUSIC_KEYS, mus_settings):
+            jobs.append(("music", path, target, None))
+    for path in kept:
+        target = out_dir / "motions" / f"{path.stem}.npz"
+        if not cache.is_complete(target, cache.MOTION_KEYS, seq_settings):
+            jobs.append(("sequence", path, target, contact_threshold_m_s))
+
+    with tqdm(total=len(jobs), desc="preprocess", unit="file", disable=not progress or not jobs) as bar:
+        if workers > 1 and len(jobs) > 1:
+            # forkserver: a fresh server imports the heavy modules once and forks the workers
+            # from itself, so they start fast, and never from this process, which may have
+            # started JAX's threads (forking those is unsafe)
+            context = multiprocessing.get_context("forkserver")
+            preload = ["rd_jax.data.preprocess"]
+            if any(job[0] == "music" for job in jobs):
+                preload.append("librosa.beat")  # compiles numba kernels at import: do it once
+            context.set_forkserver_preload(preload)
+            with context.Pool(min(workers, len(jobs))) as pool:
+                for _ in pool.imap_unordered(_run_job, jobs, chunksize=1):
+                    bar.update()
+        else:
+            for job in jobs:
+                _run_job(job)
+                bar.update()
+
+    index = _build_index(out_dir, kept, music_files, splits, ignored & {p.stem for p in motion_files},
+                         beat_source, contact_threshold_m_s)
+    cache.atomic_write_json(out_dir / cache.INDEX_NAME, index)
+    computed = [job[0] for job in jobs]
+    return {"sequences": len(index["sequences"]), "music": len(index["music"]),
+            "computed_sequences": computed.count("sequence"), "computed_music": computed.count("music"),
+            "too_short": sum(entry["too_short"] for entry in index["sequences"]),
+            "ignored": len(index["ignored"])}
+
+
+def _build_index(out_dir, kept, music_files, splits, ignored, beat_source, contact_threshold_m_s):
+    sequences, train_frames, train_music_ids = [], [], set()
+    for path in kept:
+        name = path.stem
+        frames = np.load(out_dir / "motions" / f"{name}.npz")["frames"]
+        entry = cache.sequence_entry(name, splits.get(name, "none"), len(frames))
+        sequences.append(entry)
+        if entry["split"] == "train" and not entry["too_short"]:
+            train_frames.append(frames)
+            train_music_ids.add(entry["music_id"])
+    musics, train_features = [], []
+    for music_id in music_files:
+        with np.load(out_dir / "music" / f"{music_id}.npz") as stored:
+            features, duration = stored["features"], float(stored["duration_s"])
+        musics.append(cache.music_entry(music_id, len(features), duration))
+        if music_id in train_music_ids:
+            train_features.append(features)
+    return {
+        "version": cache.CACHE_VERSION, "fps": 20,
+        "settings": {"beat_source": beat_source, "contact_threshold_m_s": float(contact_threshold_m_s),
+                     "music_sr": music.MUSIC_SR, "hop": music.HOP,
+                     "min_sequence_frames": cache.MIN_SEQUENCE_FRAMES},
+        "sequences": sequences, "music": musics, "ignored": sorted(ignored),
+        "stats": cache.feature_statistics(train_frames, train_features),
+    }
