@@ -1,0 +1,89 @@
+"""Training throughput (samples/s) of the `tiny` and `paper` models, with the FLOP utilisation
+implied by the same machine's measured float32 matmul peak.
+
+    .venv/bin/python experiments/bench_train.py                       # default grid
+    .venv/bin/python experiments/bench_train.py --case paper:8 --steps 3
+
+Each case compiles the real jitted train step (forward, backward, clipped Adam) on a random
+batch, then times `--steps` steps. FLOPs per step come from XLA's cost analysis of that
+compiled step.
+"""
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+import time
+
+import jax
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+
+import benchlib  # noqa: E402
+from rd_jax.model.robust_dancer import RobustDancer  # noqa: E402
+from rd_jax.training import config as config_lib, objective, parallel, state as state_lib  # noqa: E402
+
+DEFAULT_CASES = ("tiny:4", "tiny:16", "tiny:64", "paper:1", "paper:4", "paper:8")
+
+
+def random_batch(config: config_lib.TrainConfig, batch_size: int, seed: int = 0) -> dict:
+    """A sampler-shaped batch of random values (throughput does not depend on the data)."""
+    rng = np.random.default_rng(seed)
+    batch = objective.example_batch(config.model, config.data.history_frames, batch_size)
+    for name, value in batch.items():
+        if value.dtype == np.float32:
+            batch[name] = rng.normal(size=value.shape).astype(np.float32)
+    batch["beats"] = rng.integers(0, config.model.beat_cap + 1, size=batch["beats"].shape).astype(np.int32)
+    return batch
+
+
+def bench_case(preset: str, batch_size: int, steps: int, peak: float) -> dict:
+    config = config_lib.apply_overrides(config_lib.get_preset(preset), [f"batch_size={batch_size}"])
+    mesh = parallel.make_mesh(jax.devices()[:1])
+    model = RobustDancer(config.model)
+    optimizer = state_lib.make_optimizer(config)
+    create = lambda rng: state_lib.create_train_state(
+        objective.init_params(model, rng, config.data.history_frames), optimizer)
+    train_state = jax.jit(create, out_shardings=parallel.replicated(mesh))(jax.random.key(0))
+    train_step = state_lib.make_train_step(objective.make_loss_fn(model), optimizer,
+                                           state_lib.learning_rate_schedule(config), mesh)
+    batch = parallel.place_batch(random_batch(config, batch_size), mesh)
+    base_rng = jax.random.key(1)
+    start = time.perf_counter()
+    flops_per_step = benchlib.compiled_flops(train_step, train_state, batch, base_rng)
+    train_state, metrics = train_step(train_state, batch, base_rng)  # compile and first step
+    jax.block_until_ready(metrics)
+    compile_s = time.perf_counter() - start
+    start = time.perf_counter()
+    for _ in range(steps):
+        train_state, metrics = train_step(train_state, batch, base_rng)
+    jax.block_until_ready(metrics)
+    step_s = (time.perf_counter() - start) / steps
+    return {"preset": preset, "batch": batch_size, "compile_s": compile_s, "step_s": step_s,
+            "samples_per_s": batch_size / step_s, "gflop_per_sample": flops_per_step / batch_size / 1e9,
+            "utilisation": flops_per_step / step_s / peak}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--case", action="append", metavar="PRESET:BATCH",
+                        help=f"cases to run (default {' '.join(DEFAULT_CASES)})")
+    parser.add_argument("--steps", type=int, default=5, help="timed steps per case, after compilation")
+    args = parser.parse_args(argv)
+    cases = [(name, int(batch)) for name, batch in (case.split(":") for case in (args.case or DEFAULT_CASES))]
+    print(benchlib.describe_machine())
+    peak = benchlib.matmul_peak_flops()
+    print(f"float32 matmul peak (2048^3, jitted, best of 10): {peak / 1e9:.1f} GFLOP/s")
+    print(f"{'preset':>6} {'batch':>5} {'compile s':>9} {'step s':>8} {'samples/s':>10} "
+          f"{'GFLOP/sample':>12} {'util':>6}")
+    for preset, batch_size in cases:
+        r = bench_case(preset, batch_size, args.steps, peak)
+        print(f"{r['preset']:>6} {r['batch']:>5} {r['compile_s']:>9.1f} {r['step_s']:>8.4f} "
+              f"{r['samples_per_s']:>10.1f} {r['gflop_per_sample']:>12.3f} {r['utilisation']:>6.1%}",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,42 @@
+"""Timing helpers shared by the benchmarks: best-of timing, the machine's float32 matmul peak,
+and XLA's FLOP count of a compiled function."""
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+
+
+def best_time(fn, *args, repeats: int = 5) -> float:
+    """Seconds of the fastest of `repeats` calls of fn(*args) (outputs waited for)."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def matmul_peak_flops(size: int = 2048, repeats: int = 10, dtype=jnp.float32) -> float:
+    """Measured FLOP/s of a jitted (size x size) @ (size x size) matmul, best of `repeats`:
+    the practical peak that utilisation figures are quoted against."""
+    a = jax.random.normal(jax.random.key(0), (size, size), dtype)
+    b = jax.random.normal(jax.random.key(1), (size, size), dtype)
+    matmul = jax.jit(jnp.dot)
+    jax.block_until_ready(matmul(a, b))  # compile
+    return 2 * size ** 3 / best_time(matmul, a, b, repeats=repeats)
+
+
+def compiled_flops(jitted, *args) -> float:
+    """FLOPs of one call of `jitted(*args)` according to XLA's cost analysis of the compiled
+    program (0 when the backend reports none)."""
+    analysis = jitted.lower(*args).compile().cost_analysis()
+    if isinstance(analysis, (list, tuple)):  # older jax: one dict per program
+        analysis = analysis[0] if analysis else {}
+    return float((analysis or {}).get("flops", 0.0))
+
+
+def describe_machine() -> str:
+    devices = jax.devices()
+    return f"{len(devices)} x {devices[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}"
