@@ -8,6 +8,7 @@ last `keep` checkpoints plus the one with the lowest validation loss.
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import pathlib
 import warnings
@@ -19,7 +20,9 @@ import numpy as np
 import orbax.checkpoint as ocp
 from orbax.checkpoint import checkpoint_managers
 
-from rd_jax.training.config import config_differences
+from rd_jax.model.robust_dancer import RobustDancer
+from rd_jax.training import objective
+from rd_jax.training.config import TrainConfig, config_differences
 
 CHECKPOINT_DIR = "checkpoints"
 VALIDATION_METRIC = "validation_loss"
@@ -150,3 +153,49 @@ def load_params(workdir, which: str = "best"):
         params=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()))
     params = jax.tree.map(jnp.asarray, restored.params)
     return params, restored.config, step
+
+
+@dataclasses.dataclass(frozen=True)
+class InferenceCheckpoint:
+    model_config: Any  # rd_jax.model.ModelConfig of the run
+    params: Any        # the "params" collection
+    config: dict       # the run's TrainConfig.to_dict()
+    step: int
+
+
+def load_checkpoint_for_inference(workdir, which: str = "best") -> InferenceCheckpoint:
+    """Parameters and model config of a run, checked against each other, for generation.
+
+    Raises CheckpointError naming the checkpoint when there is none, when its config cannot be
+    read by this version, when `<workdir>/config.json` describes a different run, or when the
+    stored parameters do not have the shapes the config's model needs.
+    """
+    params, saved, step = load_params(workdir, which)
+    where = checkpoint_directory(workdir) / str(step)
+    try:
+        train_config = TrainConfig.from_dict(saved)
+    except (ValueError, TypeError, KeyError) as error:
+        raise CheckpointError(f"checkpoint {where}: its config does not fit this version ({error})") from None
+    run_config = pathlib.Path(workdir) / "config.json"
+    if run_config.is_file():
+        try:
+            differences = config_differences(json.loads(run_config.read_text()), saved)
+        except json.JSONDecodeError as error:
+            raise CheckpointError(f"{run_config} is not valid JSON ({error})") from None
+        if differences:
+            raise CheckpointError(f"checkpoint {where} does not match {run_config} ({'; '.join(differences)})")
+    model = RobustDancer(train_config.model)
+    expected = jax.eval_shape(lambda rng: objective.init_params(model, rng, train_config.data.history_frames),
+                              jax.random.key(0))
+    expected_leaves = {jax.tree_util.keystr(path): leaf.shape
+                       for path, leaf in jax.tree_util.tree_leaves_with_path(expected)}
+    stored_leaves = {jax.tree_util.keystr(path): leaf.shape
+                     for path, leaf in jax.tree_util.tree_leaves_with_path(params)}
+    if expected_leaves != stored_leaves:
+        mismatched = sorted(name for name in set(expected_leaves) | set(stored_leaves)
+                            if expected_leaves.get(name) != stored_leaves.get(name))
+        details = ", ".join(f"{name}: stored {stored_leaves.get(name)}, config needs {expected_leaves.get(name)}"
+                            for name in mismatched[:3])
+        raise CheckpointError(f"checkpoint {where}: parameters do not match its model config "
+                              f"({len(mismatched)} differ: {details})")
+    return InferenceCheckpoint(train_config.model, params, saved, step)

@@ -18,6 +18,7 @@ import numpy as np
 import tqdm
 
 from rd_jax.cli import UserError
+from rd_jax.generation import seeds
 from rd_jax.model.robust_dancer import RobustDancer
 from rd_jax.training import checkpoint, config as config_lib, objective, parallel, state as state_lib
 
@@ -161,6 +162,8 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     base_rng = jax.device_put(base_rng, replicated)
     if primary:
         _write_atomically(workdir / CONFIG_FILE, json.dumps(config_dict, indent=2) + "\n")
+        if not (workdir / seeds.STYLE_SEEDS_FILE).exists():  # what `generate` conditions on without a seed file
+            seeds.save_style_seeds(dataset, workdir / seeds.STYLE_SEEDS_FILE)
         log = MetricsLog(workdir / METRICS_FILE, start_step)
 
     train_step = state_lib.make_train_step(loss_fn, optimizer, schedule, mesh)

@@ -1,0 +1,1 @@
+"""Dance generation: the autoregressive rollout, seed motions, stored style seeds, `generate`."""

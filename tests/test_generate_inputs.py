@@ -1,0 +1,143 @@
+"""Seed motion loading (npy / pkl / bvh), seed windows and music looping for `generate`."""
+import chex
+import numpy as np
+import pytest
+
+from rd_jax import motion, skeleton
+from rd_jax.cli import UserError
+from rd_jax.data import aist, labels, music
+from rd_jax.data.preprocess import compute_sequence
+from rd_jax.export import write_bvh
+from rd_jax.generation import inputs
+
+from aist_fixture import beat_stopping_motion
+
+
+@pytest.fixture(scope="module")
+def seed_pkl(tmp_path_factory):
+    """A 5 s AIST++-style motion at 60 fps (300 frames), scaling 90."""
+    poses, trans = beat_stopping_motion(np.random.default_rng(3), 300, bpm=100.0)
+    path = tmp_path_factory.mktemp("seed") / "gBR_sBM_cAll_d01_mBR0_ch01.pkl"
+    aist.write_motion_pkl(path, poses, trans, smpl_scaling=90.0)
+    return path
+
+
+def test_pkl_seed_equals_the_training_cache_frames(seed_pkl, tmp_path):
+    frames = inputs.load_seed_motion(seed_pkl)
+    chex.assert_shape(frames, (100, motion.FRAME_DIM))
+    chex.assert_type(frames, np.float32)
+    compute_sequence(seed_pkl, tmp_path / "cached.npz", labels.CONTACT_THRESHOLD_M_S)
+    cached = np.load(tmp_path / "cached.npz")["frames"]
+    np.testing.assert_allclose(frames[:, :motion.POSE_DIM], cached[:, :motion.POSE_DIM], atol=1e-5)
+    np.testing.assert_array_equal(frames[:, motion.CONTACTS], cached[:, motion.CONTACTS])
+    assert 0 < frames[:, motion.CONTACTS].mean() < 1  # the clip both plants and lifts its feet
+
+
+def test_npy_seed_keeps_the_pose_and_labels_contacts_at_20fps(seed_pkl, tmp_path):
+    pose = aist.motion_pkl_to_frames(seed_pkl)
+    path = tmp_path / "seed.npy"
+    np.save(path, pose)
+    frames = inputs.load_seed_motion(path)
+    chex.assert_shape(frames, (len(pose), motion.FRAME_DIM))
+    np.testing.assert_allclose(frames[:, :motion.POSE_DIM], pose, atol=1e-5)
+    expected, _ = labels.sequence_labels(motion.frames_to_joints(pose.astype(np.float64)), 20.0)
+    np.testing.assert_array_equal(frames[:, motion.CONTACTS], expected)
+
+
+def test_npy_seed_with_contacts_has_them_recomputed(seed_pkl, tmp_path):
+    pose = aist.motion_pkl_to_frames(seed_pkl)
+    np.save(tmp_path / "pose.npy", pose)
+    np.save(tmp_path / "full.npy", np.concatenate([pose, np.full((len(pose), 2), 7.0, np.float32)], axis=1))
+    np.testing.assert_array_equal(inputs.load_seed_motion(tmp_path / "full.npy"),
+                                  inputs.load_seed_motion(tmp_path / "pose.npy"))
+
+
+def test_bvh_seed_at_60fps_matches_the_pkl(seed_pkl, tmp_path):
+    smpl = aist.read_smpl_motion(seed_pkl)
+    write_bvh(tmp_path / "seed.bvh", aist.smpl_to_frames(smpl.poses, smpl.translation), fps=60)
+    from_bvh = inputs.load_seed_motion(tmp_path / "seed.bvh")
+    from_pkl = inputs.load_seed_motion(seed_pkl)
+    chex.assert_equal_shape([from_bvh, from_pkl])
+    np.testing.assert_allclose(from_bvh[:, :motion.POSE_DIM], from_pkl[:, :motion.POSE_DIM], atol=1e-4)
+    np.testing.assert_array_equal(from_bvh[:, motion.CONTACTS], from_pkl[:, motion.CONTACTS])
+
+
+def test_bvh_seed_at_30fps_is_interpolated_to_20fps(seed_pkl, tmp_path):
+    pose30 = aist.motion_pkl_to_frames(seed_pkl)  # 100 frames, written as if 30 fps
+    write_bvh(tmp_path / "seed30.bvh", pose30, fps=30)
+    frames = inputs.load_seed_motion(tmp_path / "seed30.bvh")
+    chex.assert_shape(frames, (67, motion.FRAME_DIM))  # floor(99 * 20 / 30) + 1
+    # 20 fps frame 2k is 30 fps frame 3k exactly; odd frames lie halfway between two frames
+    np.testing.assert_allclose(frames[::2, :motion.POSE_DIM], pose30[::3], atol=1e-4)
+    root, rotations, _ = motion.unpack_frames(frames[1:2].astype(np.float64))
+    halfway = 0.5 * (pose30[1] + pose30[2]).astype(np.float64)
+    np.testing.assert_allclose(root[0], halfway[motion.ROOT], atol=1e-4)
+    expected = skeleton.orthonormalize(halfway[motion.ROTATIONS].reshape(24, 3, 3))
+    np.testing.assert_allclose(rotations[0], expected, atol=1e-4)
+
+
+def test_seed_windows_are_evenly_spaced():
+    clip = np.arange(100, dtype=np.float32)[:, None] * np.ones((1, 3), np.float32)
+    windows = inputs.seed_windows(clip, 3, window=40)
+    chex.assert_shape(windows, (3, 40, 3))
+    np.testing.assert_array_equal(windows[:, 0, 0], [0, 30, 60])
+    np.testing.assert_array_equal(windows[2, :, 0], np.arange(60, 100))
+    np.testing.assert_array_equal(inputs.seed_windows(clip[:40], 2, window=40)[:, 0, 0], [0, 0])
+
+
+@pytest.mark.parametrize("case, message", [
+    ("short_npy", "39 frames at 20 fps"),
+    ("short_pkl", r"34 frames at 20 fps \(100 at 60 fps\); at least 40"),
+    ("nan", "NaN/inf"),
+    ("joints", "expected 20 fps frame vectors"),
+    ("not_rotations", "not rotation matrices"),
+    ("missing", "not found"),
+    ("text", "unsupported seed motion file"),
+])
+def test_bad_seed_motion_is_a_user_error_naming_the_file(seed_pkl, tmp_path, case, message):
+    pose = aist.motion_pkl_to_frames(seed_pkl)
+    path = tmp_path / f"{case}.npy"
+    if case == "short_npy":
+        np.save(path, pose[:39])
+    elif case == "short_pkl":
+        path = tmp_path / "short.pkl"
+        smpl = aist.read_smpl_motion(seed_pkl)
+        aist.write_motion_pkl(path, smpl.poses[:100], smpl.translation[:100])
+    elif case == "nan":
+        pose[5, 10] = np.nan
+        np.save(path, pose)
+    elif case == "joints":
+        np.save(path, motion.frames_to_joints(pose))
+    elif case == "not_rotations":
+        np.save(path, np.random.default_rng(0).normal(size=pose.shape).astype(np.float32))
+    elif case == "text":
+        path = tmp_path / "seed.txt"
+        path.write_text("hello")
+    with pytest.raises(UserError, match=message) as error:
+        inputs.load_seed_motion(path)
+    assert str(path) in str(error.value)
+
+
+def next_event_countdown(events, num_frames, cap):
+    """Slow reference: frames from t to the first event at or after t, capped."""
+    out = []
+    for t in range(num_frames):
+        later = [e - t for e in events if e >= t]
+        out.append(min(min(later), cap) if later else cap)
+    return np.array(out)
+
+
+def test_loop_music_repeats_features_and_beats_across_the_loop_point():
+    rng = np.random.default_rng(0)
+    features = rng.normal(size=(50, 32)).astype(np.float32)
+    onsets, beats = np.array([3, 20, 45]), np.array([10, 30])
+    analysis = music.MusicAnalysis(features, onsets, beats, np.zeros(50, np.int32), 2.5)
+    looped = inputs.loop_music(analysis, 130, "onset", beat_cap=40, lookahead=7)
+    chex.assert_shape(looped.features, (130, 32))
+    np.testing.assert_array_equal(looped.features[100:130], features[:30])
+    events = [e + 50 * k for k in range(3) for e in onsets]
+    np.testing.assert_array_equal(looped.frames_to_next_beat, next_event_countdown(events, 137, 40))
+    assert looped.frames_to_next_beat[46] == 7  # from 46 the next onset is 50 + 3
+    short = inputs.loop_music(analysis, 30, "beat_track", beat_cap=5, lookahead=7)
+    chex.assert_shape(short.features, (30, 32))
+    np.testing.assert_array_equal(short.frames_to_next_beat, next_event_countdown([10, 30], 37, 5))
