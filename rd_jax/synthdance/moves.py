@@ -315,11 +315,15 @@ def arms_punch(amount, rng):
 def arms_hits(amount, rng):
     """Sharp arm positions (a popping vocabulary), a new one on every beat."""
     keys = PhraseKeys.zeros()
-    shapes = [(np.pi / 2, 0.0, 1.57), (np.pi / 2, 1.2, 0.2), (0.6, 0.5, 1.57), (2.2, 0.4, 1.2),
-              (np.pi / 2, 0.6, 0.8), (0.4, 1.0, 2.0)]
-    for beat in range(BEATS_PER_PHRASE):
-        for side in (1, -1):
-            elevation, forward, elbow = shapes[rng.integers(len(shapes))]
+    # ordered so that neighbours are similar: each hit moves at most two shapes along, which
+    # keeps the hands below ~9 m/s even with sharp easing
+    shapes = [(0.4, 1.0, 2.0), (0.6, 0.5, 1.57), (np.pi / 2, 0.6, 0.8), (np.pi / 2, 0.0, 1.57),
+              (np.pi / 2, 1.2, 0.2), (2.0, 0.4, 1.2)]
+    for side in (1, -1):
+        shape = int(rng.integers(len(shapes)))
+        for beat in range(BEATS_PER_PHRASE):
+            shape = int(np.clip(shape + rng.choice([-2, -1, 1, 2]), 0, len(shapes) - 1))
+            elevation, forward, elbow = shapes[shape]
             _set_arm(keys, beat, side, elevation * min(amount, 1.2), forward, elbow)
     return keys
 

@@ -146,9 +146,9 @@ def synthesize_piece(style: MusicStyle, bpm: float, duration_s: float, first_bea
             if step in style.kick:
                 _place(track, kick, at, sr, 0.9 * accent)
             if step in style.snare:
-                _place(track, snare, at, sr, 0.5)
+                _place(track, snare, at, sr, 0.9)
             if step in style.clap:
-                _place(track, clap, at, sr, 0.35)
+                _place(track, clap, at, sr, 0.7)
             if step in style.hat:
                 _place(track, hat, at, sr, 0.12 * accent)
             if step in style.open_hat:

@@ -63,7 +63,7 @@ STYLES = {style.code: style for style in (
         "PO", (0, 1, 2, 3),
         {"legs": ("bounce", "heel_twist"), "arms": ("hits", "wave"),
          "torso": ("chest_pop", "head_nod"), "root": ("still", "quarter_turns")},
-        (0.8, 1.1), Stance(0.15, 0.1, 0.0), 3.5, "ABAB",
+        (0.8, 1.1), Stance(0.15, 0.1, 0.0), 3.0, "ABAB",
         _music([0, 8], [4, 12], [], SIXTEENTHS, [], [0, 8, 11], "square", [0, 8],
                [1.0, 0.8, 0.6, 0.5, 0.4, 0.3], 0.002, 0.15, 64, [0, 5, 3, 7], True, 65.0)),
     DanceStyle(
@@ -84,7 +84,7 @@ STYLES = {style.code: style for style in (
         "LO", (2, 3, 4, 5),
         {"legs": ("knee_lift", "kick"), "arms": ("point", "pump"),
          "torso": ("chest_pop", "head_nod"), "root": ("still", "quarter_turns")},
-        (0.8, 1.1), Stance(0.3, 0.15, 0.1), 2.8, "AABA",
+        (0.8, 1.1), Stance(0.3, 0.15, 0.1), 2.4, "AABA",
         _music([0, 3, 8], [4, 12], [], EIGHTHS, [6, 14], [0, 3, 7, 8, 11], "saw", [2, 10],
                [1.0, 0.7, 0.5, 0.35, 0.2], 0.01, 0.2, 55, [0, 0, 5, 7], False, 60.0)),
     DanceStyle(
@@ -92,7 +92,7 @@ STYLES = {style.code: style for style in (
         {"legs": ("stomp", "lunge"), "arms": ("punch", "pump"),
          "torso": ("chest_pop", "twist"), "root": ("still", "travel")},
         (0.9, 1.2), Stance(0.6, 0.3, 0.3), 3.0, "AABA",
-        _music([0, 4, 8, 10, 12], [4, 12], [], EIGHTHS, [], [0, 2, 8, 10], "saw", [0],
+        _music([0, 4, 8, 10, 12], [4, 12], [], EIGHTHS, [], [0, 4, 8, 12], "saw", [0, 8],
                [1.0, 0.9, 0.8, 0.7], 0.005, 0.3, 49, [0, 1, 0, 3], True, 45.0, distortion=4.0)),
     DanceStyle(
         "WA", (0, 1, 2, 3),
@@ -113,7 +113,7 @@ STYLES = {style.code: style for style in (
         {"legs": ("step_touch", "bounce"), "arms": ("swing", "hits"),
          "torso": ("hip_sway", "twist"), "root": ("still", "quarter_turns")},
         (0.8, 1.1), Stance(0.4, 0.2, 0.15), 2.4, "ABAB",
-        _music([0, 6, 8], [4, 12], [], SIXTEENTHS, [14], [0, 6, 8, 14], "saw", [4, 12],
+        _music([0, 8, 11], [4, 12], [], SIXTEENTHS, [], [0, 8, 11], "saw", [4, 12],
                [1.0, 0.3, 0.3, 0.3], 0.01, 0.3, 53, [0, 3, 5, 3], True, 48.0)),
     DanceStyle(
         "JS", (0, 1, 2, 3),

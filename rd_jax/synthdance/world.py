@@ -107,8 +107,9 @@ def plan_world(num_styles: int = 4, minutes_per_style: float = 2.5, seed: int = 
         test_piece = next(p for p in style_pieces if p.split == "test")
         train_pieces = [p for p in style_pieces if p.split == "train"]
         roles = [("test", True, test_piece), ("test", False, test_piece)]
-        others = max(2, int(round((minutes_per_style * 60 - 2 * TEST_UNPAIRED_SECONDS) / np.mean(DANCE_SECONDS))))
-        val_count = 2 if others >= 4 else 1
+        # at least one val dance and one paired and one unpaired training dance per style
+        others = max(3, int(round((minutes_per_style * 60 - 2 * TEST_UNPAIRED_SECONDS) / np.mean(DANCE_SECONDS))))
+        val_count = 2 if others >= 5 else 1
         train_count = others - val_count
         paired_train = min(len(train_pieces), max(1, train_count // 3))
         for index in range(others):
