@@ -10,7 +10,9 @@ Layout written by `build_aist_fixture(root)` (defaults):
     root/music/<music_id>.wav           6 click tracks, 8 s, 22050 Hz mono 16-bit
 
 Genres BR, PO and HO with two music pieces each (mBR0 mBR1, mPO0 mPO1, mHO4 mHO5), clicking
-at the AIST++ tempo of the music id (80 + 10 d BPM, House 110 + 5 d). For every piece there
+from t = 0 at the AIST++ tempo of the music id (80 + 10 d BPM, House 110 + 5 d); the click
+pitch differs per piece (600 Hz + 400 Hz per genre + 150 Hz per piece), so no two pieces
+have the same features. For every piece there
 are three dances (ch01..ch03, dancer d0<k>): ch01 and ch02 in train, ch03 in val (music
 index 0/4) or test (music index 1/5). Dances are 4.5 to 6.5 s long. One extra train dance
 (mBR1, ch04) is in the ignore list, and one (mPO1, ch05) lasts 2 s (40 frames at 20 fps),
@@ -106,7 +108,9 @@ def build_aist_fixture(root, seed: int = 0) -> AistFixture:
 
     for genre, music_ids in FIXTURE_MUSIC.items():
         for position, music_id in enumerate(music_ids):
-            soundfile.write(music_dir / f"{music_id}.wav", click_track(aist.music_tempo(music_id)),
+            pitch = 600.0 + 400.0 * list(FIXTURE_MUSIC).index(genre) + 150.0 * position
+            soundfile.write(music_dir / f"{music_id}.wav",
+                            click_track(aist.music_tempo(music_id), pitch_hz=pitch),
                             WAV_RATE, subtype="PCM_16")
             for choreography in (1, 2):
                 add(genre, music_id, choreography, rng.uniform(4.5, 6.5), "train")

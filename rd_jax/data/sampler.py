@@ -1,0 +1,249 @@
+"""Style-labelled batch sampler for unpaired (and paired) training (SPEC §3). numpy only.
+
+One sample for a dance d of style s (W = window, N = predict, L = W + N, H = history):
+  motion           L consecutive frames of d: inputs 0..W-1, targets W..L-1
+  beats            frames-to-next-beat over those L frames: from d's motion beats
+                   (unpaired) or from d's own music at the same time (paired)
+  motion_exemplar  a random W-frame window of a random style-s dance of the split
+  music_exemplar   unpaired: a random W-frame window of a random style-s piece other than
+                   d's own music; paired: d's own music over the input frames 0..W-1
+  music_positive   a random W-frame window of a random style-s piece (unpaired: not d's own)
+  music_negative   a random W-frame window of a random piece of another style
+  history          up to H frames of a random style-s dance ("noisy training"), zero-padded
+                   at the end when that dance is shorter, with history_mask marking real frames
+  style            the genre index s
+With `mirror`, each sample is mirrored with probability 0.5: its motion, motion exemplar and
+history together (beats and music are unchanged by a reflection).
+
+Music pieces are those of the split's dances. Sequences flagged too short in the cache or
+shorter than L frames (or, paired, whose music is shorter) are skipped with a warning naming them; construction raises a
+DataError when nothing usable remains or when unpaired sampling is impossible (a style
+with a single music piece, or fewer than two styles for the triplet negative).
+"""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from rd_jax import motion
+from rd_jax.data import aist, labels, music
+from rd_jax.data.aist import DataError
+
+VALIDATION_SEED = 0
+
+
+class Sampler:
+    def __init__(self, dataset, *, split: str = "train", batch_size: int, seed: int,
+                 paired: bool = False, history_frames: int = 120, mirror: bool = True,
+                 window: int = 40, predict: int = 7, beat_cap: int = 40):
+        if batch_size < 1 or window < 1 or predict < 1 or history_frames < 1 or beat_cap < 1:
+            raise DataError("batch_size, window, predict, history_frames and beat_cap must be >= 1")
+        self.dataset = dataset
+        self.config = {"split": split, "batch_size": int(batch_size), "paired": bool(paired),
+                       "history_frames": int(history_frames), "mirror": bool(mirror),
+                       "window": int(window), "predict": int(predict), "beat_cap": int(beat_cap)}
+        self.window, self.length = window, window + predict
+        self.history_frames, self.beat_cap = history_frames, beat_cap
+        self.batch_size, self.paired, self.mirror = batch_size, paired, mirror
+        self._music = self._music_pool(split)
+        self._sequences = self._usable_sequences(split)
+        self.config["sequences"] = [record.name for record in self._sequences]
+        self._motion_beats = {}
+        self._check_music_coverage(split, self._sequences)
+        self._rng = np.random.default_rng(seed)
+        self._batches_drawn = 0
+
+    # --- construction -------------------------------------------------------------------------
+
+    def _music_pool(self, split):
+        """music_id -> (genre index, features (T, 32), frames_to_next_beat (T,)) of the split."""
+        use_onsets = self.dataset.info.get("beat_source", "onset") == "onset"
+        pool, too_short = {}, []
+        for music_id in sorted({r.music_id for r in self.dataset.split(split)}):
+            if music_id not in self.dataset.music:
+                raise DataError(f"music {music_id} of split {split!r} is missing from the cache")
+            record = self.dataset.music[music_id]
+            if len(record.features) < self.window:
+                too_short.append(music_id)
+                continue
+            events = record.onset_frames if use_onsets else record.beat_frames
+            pool[music_id] = (record.genre_index, record.features,
+                              music.frames_to_next_beat(events, len(record.features), self.beat_cap))
+        if too_short:
+            warnings.warn(f"skipping music shorter than {self.window} frames: {', '.join(too_short)}")
+        return pool
+
+    def _usable_sequences(self, split):
+        records = self.dataset.split(split)
+        if not records:
+            raise DataError(f"split {split!r} has no sequences in the cache")
+        usable, skipped = [], []
+        for record in records:
+            frames = len(record.frames)
+            if self.paired:
+                own = self._music.get(record.music_id)
+                frames = min(frames, len(own[1]) if own is not None else 0)
+            (usable if frames >= self.length and not record.too_short else skipped).append(record)
+        if skipped:
+            warnings.warn(f"skipping {len(skipped)} sequence(s) of split {split!r} shorter than "
+                          f"{self.length} frames{' (or whose music is)' if self.paired else ''}: "
+                          + ", ".join(r.name for r in skipped))
+        if not usable:
+            raise DataError(f"split {split!r} has no sequence of at least {self.length} frames")
+        return usable
+
+    def _check_music_coverage(self, split, sequences):
+        styles_with_music = {genre for genre, _, _ in self._music.values()}
+        for record in sequences:
+            candidates = self._exemplar_candidates(record)
+            if not candidates:
+                pieces = sorted(m for m, (g, _, _) in self._music.items() if g == record.genre_index)
+                if self.paired:
+                    raise DataError(f"{record.name}: its music {record.music_id} is not usable")
+                raise DataError(
+                    f"style {record.genre} has {'only ' + pieces[0] if pieces else 'no music piece'}"
+                    f" in split {split!r}: unpaired sampling needs a style-{record.genre} piece other"
+                    f" than the dance's own music ({record.name} uses {record.music_id})")
+            if not styles_with_music - {record.genre_index}:
+                raise DataError(f"split {split!r} has music of one style only: the triplet loss "
+                                "needs a music piece of another style")
+
+    def _exemplar_candidates(self, record):
+        """Music ids that may give `record` its music exemplar and triplet positive."""
+        if self.paired:
+            return [record.music_id] if record.music_id in self._music else []
+        return [m for m, (genre, _, _) in self._music.items()
+                if genre == record.genre_index and m != record.music_id]
+
+    # --- drawing ------------------------------------------------------------------------------
+
+    def _window(self, rng, array, length):
+        start = rng.integers(0, len(array) - length + 1)
+        return array[start:start + length]
+
+    def _sample(self, rng, record, start, pool):
+        """One sample of dance `record` whose L-frame window starts at `start`."""
+        stop = start + self.length
+        if self.paired:
+            _, own_features, own_beats = self._music[record.music_id]
+            beats = own_beats[start:stop]
+            music_exemplar = own_features[start:start + self.window]
+            positive_ids = [m for m, (g, _, _) in self._music.items() if g == record.genre_index]
+        else:
+            beats = self._frames_to_next_motion_beat(record)[start:stop]
+            positive_ids = self._exemplar_candidates(record)
+            music_exemplar = self._window(rng, self._music[positive_ids[rng.integers(len(positive_ids))]][1],
+                                          self.window)
+        positive = self._window(rng, self._music[positive_ids[rng.integers(len(positive_ids))]][1],
+                                self.window)
+        negative_ids = [m for m, (g, _, _) in self._music.items() if g != record.genre_index]
+        negative = self._window(rng, self._music[negative_ids[rng.integers(len(negative_ids))]][1],
+                                self.window)
+        same_style = pool[record.genre_index]
+        exemplar_source = same_style[rng.integers(len(same_style))]
+        motion_exemplar = self._window(rng, exemplar_source.frames, self.window)
+        history_source = same_style[rng.integers(len(same_style))].frames
+        history = np.zeros((self.history_frames, motion.FRAME_DIM), np.float32)
+        valid = min(self.history_frames, len(history_source))
+        history[:valid] = self._window(rng, history_source, valid)
+        return {
+            "motion": record.frames[start:stop], "beats": beats,
+            "motion_exemplar": motion_exemplar, "music_exemplar": music_exemplar,
+            "music_positive": positive, "music_negative": negative,
+            "history": history, "history_mask": np.arange(self.history_frames) < valid,
+            "style": record.genre_index,
+        }
+
+    def _frames_to_next_motion_beat(self, record):
+        if record.name not in self._motion_beats:
+            self._motion_beats[record.name] = music.frames_to_next_beat(
+                np.flatnonzero(record.motion_beats), len(record.frames), self.beat_cap)
+        return self._motion_beats[record.name]
+
+    def _collate(self, samples, flips):
+        batch = {
+            "motion": np.stack([s["motion"] for s in samples]).astype(np.float32),
+            "beats": np.stack([s["beats"] for s in samples]).astype(np.int32),
+            "motion_exemplar": np.stack([s["motion_exemplar"] for s in samples]).astype(np.float32),
+            "music_exemplar": np.stack([s["music_exemplar"] for s in samples]).astype(np.float32),
+            "music_positive": np.stack([s["music_positive"] for s in samples]).astype(np.float32),
+            "music_negative": np.stack([s["music_negative"] for s in samples]).astype(np.float32),
+            "history": np.stack([s["history"] for s in samples]).astype(np.float32),
+            "history_mask": np.stack([s["history_mask"] for s in samples]),
+            "style": np.array([s["style"] for s in samples], dtype=np.int32),
+        }
+        if flips.any():
+            for key in ("motion", "motion_exemplar", "history"):  # zero padding mirrors to zero
+                batch[key][flips] = labels.mirror_frames(batch[key][flips])
+        return batch
+
+    def _style_pool(self, sequences):
+        pool = {}
+        for record in sequences:
+            pool.setdefault(record.genre_index, []).append(record)
+        return pool
+
+    def _max_start(self, record):
+        frames = len(record.frames)
+        if self.paired:
+            frames = min(frames, len(self._music[record.music_id][1]))
+        return frames - self.length
+
+    def next_batch(self) -> dict:
+        """The next training batch: a dict of numpy arrays (layout in the module docstring)."""
+        rng, pool = self._rng, self._style_pool(self._sequences)
+        samples = []
+        for _ in range(self.batch_size):
+            record = self._sequences[rng.integers(len(self._sequences))]
+            start = int(rng.integers(0, self._max_start(record) + 1))
+            samples.append(self._sample(rng, record, start, pool))
+        flips = rng.random(self.batch_size) < 0.5 if self.mirror else np.zeros(self.batch_size, bool)
+        self._batches_drawn += 1
+        return self._collate(samples, flips)
+
+    def state(self) -> dict:
+        """JSON-serialisable position of the sampler (its RNG state and batch count)."""
+        generator = self._rng.bit_generator.state
+        return {"config": self.config, "batches_drawn": self._batches_drawn,
+                "bit_generator": generator["bit_generator"],
+                "rng": {k: str(v) for k, v in generator["state"].items()},
+                "has_uint32": int(generator["has_uint32"]), "uinteger": str(generator["uinteger"])}
+
+    def restore(self, state: dict) -> None:
+        """Continue exactly where the sampler that produced `state` was."""
+        if state.get("config") != self.config:
+            raise DataError("sampler state was saved with a different configuration or dataset: "
+                            f"{state.get('config')} vs {self.config}")
+        self._rng.bit_generator.state = {
+            "bit_generator": state["bit_generator"],
+            "state": {k: int(v) for k, v in state["rng"].items()},
+            "has_uint32": int(state["has_uint32"]), "uinteger": int(state["uinteger"])}
+        self._batches_drawn = int(state["batches_drawn"])
+
+    def validation_batches(self, split: str = "val", batch_size: int | None = None):
+        """Deterministic batches (fixed seed, no mirroring) over the dances of `split`.
+
+        Every usable dance contributes its non-overlapping L-frame windows from frame 0.
+        Motion exemplars and history come from same-style dances of `split`; music comes from
+        this sampler's pool (unpaired: never the dance's own piece; paired: its own music).
+        The last batch may be smaller.
+        """
+        batch_size = batch_size or self.batch_size
+        sequences = self._usable_sequences(split)
+        if self.paired:
+            missing = [r.name for r in sequences if r.music_id not in self._music]
+            if missing:
+                raise DataError(f"paired validation needs each dance's music in the pool: {missing}")
+        self._check_music_coverage(split, sequences)
+        rng, pool = np.random.default_rng(VALIDATION_SEED), self._style_pool(sequences)
+        windows = [(r, start) for r in sequences for start in range(0, self._max_start(r) + 1, self.length)]
+        for first in range(0, len(windows), batch_size):
+            chunk = windows[first:first + batch_size]
+            samples = [self._sample(rng, record, start, pool) for record, start in chunk]
+            yield self._collate(samples, np.zeros(len(chunk), bool))
+
+
+def genre_names(style_indices) -> list:
+    """Genre codes of an array of style indices (for logging)."""
+    return [aist.GENRES[int(i)] for i in style_indices]

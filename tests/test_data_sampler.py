@@ -1,0 +1,178 @@
+"""The training sampler: batch layout, where every field comes from, determinism, errors."""
+import dataclasses
+import json
+import warnings
+
+import chex
+import numpy as np
+import pytest
+
+from rd_jax.data import cache, labels, music
+from rd_jax.data.aist import DataError
+from rd_jax.data.sampler import Sampler
+
+SHORT_NAME = "gPO_sBM_cAll_d20_mPO1_ch05"
+
+
+@pytest.fixture(scope="module")
+def dataset(aist_cache):
+    return cache.load_cache(aist_cache)
+
+
+def make(dataset, **kwargs):
+    kwargs.setdefault("batch_size", 16)
+    kwargs.setdefault("seed", 0)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="skipping 1 sequence")
+        return Sampler(dataset, **kwargs)
+
+
+def find_window(array, sources):
+    """(key, start) of the first source holding `array` as a contiguous window, else None."""
+    for key, source in sources.items():
+        for start in range(len(source) - len(array) + 1):
+            if np.array_equal(source[start:start + len(array)], array):
+                return key, start
+    return None
+
+
+def usable_train(dataset):
+    return {r.name: r for r in dataset.split("train") if not r.too_short}
+
+
+def test_batch_layout(dataset):
+    for paired in (False, True):
+        batch = make(dataset, paired=paired, batch_size=5, history_frames=30).next_batch()
+        chex.assert_shape([batch["motion"], batch["beats"], batch["motion_exemplar"],
+                           batch["music_exemplar"], batch["music_positive"], batch["music_negative"],
+                           batch["history"], batch["history_mask"], batch["style"]],
+                          [(5, 47, 221), (5, 47), (5, 40, 221), (5, 40, 32), (5, 40, 32),
+                           (5, 40, 32), (5, 30, 221), (5, 30), (5,)])
+        chex.assert_type([batch["motion"], batch["beats"], batch["history_mask"], batch["style"],
+                          batch["music_exemplar"]], [np.float32, np.int32, bool, np.int32, np.float32])
+
+
+def test_unpaired_fields_come_from_the_right_sources(dataset):
+    sampler = make(dataset, mirror=False, history_frames=150)
+    train = usable_train(dataset)
+    frames = {name: r.frames for name, r in train.items()}
+    features = {m: dataset.music[m].features for m in ("mBR0", "mBR1", "mPO0", "mPO1", "mHO4", "mHO5")}
+    genre_of = {m: dataset.music[m].genre_index for m in features}
+    seen = set()
+    for _ in range(6):
+        batch = sampler.next_batch()
+        for b in range(16):
+            name, start = find_window(batch["motion"][b], frames)
+            record = train[name]
+            seen.add(name)
+            style = batch["style"][b]
+            assert style == record.genre_index
+            ftnb = music.frames_to_next_beat(np.flatnonzero(record.motion_beats), len(record.frames), 40)
+            np.testing.assert_array_equal(batch["beats"][b], ftnb[start:start + 47])
+            exemplar_music, _ = find_window(batch["music_exemplar"][b], features)
+            positive_music, _ = find_window(batch["music_positive"][b], features)
+            negative_music, _ = find_window(batch["music_negative"][b], features)
+            assert exemplar_music != record.music_id and positive_music != record.music_id
+            assert genre_of[exemplar_music] == style and genre_of[positive_music] == style
+            assert genre_of[negative_music] != style
+            exemplar_dance, _ = find_window(batch["motion_exemplar"][b], frames)
+            assert train[exemplar_dance].genre_index == style
+            valid = batch["history_mask"][b]
+            assert valid[:valid.sum()].all()  # real frames first, then padding
+            history_dance, _ = find_window(batch["history"][b][valid], frames)
+            assert train[history_dance].genre_index == style
+            assert valid.sum() == min(150, len(frames[history_dance]))
+            assert not batch["history"][b][~valid].any()
+    assert len(seen) >= 10  # the draws spread over the dances
+
+
+def test_paired_mode_uses_the_aligned_own_music(dataset):
+    sampler = make(dataset, paired=True, mirror=False)
+    train = usable_train(dataset)
+    frames = {name: r.frames for name, r in train.items()}
+    for _ in range(3):
+        batch = sampler.next_batch()
+        for b in range(16):
+            name, start = find_window(batch["motion"][b], frames)
+            piece = dataset.music[train[name].music_id]
+            np.testing.assert_array_equal(batch["music_exemplar"][b], piece.features[start:start + 40])
+            np.testing.assert_array_equal(batch["beats"][b], piece.frames_to_next_beat[start:start + 47])
+
+
+def test_mirroring_is_consistent_within_a_sample(dataset):
+    sampler = make(dataset, mirror=True, history_frames=60)
+    train = usable_train(dataset)
+    plain = {name: r.frames for name, r in train.items()}
+    mirrored = {name: labels.mirror_frames(r.frames) for name, r in train.items()}
+    flips = []
+    for _ in range(3):
+        batch = sampler.next_batch()
+        for b in range(16):
+            flipped = find_window(batch["motion"][b], plain) is None
+            sources = mirrored if flipped else plain
+            assert find_window(batch["motion"][b], sources) is not None
+            assert find_window(batch["motion_exemplar"][b], sources) is not None
+            assert find_window(batch["history"][b][batch["history_mask"][b]], sources) is not None
+            flips.append(flipped)
+    assert 0.25 < np.mean(flips) < 0.75
+
+
+def test_state_restore_resumes_the_same_batches(dataset):
+    sampler = make(dataset, batch_size=4, seed=7)
+    for _ in range(5):
+        sampler.next_batch()
+    state = json.loads(json.dumps(sampler.state()))
+    expected = [sampler.next_batch() for _ in range(5)]
+    fresh = make(dataset, batch_size=4, seed=123)
+    fresh.restore(state)
+    for want, got in zip(expected, [fresh.next_batch() for _ in range(5)]):
+        chex.assert_trees_all_equal(want, got)
+    # the same seed gives the same stream, another seed another one
+    a, b, c = (make(dataset, batch_size=4, seed=s).next_batch() for s in (1, 1, 2))
+    chex.assert_trees_all_equal(a, b)
+    assert not np.array_equal(a["motion"], c["motion"])
+    with pytest.raises(DataError, match="different configuration"):
+        make(dataset, batch_size=8).restore(state)
+
+
+def test_single_music_style_is_refused_in_unpaired_mode(dataset):
+    without_mbr1 = dataclasses.replace(
+        dataset, sequences=[r for r in dataset.sequences if r.music_id != "mBR1"])
+    with pytest.raises(DataError, match="style BR has only mBR0 in split 'train'"):
+        make(without_mbr1)
+    make(without_mbr1, paired=True).next_batch()  # paired mode does not need a second piece
+    one_style = dataclasses.replace(dataset, sequences=[r for r in dataset.sequences if r.genre == "HO"])
+    with pytest.raises(DataError, match="one style only"):
+        make(one_style)
+
+
+def test_short_sequences_are_skipped_with_a_warning_or_refused(dataset):
+    with pytest.warns(UserWarning, match=SHORT_NAME):
+        sampler = Sampler(dataset, batch_size=8, seed=0)
+    assert SHORT_NAME not in sampler.config["sequences"]
+    only_short = dataclasses.replace(dataset, sequences=[r for r in dataset.sequences
+                                                         if r.name == SHORT_NAME])
+    with pytest.raises(DataError, match="no sequence of at least 47 frames"):
+        make(only_short)
+    with pytest.raises(DataError, match="no sequences"):
+        make(dataset, split="nonexistent")
+
+
+def test_validation_batches_are_deterministic_and_cover_the_split(dataset):
+    sampler = make(dataset, batch_size=4, history_frames=40)
+    first = list(sampler.validation_batches("val", 4))
+    second = list(sampler.validation_batches("val", 4))
+    chex.assert_trees_all_equal(first, second)
+    val = {r.name: r.frames for r in dataset.split("val")}
+    expected = sum(len(f) // 47 for f in val.values())
+    assert sum(len(b["motion"]) for b in first) == expected
+    assert all(len(b["motion"]) == 4 for b in first[:-1])
+    for batch in first:
+        for b in range(len(batch["motion"])):
+            name, start = find_window(batch["motion"][b], val)  # never mirrored
+            assert start % 47 == 0
+    # the training stream is not disturbed by validation
+    a = make(dataset, batch_size=4)
+    b = make(dataset, batch_size=4)
+    list(b.validation_batches("val"))
+    chex.assert_trees_all_equal(a.next_batch(), b.next_batch())
