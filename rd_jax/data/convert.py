@@ -1,0 +1,138 @@
+"""`python -m rd_jax convert IN OUT [--to pkl|npy|joints] [--fps N]`.
+
+Formats:
+  pkl     AIST++ motion pickle: smpl_poses (T, 72) axis-angle, smpl_trans (T, 3) times
+          smpl_scaling, optional "fps" entry (AIST++ files have none: 60 fps)
+  npy     our frame vectors (T, 219) float32 at 20 fps (a (T, 221) input keeps contacts out)
+  joints  SMPL-male FK joints (T, 24, 3) float32 in metres, `*.joints.npy`
+The input format is recognised from the file (.npy magic bytes and shape, else a pickle); the output
+format from --to or else the output name. Joints cannot be converted back: they carry no
+joint rotations.
+"""
+from __future__ import annotations
+
+import os
+import pathlib
+import tempfile
+
+import numpy as np
+
+from rd_jax import motion, skeleton
+from rd_jax.data import aist
+from rd_jax.data.aist import DataError
+
+FORMATS = ("pkl", "npy", "joints")
+
+
+def add_arguments(parser):
+    parser.add_argument("input", type=pathlib.Path, help="a .pkl, a (T, 219|221) .npy or a (T, 24, 3) .npy")
+    parser.add_argument("output", type=pathlib.Path, help="output file (.pkl, .npy or .joints.npy)")
+    parser.add_argument("--to", choices=FORMATS, default=None,
+                        help="output format (default: from the output name)")
+    parser.add_argument("--fps", type=int, default=motion.FPS,
+                        help="output frame rate for pkl/joints outputs from a pkl input: a divisor "
+                             "of the source rate, e.g. 60 keeps AIST++'s rate (default 20)")
+
+
+def run(args):
+    target = args.to or output_format(args.output)
+    convert(args.input, args.output, target, fps=args.fps)
+    print(f"wrote {args.output} ({target})")
+    return 0
+
+
+def output_format(path) -> str:
+    name = pathlib.Path(path).name.lower()
+    if name.endswith(".joints.npy"):
+        return "joints"
+    if name.endswith(".npy"):
+        return "npy"
+    if name.endswith(".pkl"):
+        return "pkl"
+    raise DataError(f"{path}: cannot tell the output format from the name; use --to pkl|npy|joints")
+
+
+def _is_npy(path: pathlib.Path) -> bool:
+    """True for a .npy file (by its magic bytes, whatever the name); a missing file counts as
+    .npy only when so named, so the error comes from the right reader."""
+    try:
+        with open(path, "rb") as handle:
+            return handle.read(6) == b"\x93NUMPY"
+    except OSError:
+        return path.suffix.lower() == ".npy"
+
+
+def _load_npy(path: pathlib.Path):
+    """(format, array) of a .npy input: frames (T, 219|221) or joints (T, 24, 3)."""
+    try:
+        array = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise DataError(f"{path}: file not found") from None
+    except Exception as error:
+        raise DataError(f"{path}: unreadable .npy ({type(error).__name__}: {error})") from None
+    if array.ndim == 3 and array.shape[1:] == (24, 3):
+        kind = "joints"
+    elif array.ndim == 2 and array.shape[1] in (motion.POSE_DIM, motion.FRAME_DIM):
+        kind = "npy"
+    else:
+        raise DataError(f"{path}: expected frames (T, 219) / (T, 221) or joints (T, 24, 3), "
+                        f"got shape {array.shape}")
+    if len(array) == 0:
+        raise DataError(f"{path}: contains no frames")
+    if not np.issubdtype(array.dtype, np.floating) or not np.isfinite(array).all():
+        raise DataError(f"{path}: values must be finite floats (dtype {array.dtype})")
+    return kind, array
+
+
+def _atomic_save_npy(path: pathlib.Path, array) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            np.save(handle, array)
+        os.replace(tmp, path)
+    except BaseException:
+        pathlib.Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def rotations_to_axis_angle(rotations):
+    """(T, 24, 3, 3) -> (T, 72) float32 axis-angle, after projecting each matrix to the nearest
+    rotation (model outputs need not be exactly orthonormal)."""
+    rotations = np.asarray(rotations, dtype=np.float64)
+    return skeleton.matrix_to_axis_angle(skeleton.orthonormalize(rotations)).reshape(
+        len(rotations), 72).astype(np.float32)
+
+
+def convert(input_path, output_path, target: str, fps: int = motion.FPS) -> None:
+    """Convert one motion file; see the module docstring for the formats."""
+    input_path, output_path = pathlib.Path(input_path), pathlib.Path(output_path)
+    if target not in FORMATS:
+        raise DataError(f"unknown output format {target!r} (choose from {', '.join(FORMATS)})")
+    if not _is_npy(input_path):
+        smpl = aist.read_smpl_motion(input_path)
+        if fps <= 0 or smpl.fps % fps:
+            raise DataError(f"{input_path}: --fps {fps} does not divide the source rate {smpl.fps}")
+        if target == "npy" and fps != motion.FPS:
+            raise DataError(f"{output_path}: our .npy frames are {motion.FPS} fps; --fps {fps} applies "
+                            "to pkl and joints outputs only")
+        step = smpl.fps // fps
+        root = smpl.translation[::step].astype(np.float64)
+        rotations = skeleton.axis_angle_to_matrix(
+            smpl.poses[::step].astype(np.float64).reshape(-1, 24, 3))
+    else:
+        kind, array = _load_npy(input_path)
+        if kind == "joints":
+            raise DataError(f"{input_path}: joint positions cannot be converted to {target}: they "
+                            "carry no joint rotations (convert from the .pkl or 219-D .npy instead)")
+        if fps != motion.FPS:
+            raise DataError(f"{input_path}: 219-D frames are {motion.FPS} fps and cannot be "
+                            f"resampled to {fps} fps")
+        root, rotations, _ = motion.unpack_frames(array.astype(np.float64))
+    if target == "pkl":
+        aist.write_motion_pkl(output_path, rotations_to_axis_angle(rotations), root,
+                              smpl_scaling=1.0, fps=fps)
+    elif target == "npy":
+        _atomic_save_npy(output_path, motion.pack_frames(root, rotations).astype(np.float32))
+    else:
+        _atomic_save_npy(output_path, skeleton.forward_kinematics(rotations, root).astype(np.float32))
