@@ -13,10 +13,17 @@ import jax.numpy as jnp
 from rd_jax.model.config import ModelConfig
 
 
+def _norm(x):
+    """‖x‖₂ over the last axis, keepdims, with a zero (not NaN) gradient at x = 0: h is exactly
+    zero at the real positions while b_h is at its zero initialisation."""
+    squared = jnp.sum(jnp.square(x.astype(jnp.float32)), axis=-1, keepdims=True)
+    positive = squared > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)
+
+
 def mag_scale(z, h, beta: float, eps: float):
     """α = min(‖z‖ / (‖h‖ + eps) · β, 1) per token: (..., d), (..., d) -> (..., 1)."""
-    z_norm = jnp.linalg.norm(z.astype(jnp.float32), axis=-1, keepdims=True)
-    h_norm = jnp.linalg.norm(h.astype(jnp.float32), axis=-1, keepdims=True)
+    z_norm, h_norm = _norm(z), _norm(h)
     return jnp.minimum(z_norm / (h_norm + eps) * beta, 1.0)
 
 
