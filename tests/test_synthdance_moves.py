@@ -71,14 +71,18 @@ def test_upper_arm_axis_angle_points_both_arms_where_asked(elevation, forward):
     aa[skeleton.MIRROR_PERMUTATION[moves.LSHOULDER]] = left * moves.MIRROR_SIGN
     joints = skeleton.smpl_poses_to_joints(aa.reshape(72), np.zeros(3))
     target = np.array([np.sin(elevation) * np.cos(forward), -np.cos(elevation), np.sin(elevation) * np.sin(forward)])
+    rest = skeleton.rest_joint_positions()
     for shoulder, elbow, sign in ((16, 18, 1.0), (17, 19, -1.0)):
-        bone = joints[elbow] - joints[shoulder]
-        rest = skeleton.rest_joint_positions()
+        # the rest bone runs along +-x (to within a few degrees): it ends up along the target,
+        # mirrored in x for the right arm
         rest_bone = rest[elbow] - rest[shoulder]
-        # the rest bone is not exactly along x, so compare the rotation of +x instead of the bone
+        bone = joints[elbow] - joints[shoulder]
+        rest_angle = np.arccos(abs(rest_bone[0]) / np.linalg.norm(rest_bone))
+        mirrored_target = target * np.array([sign, 1, 1])
+        angle = np.arccos(np.clip(bone @ mirrored_target / np.linalg.norm(bone), -1, 1))
+        assert angle <= rest_angle + 1e-9
         rotation = skeleton.axis_angle_to_matrix(aa[shoulder])
-        np.testing.assert_allclose(rotation @ np.array([sign, 0, 0]), target * np.array([sign, 1, 1]), atol=1e-9)
-        np.testing.assert_allclose(np.linalg.norm(bone), np.linalg.norm(rest_bone), rtol=1e-9)
+        np.testing.assert_allclose(rotation @ np.array([sign, 0, 0]), mirrored_target, atol=1e-9)
 
 
 def test_every_style_move_combination_stays_within_joint_limits():

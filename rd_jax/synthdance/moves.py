@@ -137,6 +137,9 @@ def _set_arm(keys: PhraseKeys, beat: int, side: int, elevation: float, forward: 
     _add_joint(keys, beat, LWRIST, [0, 0, wrist], side)
 
 
+# Every move is `move(amount, rng) -> PhraseKeys`: amount scales its amplitude (about 0.7-1.3),
+# rng picks sides and variants. The MOVES table below names them per body part.
+
 # --- leg moves: offsets on the stance -------------------------------------------------------
 
 def legs_bounce(amount, rng):

@@ -106,6 +106,14 @@ def _place(track: np.ndarray, sound: np.ndarray, at_s: float, sr: int, gain: flo
     track[start:stop] += gain * sound[:stop - start]
 
 
+def beat_times(bpm: float, first_beat_s: float, duration_s: float) -> np.ndarray:
+    """(B,) seconds of the beats first_beat_s + k 60 / bpm, k >= 0, that lie before duration_s."""
+    period = 60.0 / bpm
+    count = max(int(np.floor((duration_s - first_beat_s) / period)) + 1, 0)
+    times = first_beat_s + period * np.arange(count)
+    return times[times < duration_s]
+
+
 def synthesize_piece(style: MusicStyle, bpm: float, duration_s: float, first_beat_s: float,
                      transpose: int, rng: np.random.Generator, sr: int = AUDIO_SR):
     """Render one piece.
@@ -115,15 +123,12 @@ def synthesize_piece(style: MusicStyle, bpm: float, duration_s: float, first_bea
       first_beat_s: time of beat 0 (the first downbeat); transpose: semitones added to the key.
     Returns:
       samples (round(duration_s * sr),) float32 in [-0.9, 0.9] and
-      beat_times (B,) float64 seconds of every beat inside the piece (beat k at
-      first_beat_s + k * 60 / bpm).
+      beat_times (B,) float64 seconds of every beat inside the piece (see `beat_times`).
     """
     num_samples = int(round(duration_s * sr))
     track = np.zeros(num_samples)
     beat_s = 60.0 / bpm
     step_s = beat_s / STEPS_PER_BEAT
-    beat_times = first_beat_s + beat_s * np.arange(int(np.floor((duration_s - first_beat_s) / beat_s)) + 1)
-    beat_times = beat_times[beat_times < duration_s]
     kick, snare, clap = _kick(sr, style.kick_pitch_hz), _snare(sr, rng), _clap(sr, rng)
     hat = _noise_burst(sr, rng, 0.05, 0.012, True)
     open_hat = _noise_burst(sr, rng, 0.2, 0.06, True)
@@ -158,4 +163,4 @@ def synthesize_piece(style: MusicStyle, bpm: float, duration_s: float, first_bea
             if step in style.chord_steps:
                 _place(track, chord, at, sr, 0.08)
     track *= 0.9 / max(np.max(np.abs(track)), 1e-9)
-    return track.astype(np.float32), beat_times
+    return track.astype(np.float32), beat_times(bpm, first_beat_s, duration_s)

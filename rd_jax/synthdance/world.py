@@ -34,7 +34,7 @@ from tqdm import tqdm
 
 from rd_jax.data import aist
 from rd_jax.synthdance import moves
-from rd_jax.synthdance.music import AUDIO_SR, synthesize_piece
+from rd_jax.synthdance.music import AUDIO_SR, beat_times, synthesize_piece
 from rd_jax.synthdance.styles import STYLE_ORDER, STYLES, TEST_MUSIC, DanceStyle
 
 MOTION_FPS = 60
@@ -110,14 +110,15 @@ def plan_world(num_styles: int = 4, minutes_per_style: float = 2.5, seed: int = 
         # at least one val dance and one paired and one unpaired training dance per style
         others = max(3, int(round((minutes_per_style * 60 - 2 * TEST_UNPAIRED_SECONDS) / np.mean(DANCE_SECONDS))))
         val_count = 2 if others >= 5 else 1
-        train_count = others - val_count
-        paired_train = min(len(train_pieces), max(1, train_count // 3))
-        for index in range(others):
-            split = "val" if index < val_count else "train"
-            paired = index == 1 if split == "val" else index - val_count < paired_train
-            piece = train_pieces[int(rng.integers(len(train_pieces)))] if split == "val" or not paired \
-                else train_pieces[(index - val_count) % len(train_pieces)]
-            roles.append((split, paired, piece))
+        paired_train = min(len(train_pieces), max(1, (others - val_count) // 3))
+        # val: one unpaired dance, plus a paired one when there are enough dances
+        for paired in (False, True)[:val_count]:
+            roles.append(("val", paired, train_pieces[int(rng.integers(len(train_pieces)))]))
+        # train: paired dances on distinct pieces first, then unpaired ones
+        for index in range(others - val_count):
+            paired = index < paired_train
+            piece = train_pieces[index] if paired else train_pieces[int(rng.integers(len(train_pieces)))]
+            roles.append(("train", paired, piece))
         for choreography, (split, paired, piece) in enumerate(roles, start=1):
             dancer = genre * DANCERS_PER_STYLE + 1 + int(rng.integers(DANCERS_PER_STYLE))
             if paired:
@@ -132,14 +133,6 @@ def plan_world(num_styles: int = 4, minutes_per_style: float = 2.5, seed: int = 
             dances.append(DancePlan(name, code, split, paired, piece.music_id, bpm, first_beat,
                                     round(duration, 3), dancer, choreography))
     return WorldPlan(seed, codes, tuple(pieces), tuple(dances))
-
-
-def beat_times(bpm: float, first_beat_s: float, duration_s: float) -> np.ndarray:
-    """(B,) seconds of the beats first_beat_s + k 60 / bpm that lie in [0, duration_s)."""
-    period = 60.0 / bpm
-    count = int(np.floor((duration_s - first_beat_s) / period)) + 1
-    times = first_beat_s + period * np.arange(max(count, 0))
-    return times[times < duration_s]
 
 
 @dataclass(frozen=True)
