@@ -83,6 +83,24 @@ def pool_labels(labels, factor: int = 3):
     return padded.reshape((-1, factor) + labels.shape[1:]).any(axis=1)
 
 
+def _mirror_index_and_sign():
+    """Mirroring as one gather and one sign flip over the 221 frame channels."""
+    index = np.arange(motion.FRAME_DIM)
+    sign = np.ones(motion.FRAME_DIM)
+    sign[motion.ROOT.start] = -1.0  # root x
+    reflect = np.array([-1.0, 1.0, 1.0])
+    rotation_sign = (reflect[:, None] * reflect[None, :]).reshape(9)  # M R M flips (x, .) xor (., x)
+    for joint, source in enumerate(skeleton.MIRROR_PERMUTATION):
+        target = slice(motion.ROTATIONS.start + 9 * joint, motion.ROTATIONS.start + 9 * joint + 9)
+        index[target] = motion.ROTATIONS.start + 9 * source + np.arange(9)
+        sign[target] = rotation_sign
+    index[motion.CONTACTS] = index[motion.CONTACTS][::-1]
+    return index, sign
+
+
+_MIRROR_INDEX, _MIRROR_SIGN = _mirror_index_and_sign()
+
+
 def mirror_frames(frames):
     """Mirror frame vectors left <-> right (SPEC §1.2). (..., T, 219|221) -> same shape.
 
@@ -90,12 +108,11 @@ def mirror_frames(frames):
     negated and the two contact channels swap. Applying it twice is the identity.
     """
     frames = np.asarray(frames)
-    root, rotations, contacts = motion.unpack_frames(frames)
-    sign = np.array([-1.0, 1.0, 1.0], dtype=frames.dtype)
-    # M R M flips the sign of entry (i, j) when exactly one of i, j is the x axis
-    rotations = rotations[..., skeleton.MIRROR_PERMUTATION, :, :] * (sign[:, None] * sign[None, :])
-    mirrored_contacts = None if contacts is None else contacts[..., ::-1]
-    return motion.pack_frames(root * sign, rotations, mirrored_contacts).astype(frames.dtype)
+    dim = frames.shape[-1]
+    if dim not in (motion.POSE_DIM, motion.FRAME_DIM):
+        raise ValueError(f"frame vectors must have {motion.POSE_DIM} or {motion.FRAME_DIM} values, "
+                         f"got {frames.shape}")
+    return frames[..., _MIRROR_INDEX[:dim]] * _MIRROR_SIGN[:dim].astype(frames.dtype)
 
 
 def mirror_joints(joints):

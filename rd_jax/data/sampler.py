@@ -27,13 +27,21 @@ import warnings
 import numpy as np
 
 from rd_jax import motion
-from rd_jax.data import aist, labels, music
+from rd_jax.data import labels, music
 from rd_jax.data.aist import DataError
 
 VALIDATION_SEED = 0
 
 
 class Sampler:
+    """Seeded batches of one split of a cache Dataset (see the module docstring).
+
+    Batch layout (B = batch_size, W = window, L = window + predict, H = history_frames):
+    motion (B, L, 221), beats (B, L) int32, motion_exemplar (B, W, 221), music_exemplar /
+    music_positive / music_negative (B, W, 32), history (B, H, 221), history_mask (B, H)
+    bool, style (B,) int32; floats are float32.
+    """
+
     def __init__(self, dataset, *, split: str = "train", batch_size: int, seed: int,
                  paired: bool = False, history_frames: int = 120, mirror: bool = True,
                  window: int = 40, predict: int = 7, beat_cap: int = 40):
@@ -122,38 +130,47 @@ class Sampler:
         start = rng.integers(0, len(array) - length + 1)
         return array[start:start + length]
 
-    def _sample(self, rng, record, start, pool):
-        """One sample of dance `record` whose L-frame window starts at `start`."""
+    def _empty_batch(self, size):
+        w, l, h = self.window, self.length, self.history_frames
+        return {
+            "motion": np.empty((size, l, motion.FRAME_DIM), np.float32),
+            "beats": np.empty((size, l), np.int32),
+            "motion_exemplar": np.empty((size, w, motion.FRAME_DIM), np.float32),
+            "music_exemplar": np.empty((size, w, music.FEATURE_DIM), np.float32),
+            "music_positive": np.empty((size, w, music.FEATURE_DIM), np.float32),
+            "music_negative": np.empty((size, w, music.FEATURE_DIM), np.float32),
+            "history": np.zeros((size, h, motion.FRAME_DIM), np.float32),
+            "history_mask": np.zeros((size, h), bool),
+            "style": np.empty((size,), np.int32),
+        }
+
+    def _fill(self, batch, b, rng, record, start, pool):
+        """Write sample b: dance `record` with its L-frame window starting at `start`."""
         stop = start + self.length
+        batch["motion"][b] = record.frames[start:stop]
         if self.paired:
             _, own_features, own_beats = self._music[record.music_id]
-            beats = own_beats[start:stop]
-            music_exemplar = own_features[start:start + self.window]
+            batch["beats"][b] = own_beats[start:stop]
+            batch["music_exemplar"][b] = own_features[start:start + self.window]
             positive_ids = [m for m, (g, _, _) in self._music.items() if g == record.genre_index]
         else:
-            beats = self._frames_to_next_motion_beat(record)[start:stop]
+            batch["beats"][b] = self._frames_to_next_motion_beat(record)[start:stop]
             positive_ids = self._exemplar_candidates(record)
-            music_exemplar = self._window(rng, self._music[positive_ids[rng.integers(len(positive_ids))]][1],
-                                          self.window)
-        positive = self._window(rng, self._music[positive_ids[rng.integers(len(positive_ids))]][1],
-                                self.window)
+            batch["music_exemplar"][b] = self._window(
+                rng, self._music[positive_ids[rng.integers(len(positive_ids))]][1], self.window)
+        batch["music_positive"][b] = self._window(
+            rng, self._music[positive_ids[rng.integers(len(positive_ids))]][1], self.window)
         negative_ids = [m for m, (g, _, _) in self._music.items() if g != record.genre_index]
-        negative = self._window(rng, self._music[negative_ids[rng.integers(len(negative_ids))]][1],
-                                self.window)
+        batch["music_negative"][b] = self._window(
+            rng, self._music[negative_ids[rng.integers(len(negative_ids))]][1], self.window)
         same_style = pool[record.genre_index]
-        exemplar_source = same_style[rng.integers(len(same_style))]
-        motion_exemplar = self._window(rng, exemplar_source.frames, self.window)
+        batch["motion_exemplar"][b] = self._window(
+            rng, same_style[rng.integers(len(same_style))].frames, self.window)
         history_source = same_style[rng.integers(len(same_style))].frames
-        history = np.zeros((self.history_frames, motion.FRAME_DIM), np.float32)
         valid = min(self.history_frames, len(history_source))
-        history[:valid] = self._window(rng, history_source, valid)
-        return {
-            "motion": record.frames[start:stop], "beats": beats,
-            "motion_exemplar": motion_exemplar, "music_exemplar": music_exemplar,
-            "music_positive": positive, "music_negative": negative,
-            "history": history, "history_mask": np.arange(self.history_frames) < valid,
-            "style": record.genre_index,
-        }
+        batch["history"][b, :valid] = self._window(rng, history_source, valid)
+        batch["history_mask"][b, :valid] = True
+        batch["style"][b] = record.genre_index
 
     def _frames_to_next_motion_beat(self, record):
         if record.name not in self._motion_beats:
@@ -161,18 +178,9 @@ class Sampler:
                 np.flatnonzero(record.motion_beats), len(record.frames), self.beat_cap)
         return self._motion_beats[record.name]
 
-    def _collate(self, samples, flips):
-        batch = {
-            "motion": np.stack([s["motion"] for s in samples]).astype(np.float32),
-            "beats": np.stack([s["beats"] for s in samples]).astype(np.int32),
-            "motion_exemplar": np.stack([s["motion_exemplar"] for s in samples]).astype(np.float32),
-            "music_exemplar": np.stack([s["music_exemplar"] for s in samples]).astype(np.float32),
-            "music_positive": np.stack([s["music_positive"] for s in samples]).astype(np.float32),
-            "music_negative": np.stack([s["music_negative"] for s in samples]).astype(np.float32),
-            "history": np.stack([s["history"] for s in samples]).astype(np.float32),
-            "history_mask": np.stack([s["history_mask"] for s in samples]),
-            "style": np.array([s["style"] for s in samples], dtype=np.int32),
-        }
+    @staticmethod
+    def _mirror(batch, flips):
+        """Mirror the motion, motion exemplar and history of the samples where flips is True."""
         if flips.any():
             for key in ("motion", "motion_exemplar", "history"):  # zero padding mirrors to zero
                 batch[key][flips] = labels.mirror_frames(batch[key][flips])
@@ -193,14 +201,14 @@ class Sampler:
     def next_batch(self) -> dict:
         """The next training batch: a dict of numpy arrays (layout in the module docstring)."""
         rng, pool = self._rng, self._style_pool(self._sequences)
-        samples = []
-        for _ in range(self.batch_size):
+        batch = self._empty_batch(self.batch_size)
+        for b in range(self.batch_size):
             record = self._sequences[rng.integers(len(self._sequences))]
             start = int(rng.integers(0, self._max_start(record) + 1))
-            samples.append(self._sample(rng, record, start, pool))
+            self._fill(batch, b, rng, record, start, pool)
         flips = rng.random(self.batch_size) < 0.5 if self.mirror else np.zeros(self.batch_size, bool)
         self._batches_drawn += 1
-        return self._collate(samples, flips)
+        return self._mirror(batch, flips)
 
     def state(self) -> dict:
         """JSON-serialisable position of the sampler (its RNG state and batch count)."""
@@ -240,10 +248,8 @@ class Sampler:
         windows = [(r, start) for r in sequences for start in range(0, self._max_start(r) + 1, self.length)]
         for first in range(0, len(windows), batch_size):
             chunk = windows[first:first + batch_size]
-            samples = [self._sample(rng, record, start, pool) for record, start in chunk]
-            yield self._collate(samples, np.zeros(len(chunk), bool))
+            batch = self._empty_batch(len(chunk))
+            for b, (record, start) in enumerate(chunk):
+                self._fill(batch, b, rng, record, start, pool)
+            yield batch
 
-
-def genre_names(style_indices) -> list:
-    """Genre codes of an array of style indices (for logging)."""
-    return [aist.GENRES[int(i)] for i in style_indices]
