@@ -51,6 +51,7 @@ class ModelConfig:
     dtype: str = "float32"
 
     def __post_init__(self):
+        object.__setattr__(self, "history_conv_kernels", tuple(self.history_conv_kernels))  # hashable
         if self.fusion not in FUSIONS:
             raise ValueError(f"fusion must be one of {FUSIONS}, got {self.fusion!r}")
         if self.style_pooling not in STYLE_POOLINGS:

@@ -50,7 +50,7 @@ class RobustDancer(nn.Module):
 
     def encode_music_style(self, music, deterministic: bool = True):
         """(B, W, 32) -> (B, d) music style vector (the triplet loss acts on it)."""
-        return pool_style(self.music_encoder(music, deterministic=deterministic), self.config.style_pooling)
+        return self.music_style_term(music, deterministic)[1]
 
     def encode_motion_style(self, motion, deterministic: bool = True):
         """(B, W, 221) -> (B, d) motion style vector."""
@@ -63,13 +63,22 @@ class RobustDancer(nn.Module):
         for fusion "mt" it is the sum of the two encoders' token matrices, (B, W, d), which the
         generator appends to its motion tokens.
         """
-        c = self.config
-        music_tokens = self.music_encoder(music_exemplar, deterministic=deterministic)
-        motion_tokens = self.motion_encoder(motion_exemplar, deterministic=deterministic)
-        music_style = pool_style(music_tokens, c.style_pooling)
-        if c.fusion == "mt":
-            return music_tokens + motion_tokens, music_style
-        return music_style + pool_style(motion_tokens, c.style_pooling), music_style
+        music_term, music_style = self.music_style_term(music_exemplar, deterministic)
+        return music_term + self.motion_style_term(motion_exemplar, deterministic), music_style
+
+    def music_style_term(self, music_exemplar, deterministic: bool = True):
+        """-> (the music part of H_style, music style vector (B, d)); see encode_style.
+
+        The rollout re-encodes the music window each step but the motion exemplar only once.
+        """
+        tokens = self.music_encoder(music_exemplar, deterministic=deterministic)
+        music_style = pool_style(tokens, self.config.style_pooling)
+        return (tokens if self.config.fusion == "mt" else music_style), music_style
+
+    def motion_style_term(self, motion_exemplar, deterministic: bool = True):
+        """-> the motion part of H_style: (B, d) for fusion "cln", (B, W, d) for "mt"."""
+        tokens = self.motion_encoder(motion_exemplar, deterministic=deterministic)
+        return tokens if self.config.fusion == "mt" else pool_style(tokens, self.config.style_pooling)
 
     def history_keys(self, frames):
         """(B, T, 221) -> (B, T - 9, d): key j summarises frames [j, j + 10)."""

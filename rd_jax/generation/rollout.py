@@ -1,0 +1,195 @@
+"""Autoregressive rollout (SPEC §4) as a jitted `lax.scan` over generated frames.
+
+Step t (t ≥ w = 40) generates frames [t, t + stride) from: the input frames [t − 40, t), the
+beat context [t − 40, t + 7), the music exemplar window [t − 39, t] (the 40 frames ending at
+the frame being generated, re-encoded each step unless a fixed exemplar is given), the motion
+style exemplar (encoded once) and the whole history [0, t).
+
+The history lives in fixed-capacity buffers (frames, keys, per-frame values) with a validity
+mask, so every step has the same shapes: a step embeds only its new frames and computes only
+the keys whose 10-frame window ends in them, instead of re-running CNN_k over the past.
+Capacities are rounded up to buckets of `chunk_steps` steps, so songs of similar length share
+one compiled program; the scan runs in chunks of `chunk_steps` steps between which a progress
+bar advances.
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm import tqdm
+
+from rd_jax import motion, skeleton
+from rd_jax.model import ModelConfig, RobustDancer
+from rd_jax.model.history import history_key_mask
+
+
+def feedback_frames(predicted):
+    """(..., 221) predicted frames -> the same with each rotation re-orthonormalised."""
+    root, rotations, contacts = motion.unpack_frames(predicted)
+    return motion.pack_frames(root, skeleton.orthonormalize(rotations), contacts)
+
+
+def step_count(num_frames: int, window: int, stride: int) -> int:
+    """Steps needed to extend a `window`-frame seed to `num_frames` frames."""
+    return -(-(num_frames - window) // stride)
+
+
+def buffer_capacity(steps: int, window: int, stride: int) -> int:
+    """Frames the buffers hold after `steps` steps (the last step may run past the song)."""
+    return window + steps * stride
+
+
+@functools.lru_cache(maxsize=32)
+def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochastic: bool, fixed_music: bool):
+    """jit of one chunk of `chunk_steps` steps: (params, state, inputs, first_t) -> state."""
+    model = RobustDancer(config)
+    w, m, n = config.window, config.key_window, config.predict
+
+    def apply(params, method, *args, rng=None):
+        """A model method that takes `deterministic`: dropout on when an rng is given."""
+        if rng is None:
+            return model.apply(params, *args, True, method=method)
+        return model.apply(params, *args, False, method=method, rngs={"dropout": rng})
+
+    def step(params, inputs, state, t):
+        frames, keys, values = state["frames"], state["keys"], state["values"]
+        rng = jax.random.fold_in(inputs["rng"], t) if stochastic else None
+        window = jax.lax.dynamic_slice_in_dim(frames, t - w, w, axis=1)
+        beats = jax.lax.dynamic_slice_in_dim(inputs["beats"], t - w, w + n, axis=1)
+        if fixed_music:
+            music_term = inputs["music_term"]
+        else:
+            music_window = jax.lax.dynamic_slice_in_dim(inputs["music"], t - w + 1, w, axis=1)
+            music_term = apply(params, RobustDancer.music_style_term, music_window, rng=rng)[0]
+        style = music_term + inputs["motion_term"]
+        history_embedding = None
+        if config.use_long_history:
+            frame_mask = (jnp.arange(frames.shape[1]) < t)[None]
+            key_mask = history_key_mask(frame_mask, m, n)
+            query = model.apply(params, window, method=RobustDancer.history_query)
+            history_embedding = model.apply(params, query, keys, values, key_mask, method=RobustDancer.attend_history)
+        predicted = apply(params, RobustDancer.generate, window, beats, style, history_embedding, rng=rng)
+        new_frames = feedback_frames(predicted[:, :stride]).astype(frames.dtype)
+        frames = jax.lax.dynamic_update_slice_in_dim(frames, new_frames, t, axis=1)
+        if config.use_long_history:
+            # The keys whose window [j, j + m) ends in a new frame: j = t − m + 1 … t + stride − m.
+            recent = jax.lax.dynamic_slice_in_dim(frames, t - m + 1, m + stride - 1, axis=1)
+            keys = jax.lax.dynamic_update_slice_in_dim(
+                keys, model.apply(params, recent, method=RobustDancer.history_keys).astype(keys.dtype), t - m + 1,
+                axis=1)
+            values = jax.lax.dynamic_update_slice_in_dim(
+                values, model.apply(params, new_frames, method=RobustDancer.history_frame_values).astype(values.dtype),
+                t, axis=1)
+        return {"frames": frames, "keys": keys, "values": values}
+
+    @jax.jit
+    def run_chunk(params, state, inputs, first_t):
+        steps = first_t + stride * jnp.arange(chunk_steps)
+        state, _ = jax.lax.scan(lambda s, t: (step(params, inputs, s, t), None), state, steps)
+        return state
+
+    return run_chunk
+
+
+@functools.lru_cache(maxsize=32)
+def _start_program(config: ModelConfig, capacity: int, fixed_music: bool):
+    """jit of (params, seed, motion exemplar, fixed music exemplar) -> (initial state, style terms)."""
+    model = RobustDancer(config)
+
+    @jax.jit
+    def start(params, seed, motion_exemplar, music_exemplar):
+        batch, window, _ = seed.shape
+        frames = jnp.zeros((batch, capacity, config.frame_dim), jnp.float32).at[:, :window].set(seed)
+        state = {"frames": frames, "keys": jnp.zeros((batch, 0, 0)), "values": jnp.zeros((batch, 0, 0))}
+        if config.use_long_history:
+            seed_keys = model.apply(params, seed, method=RobustDancer.history_keys)
+            seed_values = model.apply(params, seed, method=RobustDancer.history_frame_values)
+            d = seed_keys.shape[-1]
+            keys = jnp.zeros((batch, capacity - config.key_window + 1, d), jnp.float32)
+            values = jnp.zeros((batch, capacity, d), jnp.float32)
+            state["keys"] = jax.lax.dynamic_update_slice_in_dim(keys, seed_keys.astype(jnp.float32), 0, axis=1)
+            state["values"] = jax.lax.dynamic_update_slice_in_dim(values, seed_values.astype(jnp.float32), 0, axis=1)
+        terms = {"motion_term": model.apply(params, motion_exemplar, method=RobustDancer.motion_style_term)}
+        if fixed_music:
+            terms["music_term"] = model.apply(params, music_exemplar, method=RobustDancer.music_style_term)[0]
+        return state, terms
+
+    return start
+
+
+def _check(name, array, shape):
+    array = np.asarray(array)
+    if array.shape != shape:
+        raise ValueError(f"rollout: {name} must have shape {shape}, got {array.shape}")
+    if np.issubdtype(array.dtype, np.floating) and not np.isfinite(array).all():
+        raise ValueError(f"rollout: {name} contains NaN or infinite values")
+    return array
+
+
+def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
+            num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None, chunk_steps: int = 100,
+            progress: bool = False) -> np.ndarray:
+    """Generate B dances (B songs, or B samples of one song with its inputs repeated) at once.
+
+    Args:
+      model, params: a RobustDancer and its variables ({"params": ...}).
+      seed_frames: (B, 40, 221) seed motion; it is the first 40 output frames.
+      music_features: (B, T, 32) per-frame music features over each whole (padded) song.
+      frames_to_next_beat: (B, T) int, from the music beats (capped like in training).
+      motion_exemplar: (B, 40, 221) motion style exemplar, encoded once.
+      num_frames: int or (B,) ints, 40 < num_frames ≤ T: each dance's length (default T).
+      stride: frames kept from each step's 7 predicted frames (1 = SPEC default).
+      rng: a jax PRNG key to sample with dropout on; None = deterministic.
+      music_exemplar: (B, 40, 32) fixed music exemplar; None = the window ending at each frame.
+      chunk_steps: bucket size (steps) of the compiled program; one progress update per chunk.
+    Returns:
+      (B, max(num_frames), 221) float32 frames, seed first; zeros past each dance's length.
+    """
+    config = model.config
+    w, n = config.window, config.predict
+    if not 1 <= stride <= n:
+        raise ValueError(f"rollout: stride must be in 1..{n}, got {stride}")
+    music_features = np.asarray(music_features, np.float32)
+    if music_features.ndim != 3:
+        raise ValueError(f"rollout: music_features must be (B, T, {config.music_dim}), got {music_features.shape}")
+    batch, song_frames = music_features.shape[:2]
+    _check("music_features", music_features, (batch, song_frames, config.music_dim))
+    seed_frames = _check("seed_frames", seed_frames, (batch, w, config.frame_dim)).astype(np.float32)
+    motion_exemplar = _check("motion_exemplar", motion_exemplar, (batch, w, config.frame_dim)).astype(np.float32)
+    beats = _check("frames_to_next_beat", frames_to_next_beat, (batch, song_frames)).astype(np.int32)
+    if music_exemplar is not None:
+        music_exemplar = _check("music_exemplar", music_exemplar, (batch, w, config.music_dim)).astype(np.float32)
+    lengths = np.broadcast_to(np.asarray(song_frames if num_frames is None else num_frames, np.int64), (batch,))
+    if lengths.min() <= w or lengths.max() > song_frames:
+        raise ValueError(f"rollout: num_frames must be in ({w}, {song_frames}], got {lengths.tolist()}")
+    out_frames = int(lengths.max())
+
+    steps = step_count(out_frames, w, stride)
+    bucket_steps = -(-steps // chunk_steps) * chunk_steps
+    capacity = buffer_capacity(bucket_steps, w, stride)
+    # Past its end a song has no beat (cap) and silent music; frames generated there are dropped.
+    beats_padded = np.full((batch, capacity + n), config.beat_cap, np.int32)
+    for b, length in enumerate(lengths):
+        beats_padded[b, :length] = np.clip(beats[b, :length], 0, config.beat_cap)
+    music_padded = np.zeros((batch, capacity, config.music_dim), np.float32)
+    kept = min(song_frames, capacity)
+    music_padded[:, :kept] = music_features[:, :kept]
+
+    fixed_music = music_exemplar is not None
+    state, terms = _start_program(config, capacity, fixed_music)(
+        params, seed_frames, motion_exemplar, music_exemplar if fixed_music else np.zeros((batch, w, config.music_dim),
+                                                                                           np.float32))
+    inputs = {"beats": jnp.asarray(beats_padded), "music": jnp.asarray(music_padded),
+              "rng": jax.random.key(0) if rng is None else rng, **terms}
+    run_chunk = _chunk_program(config, stride, chunk_steps, rng is not None, fixed_music)
+    with tqdm(total=steps, desc="rollout", unit="step", disable=not progress) as bar:
+        for chunk in range(bucket_steps // chunk_steps):
+            state = run_chunk(params, state, inputs, jnp.int32(w + chunk * chunk_steps * stride))
+            jax.block_until_ready(state["frames"])
+            bar.update(min(chunk_steps, steps - chunk * chunk_steps))
+    frames = np.array(state["frames"][:, :out_frames])
+    frames[np.arange(out_frames)[None] >= lengths[:, None]] = 0.0
+    return frames

@@ -1,0 +1,124 @@
+"""The jitted lax.scan rollout equals the model called step by step with a growing history.
+
+The reference below is the plain definition of SPEC §4: at step t, call RobustDancer.__call__
+on frames [t−40, t), beats [t−40, t+7), the music window [t−39, t] and the *whole* history so
+far with an all-True mask, keep the first `stride` predicted frames (rotations
+re-orthonormalised), append them. The rollout instead keeps fixed-capacity buffers, adds one
+key per new frame and runs in bucketed jitted chunks; both must agree to float tolerance.
+
+Keys built during the rollout (j ≥ 31) first become usable at t = 48 (their 7 value frames must
+exist), so every comparison runs past that point.
+"""
+import chex
+import jax
+import numpy as np
+import pytest
+
+from model_testing import small_model
+from rd_jax import motion
+from rd_jax.generation.rollout import _chunk_program, feedback_frames, rollout
+
+SONG_FRAMES = 49
+BATCH = 2
+CHUNK = 8
+
+
+@pytest.fixture(scope="module")
+def song():
+    model, params = small_model(seed=3)
+    rng = np.random.default_rng(5)
+    inputs = dict(seed_frames=rng.normal(size=(BATCH, 40, 221)).astype(np.float32),
+                  music_features=rng.normal(size=(BATCH, SONG_FRAMES + 15, 32)).astype(np.float32),
+                  frames_to_next_beat=rng.integers(0, 41, size=(BATCH, SONG_FRAMES + 15)).astype(np.int32),
+                  motion_exemplar=rng.normal(size=(BATCH, 40, 221)).astype(np.float32))
+    inputs["seed_frames"] = np.asarray(feedback_frames(inputs["seed_frames"]))  # genuine rotations, as in data
+    # The reference calls the model once per history length; jit caches one program per length
+    # (compiled without optimisation: the reference need not be fast, only plain).
+    call = jax.jit(lambda params, *args: model.apply(params, *args)["prediction"],
+                   compiler_options={"xla_backend_optimization_level": 0})
+    return model, params, inputs, call
+
+
+def reference_rollout(call, params, inputs, num_frames, stride=1, music_exemplar=None, beat_cap=40):
+    """One song (batch axis of 1): one model call per step with the whole history so far."""
+    beats = np.concatenate([inputs["frames_to_next_beat"][:, :num_frames], np.full((1, 14), beat_cap, np.int32)], 1)
+    music = inputs["music_features"]
+    frames = inputs["seed_frames"]
+    for t in range(40, num_frames, stride):
+        music_window = music[:, t - 39:t + 1] if music_exemplar is None else music_exemplar
+        prediction = call(params, frames[:, t - 40:t], beats[:, t - 40:t + 7], music_window, inputs["motion_exemplar"],
+                          frames[:, :t], np.ones((1, t), bool))
+        frames = np.concatenate([frames, np.asarray(feedback_frames(prediction[:, :stride]))], axis=1)
+    return frames[:, :num_frames]
+
+
+def one(inputs, b):
+    return {name: value[b:b + 1] for name, value in inputs.items()}
+
+
+def test_batched_rollout_of_two_lengths_equals_step_by_step_calls(song):
+    model, params, inputs, call = song
+    lengths = np.array([SONG_FRAMES, 45])
+    frames = rollout(model, params, **inputs, num_frames=lengths, chunk_steps=CHUNK)
+    chex.assert_shape(frames, (BATCH, SONG_FRAMES, 221))
+    chex.assert_type(frames, np.float32)
+    np.testing.assert_array_equal(frames[:, :40], inputs["seed_frames"])
+    np.testing.assert_array_equal(frames[1, 45:], 0.0)  # past the shorter dance's end
+    for b, length in enumerate(lengths):
+        np.testing.assert_allclose(frames[b:b + 1, :length], reference_rollout(call, params, one(inputs, b), length),
+                                   rtol=1e-4, atol=1e-4)
+    # Fed-back rotations are re-orthonormalised: proper rotations.
+    rotations = frames[0, 40:, motion.ROTATIONS].reshape(-1, 3, 3).astype(np.float64)
+    np.testing.assert_allclose(rotations @ rotations.transpose(0, 2, 1), np.broadcast_to(np.eye(3), rotations.shape),
+                               atol=1e-5)
+    np.testing.assert_allclose(np.linalg.det(rotations), 1.0, atol=1e-5)
+
+
+def test_unbatched_songs_of_one_bucket_share_one_program(song):
+    model, params, inputs, call = song
+    program = _chunk_program(model.config, 1, CHUNK, False, False)
+    compiled_before = program._cache_size()
+    batched = rollout(model, params, **inputs, num_frames=np.array([SONG_FRAMES, 45]), chunk_steps=CHUNK)
+    alone = rollout(model, params, **one(inputs, 1), num_frames=45, chunk_steps=CHUNK)  # 5 steps
+    longer = rollout(model, params, **one(inputs, 0), num_frames=48, chunk_steps=CHUNK)  # 8 steps, same bucket
+    chex.assert_shape([alone, longer], [(1, 45, 221), (1, 48, 221)])
+    np.testing.assert_allclose(alone[0], batched[1, :45], rtol=1e-5, atol=1e-5)
+    # (Not batched[0, :48]: a 48-frame song has no beats after frame 47, the 49-frame one has.)
+    np.testing.assert_allclose(longer, reference_rollout(call, params, one(inputs, 0), 48), rtol=1e-4, atol=1e-4)
+    assert program._cache_size() - compiled_before <= 1  # one program for B=1 and both lengths
+
+
+def test_stride_and_fixed_music_exemplar(song):
+    model, params, inputs, call = song
+    # Stride 7: steps at t = 40, 47, 54; the last one attends to the 7 keys built at t = 40.
+    # The music exemplar is fixed instead of the window ending at each generated frame.
+    exemplar = inputs["music_features"][:1, 3:43] * 0.5
+    frames = rollout(model, params, **one(inputs, 0), num_frames=56, stride=7, music_exemplar=exemplar,
+                     chunk_steps=CHUNK)
+    chex.assert_shape(frames, (1, 56, 221))
+    expected = reference_rollout(call, params, one(inputs, 0), 56, stride=7, music_exemplar=exemplar)
+    np.testing.assert_allclose(frames, expected, rtol=1e-4, atol=1e-4)
+    # Both options matter: the default (stride 1, moving music window) gives another dance.
+    assert np.abs(rollout(model, params, **one(inputs, 0), num_frames=56, chunk_steps=CHUNK) - frames).max() > 1e-3
+
+
+def test_dropout_sampling_is_reproducible_per_key(song):
+    model, params, inputs, _ = song
+    x = one(inputs, 0)
+    sample = lambda rng: rollout(model, params, **x, num_frames=44, rng=rng, chunk_steps=CHUNK)
+    first = sample(jax.random.key(1))
+    np.testing.assert_array_equal(sample(jax.random.key(1)), first)
+    assert np.abs(sample(jax.random.key(2)) - first).max() > 1e-4
+    assert np.abs(sample(None) - first).max() > 1e-4
+
+
+def test_bad_inputs_are_rejected_with_the_reason(song):
+    model, params, inputs, _ = song
+    with pytest.raises(ValueError, match="seed_frames must have shape"):
+        rollout(model, params, **dict(inputs, seed_frames=inputs["seed_frames"][:, :30]))
+    with pytest.raises(ValueError, match="music_features contains NaN"):
+        rollout(model, params, **dict(inputs, music_features=inputs["music_features"] * np.nan))
+    with pytest.raises(ValueError, match="num_frames"):
+        rollout(model, params, **inputs, num_frames=40)
+    with pytest.raises(ValueError, match="stride"):
+        rollout(model, params, **inputs, stride=8)
