@@ -1,8 +1,6 @@
 """A written SynthDance world: AIST++ formats, splits, beats, repetition, plausibility, styles."""
 import json
 import pathlib
-import subprocess
-import sys
 
 import chex
 import numpy as np
@@ -231,19 +229,34 @@ def test_music_styles_are_separable(world_dir, manifest):
     assert np.mean(svc.predict((x_test - mean) / std) == np.array(data["test"][1])) >= 0.8
 
 
-def test_cli_writes_a_world_and_rejects_bad_arguments(tmp_path):
-    def run(*args):
-        return subprocess.run([sys.executable, "-m", "rd_jax", "synthdance", *args],
-                              capture_output=True, text=True, timeout=120)
+def test_cli_writes_a_world_and_rejects_bad_arguments(tmp_path, capsys):
+    from rd_jax.cli import main
 
     out = tmp_path / "cli_world"
-    done = run("--out", str(out), "--styles", "1", "--minutes", "0.3", "--seed", "1")
-    assert done.returncode == 0, done.stderr
+    assert main(["synthdance", "--out", str(out), "--styles", "1", "--minutes", "0.3", "--seed", "1"]) == 0
     assert (out / "aist" / "splits" / "crossmodal_test.txt").read_text().strip()
-    again = run("--out", str(out), "--styles", "1", "--minutes", "0.3")
-    assert again.returncode == 2 and "not empty" in again.stderr and "Traceback" not in again.stderr
-    bad = run("--out", str(tmp_path / "x"), "--styles", "11")
-    assert bad.returncode == 2 and "--styles" in bad.stderr
+    capsys.readouterr()
+    assert main(["synthdance", "--out", str(out), "--styles", "1", "--minutes", "0.3"]) == 2
+    assert "not empty" in capsys.readouterr().err
+    assert main(["synthdance", "--out", str(tmp_path / "x"), "--styles", "11"]) == 2
+    assert "--styles" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
     # nothing half-written is left next to the output
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cli_world"]
+
+
+def test_a_failure_midway_leaves_neither_output_nor_staging(tmp_path, monkeypatch):
+    calls = []
+
+    def failing_render(plan, seed):
+        calls.append(plan.name)
+        if len(calls) == 3:
+            raise RuntimeError("disk full")
+        return real_render(plan, seed)
+
+    real_render = world.render_dance_plan
+    monkeypatch.setattr(world, "render_dance_plan", failing_render)
+    with pytest.raises(RuntimeError, match="disk full"):
+        world.write_world(tmp_path / "out", num_styles=1, minutes_per_style=0.3, progress=False)
+    assert len(calls) == 3
+    assert list(tmp_path.iterdir()) == []
