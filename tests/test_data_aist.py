@@ -132,8 +132,10 @@ def test_fps_entry_controls_decimation(tmp_path):
     ({"smpl_poses": np.zeros((4, 70)), "smpl_trans": np.zeros((4, 3))}, r"smpl_poses.*\(4, 70\)"),
     ({"smpl_poses": np.zeros((4, 72)), "smpl_trans": np.zeros((5, 3))}, r"smpl_trans.*\(5, 3\)"),
     ({"smpl_poses": np.full((4, 72), np.nan), "smpl_trans": np.zeros((4, 3))}, "smpl_poses has NaN"),
-    ({"smpl_poses": np.zeros((4, 72)), "smpl_trans": np.array([[0, 0, np.inf]] * 4)}, "smpl_trans has NaN/inf"),
-    ({"smpl_poses": np.zeros((4, 72)), "smpl_trans": np.zeros((4, 3)), "smpl_scaling": np.array([0.0])}, "smpl_scaling"),
+    ({"smpl_poses": np.zeros((4, 72)), "smpl_trans": np.array([[0, 0, np.inf]] * 4)},
+     "smpl_trans has NaN/inf"),
+    ({"smpl_poses": np.zeros((4, 72)), "smpl_trans": np.zeros((4, 3)), "smpl_scaling": np.array([0.0])},
+     "smpl_scaling"),
     ({"smpl_poses": np.zeros((0, 72)), "smpl_trans": np.zeros((0, 3))}, "N > 0"),
 ])
 def test_malformed_motion_files_name_file_and_problem(tmp_path, record, message):

@@ -142,7 +142,8 @@ def load_cache(directory, beat_cap: int = 40) -> Dataset:
     musics = {}
     for entry in index["music"]:
         arrays = _load_arrays(directory / entry["file"], MUSIC_KEYS)
-        events = arrays["onset_frames"] if index["settings"]["beat_source"] == "onset" else arrays["beat_frames"]
+        use_onsets = index["settings"]["beat_source"] == "onset"
+        events = arrays["onset_frames"] if use_onsets else arrays["beat_frames"]
         features = arrays["features"].astype(np.float32)
         musics[entry["music_id"]] = MusicRecord(
             entry["music_id"], entry["genre"], entry["genre_index"], features,

@@ -101,7 +101,10 @@ def onset_envelope(samples) -> np.ndarray:
 
 
 def onset_frames(samples, envelope=None) -> np.ndarray:
-    """Onset frames (int64, ascending) from librosa.onset.onset_detect on the onset envelope."""
+    """Onset frames (int64, ascending) from librosa.onset.onset_detect on the onset envelope.
+
+    librosa's envelope peaks on the frame of a sharp click or one frame (50 ms) after it.
+    """
     import librosa
 
     envelope = onset_envelope(samples) if envelope is None else envelope

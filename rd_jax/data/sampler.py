@@ -16,9 +16,10 @@ With `mirror`, each sample is mirrored with probability 0.5: its motion, motion 
 history together (beats and music are unchanged by a reflection).
 
 Music pieces are those of the split's dances. Sequences flagged too short in the cache or
-shorter than L frames (or, paired, whose music is shorter) are skipped with a warning naming them; construction raises a
-DataError when nothing usable remains or when unpaired sampling is impossible (a style
-with a single music piece, or fewer than two styles for the triplet negative).
+shorter than L frames (or, paired, whose music is shorter) are skipped with a warning
+naming them; construction raises a DataError when nothing usable remains or when unpaired
+sampling is impossible (a style with a single music piece, or fewer than two styles for
+the triplet negative).
 """
 from __future__ import annotations
 
