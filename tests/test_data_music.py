@@ -19,7 +19,7 @@ def clicks_from(offset_s, seconds, rate, channels=1):
 
 
 @pytest.mark.parametrize("extension, rate, channels", [
-    ("wav", 22050, 1), ("flac", 44100, 2), ("ogg", 48000, 1), ("wav", 10240, 2),
+    ("wav", 22050, 1), ("flac", 44100, 2), ("ogg", 48000, 1), ("wav", 10240, 2), ("mp3", 44100, 2),
 ])
 def test_any_format_rate_and_channel_count(tmp_path, extension, rate, channels):
     path = tmp_path / f"clicks.{extension}"

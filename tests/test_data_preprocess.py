@@ -143,3 +143,14 @@ def test_missing_music_and_bad_names_are_reported(aist_tree, tmp_path):
         preprocess(aist_dir, music_dir, tmp_path / "out", progress=False)
     with pytest.raises(DataError, match="index.json: not found"):
         cache.load_cache(tmp_path / "out")
+
+
+def test_load_cache_names_a_damaged_file(aist_cache, tmp_path):
+    out = tmp_path / "cache"
+    shutil.copytree(aist_cache, out)
+    (out / "music" / "mPO1.npz").write_bytes(b"garbage")
+    with pytest.raises(DataError, match="mPO1.npz: unreadable cache file"):
+        cache.load_cache(out)
+    (out / "index.json").write_text("{")
+    with pytest.raises(DataError, match="index.json: unreadable cache index"):
+        cache.load_cache(out)

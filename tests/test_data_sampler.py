@@ -171,6 +171,13 @@ def test_validation_batches_are_deterministic_and_cover_the_split(dataset):
         for b in range(len(batch["motion"])):
             name, start = find_window(batch["motion"][b], val)  # never mirrored
             assert start % 47 == 0
+    # paired validation takes the dance's own music at the same time
+    paired = list(make(dataset, paired=True, batch_size=4).validation_batches("val"))
+    for batch in paired:
+        for b in range(len(batch["motion"])):
+            name, start = find_window(batch["motion"][b], val)
+            piece = dataset.music[next(r for r in dataset.split("val") if r.name == name).music_id]
+            np.testing.assert_array_equal(batch["music_exemplar"][b], piece.features[start:start + 40])
     # the training stream is not disturbed by validation
     a = make(dataset, batch_size=4)
     b = make(dataset, batch_size=4)
