@@ -15,6 +15,7 @@ bar advances.
 from __future__ import annotations
 
 import functools
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -129,24 +130,29 @@ def _check(name, array, shape):
     return array
 
 
-def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
-            num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None, chunk_steps: int = 100,
-            progress: bool = False) -> np.ndarray:
-    """Generate B dances (B songs, or B samples of one song with its inputs repeated) at once.
+class RolloutRun(NamedTuple):
+    """A prepared rollout: call `run_chunk(params, state, inputs, t)` for each t in chunk_starts."""
+    run_chunk: Callable
+    state: dict
+    inputs: dict
+    chunk_starts: tuple
+    steps: int
+    lengths: np.ndarray  # (B,) frames of each dance
 
-    Args:
-      model, params: a RobustDancer and its variables ({"params": ...}).
-      seed_frames: (B, 40, 221) seed motion; it is the first 40 output frames.
-      music_features: (B, T, 32) per-frame music features over each whole (padded) song.
-      frames_to_next_beat: (B, T) int, from the music beats (capped like in training).
-      motion_exemplar: (B, 40, 221) motion style exemplar, encoded once.
-      num_frames: int or (B,) ints, 40 < num_frames ≤ T: each dance's length (default T).
-      stride: frames kept from each step's 7 predicted frames (1 = SPEC default).
-      rng: a jax PRNG key to sample with dropout on; None = deterministic.
-      music_exemplar: (B, 40, 32) fixed music exemplar; None = the window ending at each frame.
-      chunk_steps: bucket size (steps) of the compiled program; one progress update per chunk.
-    Returns:
-      (B, max(num_frames), 221) float32 frames, seed first; zeros past each dance's length.
+    def finish(self, state) -> np.ndarray:
+        """Final state -> (B, max(lengths), 221) frames, zeros past each dance's length."""
+        out_frames = int(self.lengths.max())
+        frames = np.array(state["frames"][:, :out_frames])
+        frames[np.arange(out_frames)[None] >= self.lengths[:, None]] = 0.0
+        return frames
+
+
+def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat,
+                    motion_exemplar, num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None,
+                    chunk_steps: int = 100) -> RolloutRun:
+    """Validate the inputs, pad them to the bucketed capacity and build the initial state.
+
+    Arguments as for `rollout`.
     """
     config = model.config
     w, n = config.window, config.predict
@@ -165,9 +171,8 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
     lengths = np.broadcast_to(np.asarray(song_frames if num_frames is None else num_frames, np.int64), (batch,))
     if lengths.min() <= w or lengths.max() > song_frames:
         raise ValueError(f"rollout: num_frames must be in ({w}, {song_frames}], got {lengths.tolist()}")
-    out_frames = int(lengths.max())
 
-    steps = step_count(out_frames, w, stride)
+    steps = step_count(int(lengths.max()), w, stride)
     bucket_steps = -(-steps // chunk_steps) * chunk_steps
     capacity = buffer_capacity(bucket_steps, w, stride)
     # Past its end a song has no beat (cap) and silent music; frames generated there are dropped.
@@ -179,17 +184,41 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
     music_padded[:, :kept] = music_features[:, :kept]
 
     fixed_music = music_exemplar is not None
-    state, terms = _start_program(config, capacity, fixed_music)(
-        params, seed_frames, motion_exemplar, music_exemplar if fixed_music else np.zeros((batch, w, config.music_dim),
-                                                                                           np.float32))
+    if not fixed_music:
+        music_exemplar = np.zeros((batch, w, config.music_dim), np.float32)  # unused placeholder
+    state, terms = _start_program(config, capacity, fixed_music)(params, seed_frames, motion_exemplar, music_exemplar)
     inputs = {"beats": jnp.asarray(beats_padded), "music": jnp.asarray(music_padded),
               "rng": jax.random.key(0) if rng is None else rng, **terms}
-    run_chunk = _chunk_program(config, stride, chunk_steps, rng is not None, fixed_music)
-    with tqdm(total=steps, desc="rollout", unit="step", disable=not progress) as bar:
-        for chunk in range(bucket_steps // chunk_steps):
-            state = run_chunk(params, state, inputs, jnp.int32(w + chunk * chunk_steps * stride))
-            jax.block_until_ready(state["frames"])
-            bar.update(min(chunk_steps, steps - chunk * chunk_steps))
-    frames = np.array(state["frames"][:, :out_frames])
-    frames[np.arange(out_frames)[None] >= lengths[:, None]] = 0.0
-    return frames
+    chunk_starts = tuple(w + chunk * chunk_steps * stride for chunk in range(bucket_steps // chunk_steps))
+    return RolloutRun(_chunk_program(config, stride, chunk_steps, rng is not None, fixed_music), state, inputs,
+                      chunk_starts, steps, lengths)
+
+
+def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
+            num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None, chunk_steps: int = 100,
+            progress: bool = False) -> np.ndarray:
+    """Generate B dances (B songs, or B samples of one song with its inputs repeated) at once.
+
+    Args:
+      model, params: a RobustDancer and its variables ({"params": ...}).
+      seed_frames: (B, 40, 221) seed motion; it is the first 40 output frames.
+      music_features: (B, T, 32) per-frame music features over each whole (padded) song.
+      frames_to_next_beat: (B, T) int, from the music beats (capped like in training).
+      motion_exemplar: (B, 40, 221) motion style exemplar, encoded once.
+      num_frames: int or (B,) ints, 40 < num_frames ≤ T: each dance's length (default T).
+      stride: frames kept from each step's 7 predicted frames (1 = SPEC default).
+      rng: a jax PRNG key to sample with dropout on; None = deterministic.
+      music_exemplar: (B, 40, 32) fixed music exemplar; None = the window ending at each frame.
+      chunk_steps: bucket size (steps) of the compiled program; one progress update per chunk.
+      progress: show a tqdm bar.
+    Returns:
+      (B, max(num_frames), 221) float32 frames, seed first; zeros past each dance's length.
+    """
+    run = prepare_rollout(model, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
+                          num_frames, stride=stride, rng=rng, music_exemplar=music_exemplar, chunk_steps=chunk_steps)
+    state = run.state
+    with tqdm(total=run.steps, desc="rollout", unit="step", disable=not progress) as bar:
+        for chunk, first_t in enumerate(run.chunk_starts):
+            state = jax.block_until_ready(run.run_chunk(params, state, run.inputs, jnp.int32(first_t)))
+            bar.update(min(chunk_steps, run.steps - chunk * chunk_steps))
+    return run.finish(state)
