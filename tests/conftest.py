@@ -18,3 +18,16 @@ def aist_cache(aist_tree, tmp_path_factory):
     out = tmp_path_factory.mktemp("aist_cache")
     preprocess(aist_tree.aist_dir, aist_tree.music_dir, out, workers=1, progress=False)
     return out
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(aist_cache, tmp_path_factory):
+    """Workdir of a 20-step run of the `tiny` preset on `aist_cache` (checkpoint, config.json,
+    style_seeds.npz), for the generation tests."""
+    from rd_jax.data.cache import load_cache
+    from rd_jax.training import config, train
+
+    workdir = tmp_path_factory.mktemp("tiny_run")
+    run_config = config.apply_overrides(config.get_preset("tiny"), ["steps=20", "log_every=10"])
+    train.train_and_evaluate(run_config, workdir, load_cache(aist_cache))
+    return workdir

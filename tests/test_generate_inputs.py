@@ -132,12 +132,13 @@ def test_loop_music_repeats_features_and_beats_across_the_loop_point():
     features = rng.normal(size=(50, 32)).astype(np.float32)
     onsets, beats = np.array([3, 20, 45]), np.array([10, 30])
     analysis = music.MusicAnalysis(features, onsets, beats, np.zeros(50, np.int32), 2.5)
-    looped = inputs.loop_music(analysis, 130, "onset", beat_cap=40, lookahead=7)
-    chex.assert_shape(looped.features, (130, 32))
-    np.testing.assert_array_equal(looped.features[100:130], features[:30])
+    looped = inputs.loop_music(analysis, 137, "onset", beat_cap=40)
+    chex.assert_shape(looped.features, (137, 32))
+    np.testing.assert_array_equal(looped.features[100:137], features[:37])
     events = [e + 50 * k for k in range(3) for e in onsets]
     np.testing.assert_array_equal(looped.frames_to_next_beat, next_event_countdown(events, 137, 40))
     assert looped.frames_to_next_beat[46] == 7  # from 46 the next onset is 50 + 3
-    short = inputs.loop_music(analysis, 30, "beat_track", beat_cap=5, lookahead=7)
-    chex.assert_shape(short.features, (30, 32))
+    short = inputs.loop_music(analysis, 37, "beat_track", beat_cap=5)
+    chex.assert_shape(short.features, (37, 32))
+    np.testing.assert_array_equal(short.features, features[:37])
     np.testing.assert_array_equal(short.frames_to_next_beat, next_event_countdown([10, 30], 37, 5))

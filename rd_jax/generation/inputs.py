@@ -114,25 +114,21 @@ def seed_windows(frames, count: int, window: int = MIN_SEED_FRAMES) -> np.ndarra
 
 class SongConditioning(NamedTuple):
     features: np.ndarray             # (T, 32) float32 music features, looped to T frames
-    frames_to_next_beat: np.ndarray  # (T + lookahead,) int32, from the looped beat events
+    frames_to_next_beat: np.ndarray  # (T,) int32, from the looped beat events
     song_frames: int                 # frames of one pass of the song
-    num_beats: int                   # beat events in one pass
 
 
-def loop_music(analysis: music.MusicAnalysis, num_frames: int, beat_source: str, beat_cap: int,
-               lookahead: int) -> SongConditioning:
-    """Features and frames-to-next-beat of a song repeated end to end until `num_frames` frames.
+def loop_music(analysis: music.MusicAnalysis, num_frames: int, beat_source: str, beat_cap: int) -> SongConditioning:
+    """Features and frames-to-next-beat of a song repeated end to end, cut to `num_frames`.
 
-    The beat events are repeated with the features, so the countdown runs on across a loop
-    point; `lookahead` extra countdown values cover the predicted frames past the last one
-    (past the end no beat follows and the countdown is capped).
+    The beat events (`beat_source`: "onset" or "beat_track") are repeated with the features,
+    so the countdown runs on across a loop point instead of hitting the cap at the song's end.
     """
     features = np.asarray(analysis.features, dtype=np.float32)
     song_frames = len(features)
     events = analysis.onset_frames if beat_source == "onset" else analysis.beat_frames
-    repeats = -(-(num_frames + lookahead) // song_frames)
+    repeats = -(-num_frames // song_frames)
     looped_events = (np.asarray(events)[None, :] + song_frames * np.arange(repeats)[:, None]).ravel()
     looped_features = np.tile(features, (repeats, 1))[:num_frames]
-    beats = music.frames_to_next_beat(looped_events, num_frames + lookahead, beat_cap)
-    return SongConditioning(looped_features, beats, song_frames, len(events))
-
+    beats = music.frames_to_next_beat(looped_events, num_frames, beat_cap)
+    return SongConditioning(looped_features, beats, song_frames)
