@@ -178,6 +178,14 @@ def test_validation_batches_are_deterministic_and_cover_the_split(dataset):
             name, start = find_window(batch["motion"][b], val)
             piece = dataset.music[next(r for r in dataset.split("val") if r.name == name).music_id]
             np.testing.assert_array_equal(batch["music_exemplar"][b], piece.features[start:start + 40])
+    # ... also when that music is not among the training pieces
+    no_mbr0_in_train = dataclasses.replace(dataset, sequences=[
+        r for r in dataset.sequences if not (r.split == "train" and r.music_id == "mBR0")])
+    with pytest.raises(DataError, match="style BR has only mBR1"):
+        make(no_mbr0_in_train)  # mBR0 really is gone from the training pool
+    sampler = make(no_mbr0_in_train, paired=True, batch_size=4)
+    batches = list(sampler.validation_batches("val"))
+    assert sum(len(b["motion"]) for b in batches) == sum(len(b["motion"]) for b in paired)
     # the training stream is not disturbed by validation
     a = make(dataset, batch_size=4)
     b = make(dataset, batch_size=4)

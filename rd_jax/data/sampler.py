@@ -15,7 +15,8 @@ One sample for a dance d of style s (W = window, N = predict, L = W + N, H = his
 With `mirror`, each sample is mirrored with probability 0.5: its motion, motion exemplar and
 history together (beats and music are unchanged by a reflection).
 
-Music pieces are those of the split's dances. Sequences flagged too short in the cache or
+Exemplar, positive and negative music come from the pieces of the split's dances (paired
+exemplars and beats from the dance's own piece, wherever it is in the cache). Sequences flagged too short in the cache or
 shorter than L frames (or, paired, whose music is shorter) are skipped with a warning
 naming them; construction raises a DataError when nothing usable remains or when unpaired
 sampling is impossible (a style with a single music piece, or fewer than two styles for
@@ -55,30 +56,39 @@ class Sampler:
         self.window, self.length = window, window + predict
         self.history_frames, self.beat_cap = history_frames, beat_cap
         self.batch_size, self.paired, self.mirror = batch_size, paired, mirror
+        self._all_music = self._music_table()
         self._music = self._music_pool(split)
         self._sequences = self._usable_sequences(split)
         self.config["sequences"] = [record.name for record in self._sequences]
         self._motion_beats = {}
-        self._check_music_coverage(split, self._sequences)
+        self._check_music_coverage(self._sequences)
         self._rng = np.random.default_rng(seed)
         self._batches_drawn = 0
 
     # --- construction -------------------------------------------------------------------------
 
-    def _music_pool(self, split):
-        """music_id -> (genre index, features (T, 32), frames_to_next_beat (T,)) of the split."""
+    def _music_table(self):
+        """music_id -> (genre index, features (T, 32), frames_to_next_beat (T,)), every piece of
+        the cache at least one window long."""
         use_onsets = self.dataset.info.get("beat_source", "onset") == "onset"
+        table = {}
+        for music_id, record in self.dataset.music.items():
+            if len(record.features) >= self.window:
+                events = record.onset_frames if use_onsets else record.beat_frames
+                table[music_id] = (record.genre_index, record.features,
+                                   music.frames_to_next_beat(events, len(record.features), self.beat_cap))
+        return table
+
+    def _music_pool(self, split):
+        """The part of the music table used by the split's dances: where exemplars come from."""
         pool, too_short = {}, []
         for music_id in sorted({r.music_id for r in self.dataset.split(split)}):
             if music_id not in self.dataset.music:
                 raise DataError(f"music {music_id} of split {split!r} is missing from the cache")
-            record = self.dataset.music[music_id]
-            if len(record.features) < self.window:
+            if music_id in self._all_music:
+                pool[music_id] = self._all_music[music_id]
+            else:
                 too_short.append(music_id)
-                continue
-            events = record.onset_frames if use_onsets else record.beat_frames
-            pool[music_id] = (record.genre_index, record.features,
-                              music.frames_to_next_beat(events, len(record.features), self.beat_cap))
         if too_short:
             warnings.warn(f"skipping music shorter than {self.window} frames: {', '.join(too_short)}")
         return pool
@@ -91,7 +101,7 @@ class Sampler:
         for record in records:
             frames = len(record.frames)
             if self.paired:
-                own = self._music.get(record.music_id)
+                own = self._all_music.get(record.music_id)
                 frames = min(frames, len(own[1]) if own is not None else 0)
             (usable if frames >= self.length and not record.too_short else skipped).append(record)
         if skipped:
@@ -102,28 +112,34 @@ class Sampler:
             raise DataError(f"split {split!r} has no sequence of at least {self.length} frames")
         return usable
 
-    def _check_music_coverage(self, split, sequences):
+    def _check_music_coverage(self, sequences):
         styles_with_music = {genre for genre, _, _ in self._music.values()}
         for record in sequences:
-            candidates = self._exemplar_candidates(record)
-            if not candidates:
-                pieces = sorted(m for m, (g, _, _) in self._music.items() if g == record.genre_index)
-                if self.paired:
-                    raise DataError(f"{record.name}: its music {record.music_id} is not usable")
+            pieces = sorted(m for m, (g, _, _) in self._music.items() if g == record.genre_index)
+            if self.paired and not self._exemplar_candidates(record):
+                raise DataError(f"{record.name}: its music {record.music_id} is missing or shorter "
+                                f"than {self.window} frames")
+            if not self._positive_candidates(record):
                 raise DataError(
                     f"style {record.genre} has {'only ' + pieces[0] if pieces else 'no music piece'}"
-                    f" in split {split!r}: unpaired sampling needs a style-{record.genre} piece other"
-                    f" than the dance's own music ({record.name} uses {record.music_id})")
+                    f" in split {self.config['split']!r}: "
+                    + ("the triplet positive needs a piece of the same style" if self.paired else
+                       f"unpaired sampling needs a style-{record.genre} piece other than the "
+                       f"dance's own music ({record.name} uses {record.music_id})"))
             if not styles_with_music - {record.genre_index}:
-                raise DataError(f"split {split!r} has music of one style only: the triplet loss "
-                                "needs a music piece of another style")
+                raise DataError(f"split {self.config['split']!r} has music of one style only: the "
+                                "triplet loss needs a music piece of another style")
+
+    def _positive_candidates(self, record):
+        """Music ids that may give `record` its triplet positive (and unpaired exemplar)."""
+        return [m for m, (genre, _, _) in self._music.items()
+                if genre == record.genre_index and (self.paired or m != record.music_id)]
 
     def _exemplar_candidates(self, record):
-        """Music ids that may give `record` its music exemplar and triplet positive."""
+        """Music ids that may give `record` its music exemplar."""
         if self.paired:
-            return [record.music_id] if record.music_id in self._music else []
-        return [m for m, (genre, _, _) in self._music.items()
-                if genre == record.genre_index and m != record.music_id]
+            return [record.music_id] if record.music_id in self._all_music else []
+        return self._positive_candidates(record)
 
     # --- drawing ------------------------------------------------------------------------------
 
@@ -150,15 +166,15 @@ class Sampler:
         stop = start + self.length
         batch["motion"][b] = record.frames[start:stop]
         if self.paired:
-            _, own_features, own_beats = self._music[record.music_id]
+            _, own_features, own_beats = self._all_music[record.music_id]
             batch["beats"][b] = own_beats[start:stop]
             batch["music_exemplar"][b] = own_features[start:start + self.window]
-            positive_ids = [m for m, (g, _, _) in self._music.items() if g == record.genre_index]
         else:
             batch["beats"][b] = self._frames_to_next_motion_beat(record)[start:stop]
-            positive_ids = self._exemplar_candidates(record)
+            exemplar_ids = self._exemplar_candidates(record)
             batch["music_exemplar"][b] = self._window(
-                rng, self._music[positive_ids[rng.integers(len(positive_ids))]][1], self.window)
+                rng, self._music[exemplar_ids[rng.integers(len(exemplar_ids))]][1], self.window)
+        positive_ids = self._positive_candidates(record)
         batch["music_positive"][b] = self._window(
             rng, self._music[positive_ids[rng.integers(len(positive_ids))]][1], self.window)
         negative_ids = [m for m, (g, _, _) in self._music.items() if g != record.genre_index]
@@ -196,7 +212,7 @@ class Sampler:
     def _max_start(self, record):
         frames = len(record.frames)
         if self.paired:
-            frames = min(frames, len(self._music[record.music_id][1]))
+            frames = min(frames, len(self._all_music[record.music_id][1]))
         return frames - self.length
 
     def next_batch(self) -> dict:
@@ -234,17 +250,14 @@ class Sampler:
         """Deterministic batches (fixed seed, no mirroring) over the dances of `split`.
 
         Every usable dance contributes its non-overlapping L-frame windows from frame 0.
-        Motion exemplars and history come from same-style dances of `split`; music comes from
-        this sampler's pool (unpaired: never the dance's own piece; paired: its own music).
+        Motion exemplars and history come from same-style dances of `split`; music exemplars
+        from this sampler's pool (unpaired: never the dance's own piece) or, paired, from the
+        dance's own music, which need not be in the pool.
         The last batch may be smaller.
         """
         batch_size = batch_size or self.batch_size
         sequences = self._usable_sequences(split)
-        if self.paired:
-            missing = [r.name for r in sequences if r.music_id not in self._music]
-            if missing:
-                raise DataError(f"paired validation needs each dance's music in the pool: {missing}")
-        self._check_music_coverage(split, sequences)
+        self._check_music_coverage(sequences)
         rng, pool = np.random.default_rng(VALIDATION_SEED), self._style_pool(sequences)
         windows = [(r, start) for r in sequences for start in range(0, self._max_start(r) + 1, self.length)]
         for first in range(0, len(windows), batch_size):
