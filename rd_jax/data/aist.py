@@ -10,17 +10,16 @@ a crafted `.pkl` cannot execute code (e.g. call `os.system`) while being loaded.
 from __future__ import annotations
 
 import io
-import os
 import pathlib
 import pickle
 import re
-import tempfile
 from typing import NamedTuple
 
 import numpy as np
 
 from rd_jax import motion, skeleton
 from rd_jax.cli import UserError
+from rd_jax.data import files
 
 GENRES = ("BR", "PO", "LO", "MH", "LH", "HO", "WA", "KR", "JS", "JB")
 GENRE_NAMES = ("Break", "Pop", "Lock", "Middle Hip-hop", "LA-style Hip-hop", "House", "Waack",
@@ -131,18 +130,6 @@ def load_motion_pkl(path) -> dict:
     return obj
 
 
-def _atomic_write_bytes(path: pathlib.Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_motion_pkl(path, smpl_poses, smpl_trans, smpl_scaling=1.0, fps=None) -> None:
     """Write an AIST++-style motion pickle atomically.
 
@@ -164,7 +151,8 @@ def write_motion_pkl(path, smpl_poses, smpl_trans, smpl_scaling=1.0, fps=None) -
     }
     if fps is not None:
         record["fps"] = int(fps)
-    _atomic_write_bytes(pathlib.Path(path), pickle.dumps(record, protocol=4))
+    with files.atomic_open(path) as handle:
+        pickle.dump(record, handle, protocol=4)
 
 
 class SmplMotion(NamedTuple):

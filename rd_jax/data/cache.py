@@ -17,14 +17,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import pathlib
-import tempfile
 
 import numpy as np
 
 from rd_jax import motion
-from rd_jax.data import aist, music
+from rd_jax.data import aist, files, music
 from rd_jax.data.aist import DataError
 
 INDEX_NAME = "index.json"
@@ -76,28 +74,13 @@ class Dataset:
 
 def atomic_savez(path, **arrays) -> None:
     """np.savez to a temporary file in the same directory, then os.replace onto `path`."""
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            np.savez(handle, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
-        raise
+    with files.atomic_open(path) as handle:
+        np.savez(handle, **arrays)
 
 
 def atomic_write_json(path, obj) -> None:
-    path = pathlib.Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            json.dump(obj, handle, indent=1)
-        os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
-        raise
+    with files.atomic_open(path, "w") as handle:
+        json.dump(obj, handle, indent=1)
 
 
 def is_complete(path, keys, settings: dict) -> bool:

@@ -11,14 +11,12 @@ joint rotations.
 """
 from __future__ import annotations
 
-import os
 import pathlib
-import tempfile
 
 import numpy as np
 
 from rd_jax import motion, skeleton
-from rd_jax.data import aist
+from rd_jax.data import aist, files
 from rd_jax.data.aist import DataError
 
 FORMATS = ("pkl", "npy", "joints")
@@ -84,16 +82,9 @@ def _load_npy(path: pathlib.Path):
     return kind, array
 
 
-def _atomic_save_npy(path: pathlib.Path, array) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            np.save(handle, array)
-        os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
-        raise
+def _atomic_save_npy(path, array) -> None:
+    with files.atomic_open(path) as handle:
+        np.save(handle, array)
 
 
 def rotations_to_axis_angle(rotations):
