@@ -86,6 +86,26 @@ def test_unpaired_fields_come_from_the_right_sources(dataset):
     assert len(seen) >= 10  # the draws spread over the dances
 
 
+def test_unpaired_never_pairs_a_dance_with_its_own_music(dataset):
+    window_owner = {}  # bytes of every 40-frame music window -> music id
+    for music_id, piece in dataset.music.items():
+        for start in range(len(piece.features) - 39):
+            window_owner[piece.features[start:start + 40].tobytes()] = music_id
+    motion_owner = {}
+    for record in usable_train(dataset).values():
+        for start in range(len(record.frames) - 46):
+            motion_owner[record.frames[start:start + 47].tobytes()] = record
+    sampler = make(dataset, batch_size=32, mirror=False, history_frames=10)
+    for _ in range(60):
+        batch = sampler.next_batch()
+        for b in range(32):
+            record = motion_owner[batch["motion"][b].tobytes()]
+            exemplar = window_owner[batch["music_exemplar"][b].tobytes()]
+            positive = window_owner[batch["music_positive"][b].tobytes()]
+            assert exemplar != record.music_id and positive != record.music_id
+            assert dataset.music[exemplar].genre == dataset.music[positive].genre == record.genre
+
+
 def test_paired_mode_uses_the_aligned_own_music(dataset):
     sampler = make(dataset, paired=True, mirror=False)
     train = usable_train(dataset)

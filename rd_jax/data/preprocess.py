@@ -156,7 +156,8 @@ def _build_index(out_dir, kept, music_files, splits, ignored, beat_source, conta
     sequences, train_frames, train_music_ids = [], [], set()
     for path in kept:
         name = path.stem
-        frames = np.load(out_dir / "motions" / f"{name}.npz")["frames"]
+        with np.load(out_dir / "motions" / f"{name}.npz") as stored:
+            frames = stored["frames"]
         entry = cache.sequence_entry(name, splits.get(name, "none"), len(frames))
         sequences.append(entry)
         if entry["split"] == "train" and not entry["too_short"]:
