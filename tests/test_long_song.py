@@ -1,0 +1,77 @@
+"""A 10-minute dance (12000 frames) from the tiny trained model: finite, never frozen, rigid
+rotations fed back, and memory that is the history buffers plus a small constant.
+
+The song is a fixture track repeated to 10 minutes, as the paper's long-term experiment
+repeats its test music (and as `generate --seconds` does).
+"""
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rd_jax import motion
+from rd_jax.data import music
+from rd_jax.generation import inputs, rollout, seeds
+from rd_jax.model import RobustDancer
+from rd_jax.training import checkpoint
+
+MINUTES = 10
+FRAMES = MINUTES * 60 * motion.FPS
+WINDOW_FRAMES = 20 * motion.FPS
+
+
+@pytest.fixture(scope="module")
+def long_run(tiny_checkpoint, aist_tree):
+    """{"run": the prepared RolloutRun, "compiled": its chunk program, "dance": (1, 12000, 221),
+    "config": the ModelConfig} for one 10-minute dance."""
+    loaded = checkpoint.load_checkpoint_for_inference(tiny_checkpoint)
+    model = RobustDancer(loaded.model_config)
+    analysis = music.analyze_music(aist_tree.music_dir / "mBR1.wav")
+    song = inputs.loop_music(analysis, FRAMES, "onset", loaded.model_config.beat_cap)
+    seed, exemplar = seeds.load_style_seeds(tiny_checkpoint / seeds.STYLE_SEEDS_FILE).for_genre("BR")
+    variables = {"params": loaded.params}
+    args = (model, variables, seed[:1], song.features[None], song.frames_to_next_beat[None], exemplar[:1])
+    run = rollout.prepare_rollout(*args)
+    # compiled once here; the rollout call below finds it in the jit cache
+    compiled = run.run_chunk.lower(variables, run.state, run.inputs, jnp.int32(loaded.model_config.window)).compile()
+    return {"run": run, "compiled": compiled, "dance": rollout.rollout(*args), "config": loaded.model_config,
+            "seed": seed[0]}
+
+
+def test_ten_minutes_are_finite_and_the_seed_comes_first(long_run):
+    dance = long_run["dance"]
+    chex.assert_shape(dance, (1, FRAMES, motion.FRAME_DIM))
+    assert np.isfinite(dance).all()
+    np.testing.assert_allclose(dance[0, :40], long_run["seed"], atol=1e-6)
+
+
+def test_fed_back_rotations_are_rigid(long_run):
+    # the rollout returns its history buffer: exactly the frames it fed back
+    _, rotations, _ = motion.unpack_frames(long_run["dance"][0, 40:].astype(np.float64))
+    identity = np.broadcast_to(np.eye(3), rotations.shape)
+    np.testing.assert_allclose(rotations @ np.swapaxes(rotations, -1, -2), identity, atol=1e-5)
+    np.testing.assert_allclose(np.linalg.det(rotations), 1.0, atol=1e-5)
+
+
+def test_the_dance_never_freezes(long_run):
+    joints = motion.frames_to_joints(long_run["dance"][0].astype(np.float64))
+    speed = np.linalg.norm(np.diff(joints, axis=0), axis=-1).mean(axis=-1) * motion.FPS  # (T - 1,) m/s
+    windows = speed[:(FRAMES // WINDOW_FRAMES - 1) * WINDOW_FRAMES].reshape(-1, WINDOW_FRAMES).mean(axis=1)
+    windows = np.append(windows, speed[-WINDOW_FRAMES:].mean())  # the last 20 s too
+    chex.assert_shape(windows, (FRAMES // WINDOW_FRAMES,))
+    ratio = windows / windows[0]
+    assert ratio.min() > 1 / 3 and ratio.max() < 3, np.round(windows, 3)
+
+
+def test_memory_is_the_history_buffers_plus_a_small_constant(long_run):
+    run, config = long_run["run"], long_run["config"]
+    memory = long_run["compiled"].memory_analysis()
+    state_bytes = sum(leaf.nbytes for leaf in jax.tree.leaves(run.state))
+    capacity = run.state["frames"].shape[1]
+    assert FRAMES <= capacity < FRAMES + 100 * 1 + config.window  # one 100-step bucket of slack at most
+    # frames, keys and values of the whole history, float32: nothing else grows with the song
+    assert state_bytes <= 4 * capacity * (config.frame_dim + 2 * config.model_dim)
+    # the buffers are updated in place (donated) and a chunk's scratch memory is small beside them
+    assert memory.alias_size_in_bytes >= state_bytes
+    assert memory.temp_size_in_bytes < 0.05 * state_bytes
