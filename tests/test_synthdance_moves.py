@@ -123,3 +123,24 @@ def test_render_dance_stands_on_the_floor_and_rests_on_beats():
     frame = beat_frames[2]
     expected = moves.yaw_matrix(np.array(keys.yaw[2])) @ skeleton.axis_angle_to_matrix(keys.poses[2, 0])
     np.testing.assert_allclose(skeleton.axis_angle_to_matrix(smpl_poses[frame, :3].astype(np.float64)), expected, atol=1e-5)
+
+
+def test_turns_pivot_on_the_supporting_foot_instead_of_sliding_it():
+    rng = np.random.default_rng(4)
+    style = STYLES["JB"]
+    keys = moves.compose_phrase(style.stance, {"legs": "plie", "arms": "reach", "torso": "twist",
+                                               "root": "spin"}, dict.fromkeys(moves.BODY_PARTS, 1.0), rng)
+    beats = np.arange(-1, 17)
+    key_times = 0.5 * beats
+    yaw = keys.yaw[beats % 8] + keys.yaw[-1] * (beats // 8)  # one full turn per phrase
+    smpl_poses, translation = moves.render_dance(key_times, keys.poses[beats % 8], yaw,
+                                                 np.zeros((len(beats), 2)), 480, 60.0, 1.6)
+    joints = skeleton.smpl_poses_to_joints(smpl_poses.astype(np.float64), translation.astype(np.float64))
+    planted = moves.planted_foot_speeds(joints)
+    assert len(planted) > 200
+    # the reference without pinning: the same body turning about a fixed pelvis position
+    fixed_root = translation.astype(np.float64).copy()
+    fixed_root[:, [0, 2]] = 0.0
+    sliding = moves.planted_foot_speeds(skeleton.smpl_poses_to_joints(smpl_poses.astype(np.float64), fixed_root))
+    assert np.median(planted) < 0.02 and np.percentile(planted, 90) < 0.25
+    assert np.percentile(sliding, 90) > 4 * np.percentile(planted, 90)

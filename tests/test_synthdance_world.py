@@ -159,6 +159,8 @@ def test_bodies_are_plausible(world_dir, manifest, dance_joints):
     for name, joints in dance_joints.items():
         feet = joints[:, moves.FOOT_JOINTS, 1]
         np.testing.assert_allclose(feet.min(axis=1), 0.0, atol=0.01, err_msg=name)
+        # feet on the floor mostly stay put (the supporting foot is pinned)
+        assert np.median(moves.planted_foot_speeds(joints)) < 0.2, name
         assert 0.6 < joints[:, 0, 1].min() and joints[:, 0, 1].max() < 1.05, name
         # hands stay clear of the trunk, knees and ankles of each other
         trunk = joints[:, [0, 3, 6, 9]]

@@ -8,7 +8,9 @@ motion beats of Ho et al.) fall exactly on the beat times.
 Key poses are built per 8-beat phrase from one move of each body part (legs, arms, torso,
 root). Leg and torso moves are offsets added to the style's stance; an arm move sets the arms
 absolutely (direction of the upper arm + elbow bend), because summing arm directions would not
-mean anything. All joint axis-angles are clipped to `JOINT_LIMITS`.
+mean anything. All joint axis-angles are clipped to `JOINT_LIMITS`. `render_dance` stands the
+body on the floor (lowest foot joint at floor height) and pins the supporting foot, so weight
+shifts move the body and turns pivot on the standing foot.
 
 Conventions (SMPL, y up, facing +z, the dancer's left is +x), checked with FK:
   hip x < 0 swings the leg forward, knee x > 0 bends the knee, left shoulder z < 0 lowers the
@@ -30,6 +32,7 @@ PELVIS, LHIP, LKNEE, LANKLE, LTOES = 0, 1, 4, 7, 10
 SPINE_JOINTS = (3, 6, 9)
 NECK, HEAD, LCOLLAR, LSHOULDER, LELBOW, LWRIST = 12, 15, 13, 16, 18, 20
 FOOT_JOINTS = (7, 8, 10, 11)
+SUPPORT_SOFTNESS_M = 0.01  # height scale of the soft choice of the supporting foot joint
 MIRROR_SIGN = np.array([1.0, -1.0, -1.0])
 
 
@@ -153,7 +156,8 @@ def legs_bounce(amount, rng):
 
 
 def legs_step_touch(amount, rng):
-    """Step out to one side and close: the stepping hip abducts, the standing knee bends."""
+    """Step out to one side and close: the stepping hip abducts, the standing knee bends. The
+    weight shift between the feet (support-foot pinning in `render_dance`) moves the body."""
     keys = PhraseKeys.zeros()
     first = rng.choice([1, -1])
     for beat in range(BEATS_PER_PHRASE):
@@ -161,7 +165,6 @@ def legs_step_touch(amount, rng):
         if beat % 2 == 0:
             _add_joint(keys, beat, LHIP, [0, 0, 0.35 * amount], side)
             _bend_leg(keys, beat, 0.35 * amount, -side)
-            keys.travel[beat, 0] = 0.08 * amount * side
         else:
             for both in (1, -1):
                 _bend_leg(keys, beat, 0.15 * amount, both)
@@ -431,10 +434,14 @@ def root_still(amount, rng):
 
 
 def root_spin(amount, rng):
-    """A full turn over beats 5..7 (net 2 pi, so the next phrase starts facing front)."""
+    """A full turn over beats 4..8 (net 2 pi, so the next phrase starts facing front), pivoting
+    on one foot while the other leg is drawn up."""
     keys = PhraseKeys.zeros()
     direction = rng.choice([1, -1])
-    keys.yaw[6:] = direction * 2 * np.pi * np.array([1 / 3, 2 / 3, 1.0])
+    keys.yaw[5:] = direction * 2 * np.pi * np.array([1 / 4, 2 / 4, 3 / 4, 1.0])
+    lifted = -direction  # the leg on the outside of the turn comes up
+    _add_joint(keys, slice(5, 8), LHIP, [-0.5 * amount, 0, 0], lifted)
+    _add_joint(keys, slice(5, 8), LKNEE, [1.0 * amount, 0, 0], lifted)
     return keys
 
 
@@ -448,10 +455,11 @@ def root_quarter_turns(amount, rng):
 
 
 def root_travel(amount, rng):
-    """Travel forward for four beats and back for four, ending where the phrase began."""
+    """Drift forward for four beats and back for four, ending where the phrase began (slowly:
+    the feet slide by this much)."""
     keys = PhraseKeys.zeros()
     heading = rng.uniform(0, 2 * np.pi)
-    distance = 0.12 * amount * np.array([0, 1, 2, 3, 4, 3, 2, 1, 0])
+    distance = 0.06 * amount * np.array([0, 1, 2, 3, 4, 3, 2, 1, 0])
     keys.travel += distance[:, None] * np.array([np.sin(heading), np.cos(heading)])
     return keys
 
@@ -553,7 +561,31 @@ def render_dance(key_times: np.ndarray, key_poses: np.ndarray, key_yaw: np.ndarr
     rotations = skeleton.axis_angle_to_matrix(poses)
     rotations[:, 0] = yaw_matrix(yaw) @ rotations[:, 0]
     joints = skeleton.forward_kinematics(rotations, np.zeros((num_frames, 3)))
-    height = floor_height - joints[:, FOOT_JOINTS, 1].min(axis=1)
-    translation = np.stack([travel[:, 0], height, travel[:, 1]], axis=-1)
+    feet = joints[:, FOOT_JOINTS]
+    lowest = feet[:, :, 1].min(axis=1)
+    height = floor_height - lowest
+    # pin the supporting foot: the root moves against the horizontal motion of the foot joints
+    # near the floor (softly weighted by height, so a change of support foot is smooth), and
+    # turns pivot on the standing foot instead of sliding it; keyed travel comes on top
+    weight = np.exp(-(feet[:, :, 1] - lowest[:, None]) / SUPPORT_SOFTNESS_M)
+    weight /= weight.sum(axis=1, keepdims=True)
+    foot_step = feet[1:, :, [0, 2]] - feet[:-1, :, [0, 2]]
+    support_step = np.einsum("tj,tjc->tc", 0.5 * (weight[1:] + weight[:-1]), foot_step)
+    pinned = -np.concatenate([np.zeros((1, 2)), np.cumsum(support_step, axis=0)])
+    horizontal = travel + pinned
+    translation = np.stack([horizontal[:, 0], height, horizontal[:, 1]], axis=-1)
     poses[:, 0] = skeleton.matrix_to_axis_angle(rotations[:, 0])
     return (poses.reshape(num_frames, -1).astype(np.float32), translation.astype(np.float32))
+
+
+def planted_foot_speeds(joints: np.ndarray, fps: float = 60.0, near_floor_m: float = 0.005,
+                        floor_height: float = 0.0) -> np.ndarray:
+    """Foot skating measure: horizontal speeds (m/s) of the ankle/toe joints over every frame
+    pair in which the joint touches the floor (within near_floor_m) at both ends.
+
+    joints (N, 24, 3) FK positions, y up -> (M,) speeds, M = number of such joint-frame pairs.
+    """
+    feet = joints[:, FOOT_JOINTS]
+    touching = feet[:, :, 1] - floor_height < near_floor_m
+    speed = np.linalg.norm(np.diff(feet[:, :, [0, 2]], axis=0), axis=-1) * fps
+    return speed[touching[1:] & touching[:-1]]
