@@ -10,7 +10,7 @@ import numpy as np
 from rd_jax.model import RobustDancer, get_config
 
 # Small enough to compile quickly, with every component of the paper model present.
-SMALL = dict(model_dim=16, num_heads=2, ffn_dim=16, cln_hidden_dim=8, generator_layers=2, mag_after_layer=1,
+SMALL = dict(model_dim=16, num_heads=2, ffn_dim=16, cln_hidden_dim=8, generator_layers=1, mag_after_layer=1,
              music_encoder_dim=16, music_encoder_heads=2, music_encoder_ffn_dim=16)
 
 

@@ -11,6 +11,7 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from rd_jax.model.attention import MultiHeadSelfAttention, masked_softmax, sinusoidal_positions
 from rd_jax.model.transformer import TransformerBlock
@@ -75,53 +76,58 @@ def test_masked_softmax_gives_masked_keys_exactly_zero_weight():
                                rtol=1e-6)
 
 
-class TestSelfAttention:
-    num_heads, batch, length, dim = 2, 2, 6, 8
+HEADS = 2
 
-    def setup_method(self):
-        rng = np.random.default_rng(1)
-        self.x = rng.normal(size=(self.batch, self.length, self.dim)).astype(np.float32)
-        self.module = MultiHeadSelfAttention(self.num_heads)
-        self.params = self.module.init(jax.random.key(0), self.x)["params"]
-        self.attend = jax.jit(lambda x, mask=None: self.module.apply({"params": self.params}, x, mask))
 
-    def test_equals_numpy_reference(self):
-        out = self.attend(self.x)
-        chex.assert_shape(out, (self.batch, self.length, self.dim))
-        chex.assert_type(out, jnp.float32)
-        np.testing.assert_allclose(out, numpy_self_attention(to_numpy(self.params), self.x, self.num_heads),
-                                   atol=1e-5)
+@pytest.fixture(scope="module")
+def attention():
+    """(x (2, 6, 8), params, jitted attend(x, key_mask=None))."""
+    x = np.random.default_rng(1).normal(size=(2, 6, 8)).astype(np.float32)
+    module = MultiHeadSelfAttention(HEADS)
+    params = jax.jit(module.init)(jax.random.key(0), x)["params"]
+    return x, params, jax.jit(lambda x, mask=None: module.apply({"params": params}, x, mask))
 
-    def test_key_mask_restricts_softmax_to_valid_keys(self):
-        mask = np.array([[1, 1, 0, 1, 0, 1], [1, 0, 0, 0, 0, 1]], bool)
-        out = self.attend(self.x, mask)
-        np.testing.assert_allclose(out, numpy_self_attention(to_numpy(self.params), self.x, self.num_heads, mask),
-                                   atol=1e-5)
-        # A masked key has zero weight, so its content cannot reach any *other* token's output.
-        changed = self.x.copy()
-        changed[~mask] = 100.0
-        out_changed = np.asarray(self.attend(changed, mask))
-        np.testing.assert_allclose(out_changed[mask], np.asarray(out)[mask], atol=1e-5)
 
-    def test_permutation_equivariance(self):
-        perm = np.array([3, 0, 5, 1, 4, 2])
-        out = np.asarray(self.attend(self.x))
-        np.testing.assert_allclose(np.asarray(self.attend(self.x[:, perm])), out[:, perm], atol=1e-5)
-        mask = np.array([[1, 1, 0, 1, 0, 1], [0, 1, 1, 1, 1, 1]], bool)
-        out = np.asarray(self.attend(self.x, mask))
-        np.testing.assert_allclose(np.asarray(self.attend(self.x[:, perm], mask[:, perm])), out[:, perm], atol=1e-5)
+def test_self_attention_equals_numpy_reference(attention):
+    x, params, attend = attention
+    out = attend(x)
+    chex.assert_shape(out, x.shape)
+    chex.assert_type(out, jnp.float32)
+    np.testing.assert_allclose(out, numpy_self_attention(to_numpy(params), x, HEADS), atol=1e-5)
+
+
+def test_key_mask_restricts_softmax_to_valid_keys(attention):
+    x, params, attend = attention
+    mask = np.array([[1, 1, 0, 1, 0, 1], [1, 0, 0, 0, 0, 1]], bool)
+    out = attend(x, mask)
+    np.testing.assert_allclose(out, numpy_self_attention(to_numpy(params), x, HEADS, mask), atol=1e-5)
+    # A masked key has zero weight, so its content cannot reach any *other* token's output.
+    changed = x.copy()
+    changed[~mask] = 100.0
+    out_changed = np.asarray(attend(changed, mask))
+    np.testing.assert_allclose(out_changed[mask], np.asarray(out)[mask], atol=1e-5)
+
+
+def test_self_attention_is_permutation_equivariant(attention):
+    x, _, attend = attention
+    perm = np.array([3, 0, 5, 1, 4, 2])
+    out = np.asarray(attend(x))
+    np.testing.assert_allclose(np.asarray(attend(x[:, perm])), out[:, perm], atol=1e-5)
+    mask = np.array([[1, 1, 0, 1, 0, 1], [0, 1, 1, 1, 1, 1]], bool)
+    out = np.asarray(attend(x, mask))
+    np.testing.assert_allclose(np.asarray(attend(x[:, perm], mask[:, perm])), out[:, perm], atol=1e-5)
 
 
 def test_plain_block_is_residual_plus_layer_norm_of_each_sublayer():
     rng = np.random.default_rng(2)
     x = rng.normal(size=(2, 5, 8)).astype(np.float32)
     block = TransformerBlock(num_heads=2, ffn_dim=12, dropout=0.1)
-    params = block.init(jax.random.key(3), x, deterministic=True)["params"]
+    params = jax.jit(lambda key: block.init(key, x, deterministic=True))(jax.random.key(3))["params"]
     # Random LN affines so the reference must apply them.
     for norm in ("attention_norm", "ffn_norm"):
         params[norm] = {"scale": jnp.asarray(rng.normal(size=8), jnp.float32),
                         "bias": jnp.asarray(rng.normal(size=8), jnp.float32)}
-    out = block.apply({"params": params}, x, deterministic=True)
+    out = jax.jit(lambda p: block.apply({"params": p}, x, deterministic=True))(params)
     p = to_numpy(params)
     y = numpy_self_attention(p["attention"], x, 2)
     h = x + numpy_layer_norm(y) * p["attention_norm"]["scale"] + p["attention_norm"]["bias"]

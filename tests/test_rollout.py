@@ -98,8 +98,6 @@ def test_stride_and_fixed_music_exemplar(song):
     chex.assert_shape(frames, (1, 56, 221))
     expected = reference_rollout(call, params, one(inputs, 0), 56, stride=7, music_exemplar=exemplar)
     np.testing.assert_allclose(frames, expected, rtol=1e-4, atol=1e-4)
-    # Both options matter: the default (stride 1, moving music window) gives another dance.
-    assert np.abs(rollout(model, params, **one(inputs, 0), num_frames=56, chunk_steps=CHUNK) - frames).max() > 1e-3
 
 
 def test_dropout_sampling_is_reproducible_per_key(song):

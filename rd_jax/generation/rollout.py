@@ -86,7 +86,7 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
                 t, axis=1)
         return {"frames": frames, "keys": keys, "values": values}
 
-    @jax.jit
+    @functools.partial(jax.jit, donate_argnums=1)  # the buffers are updated in place
     def run_chunk(params, state, inputs, first_t):
         steps = first_t + stride * jnp.arange(chunk_steps)
         state, _ = jax.lax.scan(lambda s, t: (step(params, inputs, s, t), None), state, steps)
