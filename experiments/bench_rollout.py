@@ -5,15 +5,17 @@ usage: python experiments/bench_rollout.py [--configs tiny paper] [--batches 1 8
                                            [--seconds 20 60] [--timed-chunks 2]
 
 Each case compiles the rollout's chunk program for its song length (the history buffers span
-the whole song), runs one chunk to warm up, then times `--timed-chunks` chunks. FLOPs per step
-are XLA's cost analysis of the compiled chunk (it counts a scan body once, i.e. one step).
-Parameters are random: speed does not depend on their values.
+the whole song), runs one chunk to warm up, then times `--timed-chunks` chunks and keeps the
+fastest. FLOPs per step are XLA's cost analysis of the compiled chunk (it counts a scan body
+once, i.e. one step). The matmul peak is re-measured right after each case and the load average
+printed, because on a shared machine both move. Parameters are random: speed does not depend
+on their values.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import resource
-import statistics
 import time
 
 import jax
@@ -40,7 +42,7 @@ def random_params(model, config, seed=0):
     return jax.tree.map(lambda s: jnp.asarray(0.02 * rng.standard_normal(s.shape, np.float32)), shapes)
 
 
-def bench_case(name, model, params, batch, seconds, timed_chunks, peak_flops):
+def bench_case(name, model, params, batch, seconds, timed_chunks):
     config = model.config
     frames = seconds * 20
     rng = np.random.default_rng(1)
@@ -65,14 +67,16 @@ def bench_case(name, model, params, batch, seconds, timed_chunks, peak_flops):
         start = time.perf_counter()
         state = jax.block_until_ready(compiled(params, state, run.inputs, jnp.int32(first_t)))
         times.append(time.perf_counter() - start)
-    chunk_s = statistics.median(times)
+    chunk_s = min(times)
+    peak_flops = benchlib.matmul_peak_flops()
     frames_per_s = batch * chunk_steps / chunk_s
     utilisation = flops_per_step * chunk_steps / chunk_s / peak_flops
     program_mb = (memory.argument_size_in_bytes + memory.output_size_in_bytes + memory.temp_size_in_bytes) / 2**20
     print(f"{name:5s} batch {batch:3d} song {seconds:3d} s | {frames_per_s:9.1f} frames/s "
           f"({1e3 * chunk_s / chunk_steps:8.2f} ms/step) | compile {compile_s:6.1f} s | "
           f"{flops_per_step / batch / 1e9:6.3f} GFLOP/frame, utilisation {100 * utilisation:5.1f} % | "
-          f"program {program_mb:8.1f} MiB, process peak RSS {peak_rss_mib():8.1f} MiB", flush=True)
+          f"program {program_mb:8.1f} MiB, process peak RSS {peak_rss_mib():8.1f} MiB | "
+          f"peak {peak_flops / 1e9:5.1f} GFLOP/s, load {os.getloadavg()[0]:4.1f}", flush=True)
 
 
 def peak_rss_mib() -> float:
@@ -84,11 +88,10 @@ def main() -> None:
     parser.add_argument("--configs", nargs="+", default=["tiny", "paper"])
     parser.add_argument("--batches", nargs="+", type=int, default=[1, 8, 32])
     parser.add_argument("--seconds", nargs="+", type=int, default=[20, 60])
-    parser.add_argument("--timed-chunks", type=int, default=2)
+    parser.add_argument("--timed-chunks", type=int, default=3)
     args = parser.parse_args()
-    print(benchlib.describe_machine())
-    peak = benchlib.matmul_peak_flops()
-    print(f"float32 matmul peak (2048^3, best of 10): {peak / 1e9:.1f} GFLOP/s")
+    print(benchlib.describe_machine(), f"| {os.cpu_count()} CPUs | utilisation against the float32 matmul "
+          "peak (2048^3, best of 10) measured after each case")
     print(PAPER_TARGETS)
     for name in args.configs:
         config = get_config(name)
@@ -96,7 +99,7 @@ def main() -> None:
         params = random_params(model, config)
         for seconds in args.seconds:
             for batch in args.batches:
-                bench_case(name, model, params, batch, seconds, args.timed_chunks, peak)
+                bench_case(name, model, params, batch, seconds, args.timed_chunks)
 
 
 if __name__ == "__main__":

@@ -183,3 +183,13 @@ def test_presets_and_config_round_trip():
         ModelConfig.from_dict({"model_dims": 3})
     with pytest.raises(ValueError, match="cover 9 frames"):
         get_config("tiny", history_conv_kernels=(5, 5))
+
+
+def test_bfloat16_compute_keeps_float32_parameters_and_outputs(cln_model):
+    model, params, predict, inputs, _ = cln_model
+    half = RobustDancer(dataclasses.replace(model.config, dtype="bfloat16"))
+    out = jax.jit(lambda p, x: half.apply(p, **x))(params, inputs)  # the same float32 parameters
+    chex.assert_type([out["prediction"], out["music_style"]], jnp.float32)
+    exact = predict(params, inputs)
+    # bfloat16 keeps 8 bits of mantissa: close to, but not equal to, the float32 result.
+    assert 0 < max_diff(out["prediction"], exact) < 0.05 * float(np.abs(exact).max())

@@ -207,7 +207,8 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
       motion_exemplar: (B, 40, 221) motion style exemplar, encoded once.
       num_frames: int or (B,) ints, 40 < num_frames ≤ T: each dance's length (default T).
       stride: frames kept from each step's 7 predicted frames (1 = SPEC default).
-      rng: a jax PRNG key to sample with dropout on; None = deterministic.
+      rng: a jax PRNG key to sample with dropout on in the music encoder and generator at every
+        step (the motion exemplar stays deterministic); None = deterministic.
       music_exemplar: (B, 40, 32) fixed music exemplar; None = the window ending at each frame.
       chunk_steps: bucket size (steps) of the compiled program; one progress update per chunk.
       progress: show a tqdm bar.
