@@ -144,6 +144,7 @@ def mismatched_config_workdir(tiny_checkpoint, tmp_path, where):
     ("no_style_for_song", "pass --style or --seed-motion"),
     ("seconds_too_short", "must be longer than its 40-frame seed"),
     ("unknown_format", "unknown output format"),
+    ("out_is_a_file", "is not a directory"),
 ])
 def test_bad_input_is_one_clear_error_and_writes_nothing(
         tiny_checkpoint, aist_tree, bad_audio, case, message, tmp_path, capsys):
@@ -179,9 +180,31 @@ def test_bad_input_is_one_clear_error_and_writes_nothing(
     elif case == "unknown_format":
         extra = ["--formats", "npy,gif"]
     out = tmp_path / "out"
+    if case == "out_is_a_file":
+        out.write_text("not a folder")
+    before = sorted(tmp_path.rglob("*"))
     status, err = generate(capsys, "--checkpoint", workdir, "--music", *songs, "--out", out,
                            "--formats", "npy,bvh", *extra)
     assert status == 2
     lines = [line for line in err.splitlines() if line.startswith("error:")]
     assert len(lines) == 1 and message in lines[0], err
-    assert not out.exists() or not any(out.iterdir())
+    assert sorted(tmp_path.rglob("*")) == before  # nothing written, not even a temporary file
+
+
+def test_sample_seeds_and_exemplars_follow_the_documented_choice(tiny_checkpoint, tmp_path):
+    from rd_jax.generation.generate import seeds_and_exemplars
+    stored = seeds.load_style_seeds(tiny_checkpoint / seeds.STYLE_SEEDS_FILE)
+    stored_seeds, stored_exemplars = stored.for_genre("HO")
+    clip = np.random.default_rng(0).normal(size=(100, motion.FRAME_DIM)).astype(np.float32)
+    # a seed file: evenly spaced windows; exemplars stored for --style, else the windows themselves
+    seed, exemplar = seeds_and_exemplars("HO", 5, clip, stored, 40, tmp_path / "song.wav")
+    chex.assert_shape([seed, exemplar], (5, 40, motion.FRAME_DIM))
+    np.testing.assert_array_equal(seed[1], clip[15:55])
+    np.testing.assert_array_equal(exemplar, stored_exemplars[[0, 1, 2, 3, 0]])
+    seed, exemplar = seeds_and_exemplars(None, 2, clip, None, 40, tmp_path / "song.wav")
+    np.testing.assert_array_equal(seed, exemplar)
+    np.testing.assert_array_equal(seed[1], clip[60:])
+    # stored seeds: seed i and exemplar i, cycling
+    seed, exemplar = seeds_and_exemplars("HO", 6, None, stored, 40, tmp_path / "song.wav")
+    np.testing.assert_array_equal(seed, stored_seeds[[0, 1, 2, 3, 0, 1]])
+    np.testing.assert_array_equal(exemplar, stored_exemplars[[0, 1, 2, 3, 0, 1]])

@@ -19,6 +19,7 @@ Every input (checkpoint, style, seed, each song) is checked before anything is g
 from __future__ import annotations
 
 import dataclasses
+import os
 import pathlib
 import warnings
 
@@ -76,6 +77,15 @@ def parse_formats(text: str) -> tuple[str, ...]:
     return formats
 
 
+def check_output_directory(out: pathlib.Path):
+    """UserError when `out` cannot become a directory of new files (checked, not created, here)."""
+    existing = next(parent for parent in (out, *out.parents) if parent.exists())
+    if not existing.is_dir():
+        raise UserError(f"--out {out}: {existing} is not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise UserError(f"--out {out}: {existing} is not writable")
+
+
 def song_style(path: pathlib.Path, style: str | None) -> str | None:
     """--style, else the genre of an AIST++ music id file name, else None."""
     if style is not None:
@@ -114,7 +124,7 @@ def seeds_and_exemplars(style, samples: int, seed_clip, stored: seeds.StyleSeeds
     return stored_seeds[chosen], exemplars[chosen]
 
 
-def prepare_jobs(args, style, formats, model_config, stored, seed_clip) -> list[SongJob]:
+def prepare_jobs(args, style, model_config, stored, seed_clip) -> list[SongJob]:
     """Analyse every song and fix each dance's inputs and output names; UserError on any problem."""
     window = model_config.window
     stems, jobs = {}, []
@@ -129,11 +139,10 @@ def prepare_jobs(args, style, formats, model_config, stored, seed_clip) -> list[
             raise UserError(f"{path}: {length} give a {num_frames}-frame dance; it must be longer than "
                             f"its {window}-frame seed")
         conditioning = inputs.loop_music(analysis, num_frames, args.beats, model_config.beat_cap)
-        this_style = song_style(path, style)
+        # a seed file without --style is its own motion exemplar, whatever the song's name says
+        this_style = style if seed_clip is not None else song_style(path, style)
         seed_frames, exemplars = seeds_and_exemplars(this_style, args.samples, seed_clip, stored, window, path)
         names = [path.stem] if args.samples == 1 else [f"{path.stem}_sample{i}" for i in range(args.samples)]
-        for name in names:
-            output_paths(args.out / name, formats)
         jobs.append(SongJob(path, this_style, num_frames, conditioning, seed_frames, exemplars,
                             tuple(args.out / name for name in names)))
     distinct = len({(s.tobytes(), e.tobytes()) for s, e in zip(jobs[0].seed_frames, jobs[0].motion_exemplars)})
@@ -177,8 +186,9 @@ def run(args):
         raise UserError(f"--seconds must be positive, got {args.seconds}")
     style = None if args.style is None else parse_style(args.style)
     formats = parse_formats(args.formats)
+    check_output_directory(args.out)
     loaded, stored, seed_clip = load_inputs(args, style)
-    jobs = prepare_jobs(args, style, formats, loaded.model_config, stored, seed_clip)
+    jobs = prepare_jobs(args, style, loaded.model_config, stored, seed_clip)
     model = RobustDancer(loaded.model_config)
     written = 0
     for job in tqdm.tqdm(jobs, desc="songs", unit="song"):
