@@ -73,9 +73,10 @@ def test_config_round_trips_through_json():
         config_lib.TrainConfig.from_dict({**config.to_dict(), "epochs": 3})
 
 
-def test_config_differences_ignore_steps_and_name_nested_fields():
+def test_config_differences_ignore_length_and_cadence_and_name_nested_fields():
     base = config_lib.get_preset("tiny")
-    longer = dataclasses.replace(base, steps=base.steps * 10)
+    longer = dataclasses.replace(base, steps=base.steps * 10, log_every=7, eval_every=9, checkpoint_every=3,
+                                 keep_checkpoints=5)
     assert config_lib.config_differences(base.to_dict(), longer.to_dict()) == []
     changed = config_lib.apply_overrides(base, ["model.fusion=mt", "seed=3"])
     assert config_lib.config_differences(base.to_dict(), changed.to_dict()) == [

@@ -13,9 +13,10 @@ from typing import Sequence
 
 from rd_jax.model.config import ModelConfig
 
-# Fields that may differ between a run and its resumption: extending a run's length does not
-# change its trajectory, because the learning-rate boundaries are absolute steps.
-RESUMABLE_FIELDS = ("steps",)
+# Fields that may differ between a run and its resumption because they do not change its
+# trajectory: the length (the learning-rate boundaries are absolute steps) and the cadence of
+# logging, validation and checkpoints.
+RESUMABLE_FIELDS = ("steps", "log_every", "eval_every", "checkpoint_every", "keep_checkpoints")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -13,6 +13,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from rd_jax.cli import UserError
+
 DATA_AXIS = "data"
 
 
@@ -54,7 +56,7 @@ def batch_sharded(mesh: Mesh) -> NamedSharding:
 
 def check_batch_size(batch_size: int, mesh: Mesh):
     if batch_size % mesh.size:
-        raise ValueError(f"batch size {batch_size} is not divisible by the {mesh.size} devices "
+        raise UserError(f"batch size {batch_size} is not divisible by the {mesh.size} devices "
                          f"of the data-parallel mesh")
 
 

@@ -2,7 +2,7 @@
 
 Workdir layout: `config.json` (the run's config), `metrics.jsonl` (one JSON record per logged
 step: training metrics, and `validation_*` records every eval_every steps), `checkpoints/`
-(orbax, see rd_jax.training.checkpoint). Rerunning the same command resumes from the newest
+(orbax, see rd_jax.training.checkpoint), `style_seeds.npz` (see rd_jax.generation.seeds). Rerunning the same command resumes from the newest
 readable checkpoint and reproduces the uninterrupted run bit for bit.
 """
 from __future__ import annotations
@@ -18,6 +18,7 @@ import numpy as np
 import tqdm
 
 from rd_jax.cli import UserError
+from rd_jax.generation import seeds
 from rd_jax.generation import seeds
 from rd_jax.model.robust_dancer import RobustDancer
 from rd_jax.training import checkpoint, config as config_lib, objective, parallel, state as state_lib
@@ -136,6 +137,9 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
 
     mesh = parallel.make_mesh(devices)
     parallel.check_batch_size(config.batch_size, mesh)
+    if primary:
+        tqdm.tqdm.write(f"training on {mesh.size} {mesh.devices.flat[0].platform} device(s) "
+                        f"in {jax.process_count()} process(es)")
     replicated = parallel.replicated(mesh)
     model = RobustDancer(config.model)
     loss_fn = objective.make_loss_fn(model)
@@ -162,6 +166,9 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     base_rng = jax.device_put(base_rng, replicated)
     if primary:
         _write_atomically(workdir / CONFIG_FILE, json.dumps(config_dict, indent=2) + "\n")
+        if not (workdir / seeds.STYLE_SEEDS_FILE).exists():
+            # Lets `generate` condition on a genre without the training data at hand.
+            seeds.save_style_seeds(dataset, workdir / seeds.STYLE_SEEDS_FILE)
         if not (workdir / seeds.STYLE_SEEDS_FILE).exists():  # what `generate` conditions on without a seed file
             seeds.save_style_seeds(dataset, workdir / seeds.STYLE_SEEDS_FILE)
         log = MetricsLog(workdir / METRICS_FILE, start_step)
@@ -175,18 +182,24 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
         train_state, metrics = train_step(train_state, batch, base_rng)
         done = step + 1
         last = done == config.steps
+        validating = done % config.eval_every == 0 or last
+        saving = validating or done % config.checkpoint_every == 0
         if done % config.log_every == 0 or last:
             record = {name: float(value) for name, value in jax.device_get(metrics).items()}
             bar.set_postfix(loss=f"{record['loss']:.4f}", refresh=False)
             if primary:
                 log.write({"step": done, **record})
+        if (done % config.log_every == 0 or saving) and not np.isfinite(float(metrics["loss"])):
+            # Never checkpoint a diverged state over the good ones.
+            raise FloatingPointError(f"training loss is {float(metrics['loss'])} at step {done}; the last "
+                                     f"checkpoint is at step {manager.latest_step()} in {workdir}")
         validation_loss = None
-        if done % config.eval_every == 0 or last:
+        if validating:
             validation = evaluate(eval_step, train_state.params, sampler, config.data, mesh)
             validation_loss = validation["loss"]
             if primary:
                 log.write({"step": done, **{f"validation_{name}": value for name, value in validation.items()}})
-        if done % config.checkpoint_every == 0 or validation_loss is not None:
+        if saving:
             checkpoint.save(manager, train_state, base_rng, sampler.state(), config_dict, validation_loss)
         bar.update(1)
     bar.close()
@@ -220,13 +233,7 @@ def run(args):
     parallel.initialize_distributed()
     config = build_config(args.config, args.overrides, args.steps)
     from rd_jax.data.cache import load_cache
-    data_dir = pathlib.Path(args.data)
-    if not data_dir.is_dir():
-        raise UserError(f"--data {data_dir}: no such cache directory")
-    try:
-        dataset = load_cache(data_dir)
-    except (OSError, ValueError) as error:
-        raise UserError(f"--data {data_dir}: {error}") from None
+    dataset = load_cache(args.data, beat_cap=config.model.beat_cap)  # raises DataError, a UserError
     try:
         train_and_evaluate(config, args.workdir, dataset)
     except checkpoint.CheckpointError as error:

@@ -1,0 +1,155 @@
+"""End-to-end `python -m rd_jax train` on the fixture cache: the loss falls, a SIGKILLed run
+resumes bit for bit, 4 devices match 1, and bad input gives one clear line.
+
+Runs are subprocesses sharing a persistent compilation cache, so only the first run of each
+device count compiles.
+"""
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from rd_jax import cli
+from rd_jax.training import checkpoint, train
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+STEPS = 40
+FOUR_DEVICE_STEPS = 10
+# Validation and checkpoints every 20 steps; the tiny preset logs every step.
+CADENCE = ["--set", "eval_every=20", "--set", "checkpoint_every=20"]
+
+
+@pytest.fixture(scope="module")
+def compile_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("jax_compilation_cache")
+
+
+def command(cache_dir, workdir, steps, *extra):
+    return [sys.executable, "-m", "rd_jax", "train", "--config", "tiny", "--data", str(cache_dir),
+            "--workdir", str(workdir), "--steps", str(steps), *extra]
+
+
+def environment(compile_cache, devices=None):
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(compile_cache),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    if devices:
+        env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}"
+    return env
+
+
+def start(args, env):
+    return subprocess.Popen(args, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def finish(process, timeout=300):
+    out, err = process.communicate(timeout=timeout)
+    assert process.returncode == 0, f"train failed ({process.returncode}):\n{err[-3000:]}"
+    return out + err
+
+
+def training_records(workdir):
+    return {r["step"]: r for r in train.read_metrics(workdir) if "loss" in r}
+
+
+def validation_records(workdir):
+    return {r["step"]: r for r in train.read_metrics(workdir) if "validation_loss" in r}
+
+
+@pytest.fixture(scope="module")
+def runs(aist_cache, compile_cache, tmp_path_factory):
+    """The uninterrupted 1-device reference run and a 4-device run, trained concurrently."""
+    root = tmp_path_factory.mktemp("train_runs")
+    reference = start(command(aist_cache, root / "reference", STEPS, *CADENCE), environment(compile_cache))
+    four = start(command(aist_cache, root / "four_devices", FOUR_DEVICE_STEPS, *CADENCE),
+                 environment(compile_cache, devices=4))
+    logs = {"reference": finish(reference), "four_devices": finish(four)}
+    return root, logs
+
+
+def test_tiny_training_lowers_the_loss_and_checkpoints_with_validation(runs):
+    root, logs = runs
+    workdir = root / "reference"
+    records = training_records(workdir)
+    assert sorted(records) == list(range(1, STEPS + 1))
+    losses = np.array([records[s]["loss"] for s in range(1, STEPS + 1)])
+    assert np.isfinite(losses).all()
+    assert losses[-10:].mean() < 0.5 * losses[:5].mean(), losses
+    assert {"rotation", "root", "contact", "triplet", "grad_norm", "learning_rate"} <= set(records[1])
+    assert records[STEPS]["learning_rate"] == pytest.approx(1e-4)
+    validation = validation_records(workdir)
+    assert sorted(validation) == [20, 40]
+    assert validation[40]["validation_loss"] < validation[20]["validation_loss"]
+    manager = checkpoint.open_manager(workdir, read_only=True)
+    assert sorted(manager.all_steps()) == [20, 40]
+    assert manager.best_step() == min(validation, key=lambda s: validation[s]["validation_loss"])
+    assert json.loads((workdir / "config.json").read_text())["model"]["fusion"] == "cln"
+    assert (workdir / "style_seeds.npz").is_file()
+    assert "training on 1 cpu device(s)" in logs["reference"]
+
+
+def test_sigkilled_run_resumes_bit_for_bit(runs, aist_cache, compile_cache):
+    root, _ = runs
+    workdir = root / "killed"
+    args = command(aist_cache, workdir, STEPS, *CADENCE)
+    process = start(args, environment(compile_cache))
+    checkpoints = workdir / checkpoint.CHECKPOINT_DIR
+    deadline = time.monotonic() + 240
+    while not (checkpoints.is_dir() and any(p.name.isdigit() for p in checkpoints.iterdir())):
+        assert process.poll() is None, process.communicate()[1][-3000:]
+        assert time.monotonic() < deadline, "no checkpoint appeared"
+        time.sleep(0.02)
+    process.send_signal(signal.SIGKILL)
+    process.communicate()
+    assert process.returncode == -signal.SIGKILL
+    resumed_from = max(int(p.name) for p in checkpoints.iterdir() if p.name.isdigit())
+    assert resumed_from < STEPS, "the run finished before it could be killed"
+
+    finish(start(args, environment(compile_cache)))
+    reference, resumed = training_records(root / "reference"), training_records(workdir)
+    assert sorted(resumed) == list(range(1, STEPS + 1)), "each step is logged exactly once"
+    after = range(resumed_from + 1, STEPS + 1)
+    assert [resumed[s] for s in after] == [reference[s] for s in after]  # identical floats
+    assert validation_records(workdir) == validation_records(root / "reference")
+
+
+def test_four_devices_match_one_device(runs):
+    root, logs = runs
+    assert "training on 4 cpu device(s)" in logs["four_devices"]
+    reference, four = training_records(root / "reference"), training_records(root / "four_devices")
+    assert sorted(four) == list(range(1, FOUR_DEVICE_STEPS + 1))
+    for name in ("loss", "rotation", "root", "contact", "triplet", "grad_norm"):
+        ours, theirs = ([run[s][name] for s in sorted(four)] for run in (four, reference))
+        # Same parameters at step 1: only the order of the batch reductions differs. Later
+        # steps drift apart slowly, as rounding differences feed back through Adam.
+        np.testing.assert_allclose(ours[0], theirs[0], rtol=1e-5, atol=1e-7, err_msg=name)
+        np.testing.assert_allclose(ours, theirs, rtol=1e-3, atol=1e-6, err_msg=name)
+
+
+def test_workdir_of_another_config_is_refused(runs, aist_cache, capsys):
+    root, _ = runs
+    status = cli.main(["train", "--config", "tiny", "--data", str(aist_cache), "--workdir",
+                       str(root / "reference"), "--set", "model.fusion=mt"])
+    err = capsys.readouterr().err
+    assert status == 2
+    assert "different config" in err and "model.fusion: 'cln' -> 'mt'" in err
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--set", "model.nope=1"], "no config field 'nope'"),
+    (["--config", "huge"], "unknown training config 'huge'"),
+    (["--data", "/nonexistent/cache"], "/nonexistent/cache"),
+    (["--set", "data.history_frames=0"], "history_frames"),
+    (["--set", "batch_size=5", "--set", "data.mirror=yes please"], "expected true or false"),
+])
+def test_bad_input_gives_one_clear_line(aist_cache, tmp_path, capsys, extra, message):
+    args = ["train", "--config", "tiny", "--data", str(aist_cache), "--workdir", str(tmp_path / "run"), *extra]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.startswith("error: ")
+    assert not (tmp_path / "run" / "checkpoints").exists()
