@@ -28,16 +28,15 @@ def max_diff(a, b):
 
 
 def probe(model):
-    """jit of (params, inputs) -> (outputs, {module name: its output}) for the MAG and encoders."""
-    watched = ("mag", "music_encoder", "motion_encoder")
+    """jit of (params, inputs) -> (outputs, {module name: its output}) for the MAG and music encoder."""
+    watched = ("mag", "music_encoder")
 
     def run(params, inputs):
         outputs, state = model.apply(params, **inputs, capture_intermediates=lambda m, _: m.name in watched,
                                      mutable=["intermediates"])
         captured = state["intermediates"]
         return outputs, {"mag": captured["generator"]["mag"]["__call__"][0],
-                         "music_encoder": captured["music_encoder"]["__call__"][0],
-                         "motion_encoder": captured["motion_encoder"]["__call__"][0]}
+                         "music_encoder": captured["music_encoder"]["__call__"][0]}
     return jax.jit(run)
 
 
@@ -77,6 +76,11 @@ def test_beat_embedding_changes_the_prediction(cln_model):
     np.testing.assert_array_equal(predict(params, beyond_cap), predict(params, at_cap))
     np.testing.assert_array_equal(predict(params, dict(inputs, beats=inputs["beats"] * 0 - 4)),
                                   predict(params, dict(inputs, beats=inputs["beats"] * 0)))
+    # The beat embedding is the only way in: with all its rows equal, beats no longer matter.
+    flat = copy_params(params)
+    table = flat["params"]["generator"]["beat_embedding"]["embedding"]
+    table[:] = table[0]
+    np.testing.assert_allclose(predict(flat, shifted), predict(flat, inputs), atol=1e-6)
 
 
 def test_padding_repeats_the_last_frame_and_is_embedded(cln_model):
