@@ -52,13 +52,14 @@ def bench_case(preset: str, batch_size: int, steps: int, peak: float) -> dict:
     batch = parallel.place_batch(random_batch(config, batch_size), mesh)
     base_rng = jax.random.key(1)
     start = time.perf_counter()
-    flops_per_step = benchlib.compiled_flops(train_step, train_state, batch, base_rng)
-    train_state, metrics = train_step(train_state, batch, base_rng)  # compile and first step
-    jax.block_until_ready(metrics)
+    compiled = train_step.lower(train_state, batch, base_rng).compile()
     compile_s = time.perf_counter() - start
+    flops_per_step = benchlib.flops_of(compiled)
+    train_state, metrics = compiled(train_state, batch, base_rng)  # warm-up step
+    jax.block_until_ready(metrics)
     start = time.perf_counter()
     for _ in range(steps):
-        train_state, metrics = train_step(train_state, batch, base_rng)
+        train_state, metrics = compiled(train_state, batch, base_rng)
     jax.block_until_ready(metrics)
     step_s = (time.perf_counter() - start) / steps
     return {"preset": preset, "batch": batch_size, "compile_s": compile_s, "step_s": step_s,

@@ -28,10 +28,10 @@ def matmul_peak_flops(size: int = 2048, repeats: int = 10, dtype=jnp.float32) ->
     return 2 * size ** 3 / best_time(matmul, a, b, repeats=repeats)
 
 
-def compiled_flops(jitted, *args) -> float:
-    """FLOPs of one call of `jitted(*args)` according to XLA's cost analysis of the compiled
-    program (0 when the backend reports none)."""
-    analysis = jitted.lower(*args).compile().cost_analysis()
+def flops_of(compiled) -> float:
+    """FLOPs of one call of a compiled function (`jax.jit(f).lower(...).compile()`) according to
+    XLA's cost analysis (0 when the backend reports none)."""
+    analysis = compiled.cost_analysis()
     if isinstance(analysis, (list, tuple)):  # older jax: one dict per program
         analysis = analysis[0] if analysis else {}
     return float((analysis or {}).get("flops", 0.0))

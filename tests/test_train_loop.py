@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 
+import chex
 import numpy as np
 import pytest
 
@@ -153,3 +154,15 @@ def test_bad_input_gives_one_clear_line(aist_cache, tmp_path, capsys, extra, mes
     err = capsys.readouterr().err
     assert message in err and err.startswith("error: ")
     assert not (tmp_path / "run" / "checkpoints").exists()
+
+
+def test_ablation_switches_reach_the_sampler_and_the_model(aist_cache):
+    from rd_jax.data.cache import load_cache
+
+    config = train.build_config("tiny", ["data.paired=true", "model.fusion=mt", "model.use_long_history=false",
+                                         "batch_size=2", "data.history_frames=30"])
+    assert (config.model.fusion, config.model.use_long_history) == ("mt", False)
+    sampler = train.make_sampler(load_cache(aist_cache), config)
+    assert sampler.config["paired"] is True and sampler.config["batch_size"] == 2
+    batch = sampler.next_batch()
+    chex.assert_shape([batch["motion"], batch["beats"], batch["history"]], [(2, 47, 221), (2, 47), (2, 30, 221)])
