@@ -1,0 +1,79 @@
+"""Copy the unpaired SynthDance run's final checkpoint into rd_jax/assets/bundled_model/, the
+project's bundled model: parameters, config and style seeds, without optimiser state.
+
+    .venv/bin/python experiments/synthdance/bundle_model.py [--run runs/synthdance/train/unpaired]
+
+The bundle is a training workdir as `generate` and rd_jax.training.checkpoint's
+load_checkpoint_for_inference read it (config.json, style_seeds.npz, checkpoints/<step>/ with
+the `params` and `config` items). It is written under a temporary name, checked by loading it
+back with that loader (same step, identical parameters), then moved into place; it must stay under
+20 MB.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import shutil
+import sys
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO))
+
+from rd_jax.generation import seeds  # noqa: E402
+from rd_jax.training import checkpoint  # noqa: E402
+
+BUNDLE = REPO / "rd_jax" / "assets" / "bundled_model"
+MAX_BYTES = 20 * 1024 * 1024
+
+
+def directory_bytes(path: pathlib.Path) -> int:
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+
+
+def bundle(run: pathlib.Path, out: pathlib.Path = BUNDLE) -> pathlib.Path:
+    """Write the bundle of `run`'s final checkpoint (its config's `steps`) to `out`."""
+    run = pathlib.Path(run)
+    run_config = json.loads((run / "config.json").read_text())
+    step = run_config["steps"]
+    params, saved_config, step = checkpoint.load_params(run, str(step))
+    temporary = out.with_name(out.name + ".tmp")
+    shutil.rmtree(temporary, ignore_errors=True)
+    temporary.mkdir(parents=True)
+    (temporary / "config.json").write_text(json.dumps(saved_config, indent=2) + "\n")
+    shutil.copy(run / seeds.STYLE_SEEDS_FILE, temporary / seeds.STYLE_SEEDS_FILE)
+    manager = checkpoint.open_manager(temporary, keep=1)
+    manager.save(step, args=ocp.args.Composite(params=ocp.args.StandardSave(params),
+                                               config=ocp.args.JsonSave(saved_config)))
+    manager.wait_until_finished()
+    manager.close()
+
+    loaded = checkpoint.load_checkpoint_for_inference(temporary, "latest")
+    original, copied = jax.tree.leaves(params), jax.tree.leaves(loaded.params)
+    if (loaded.step != step or len(original) != len(copied)
+            or any(not np.array_equal(a, b) for a, b in zip(original, copied))):
+        raise RuntimeError(f"the bundle in {temporary} does not load back as step {step} of {run}")
+    size = directory_bytes(temporary)
+    if size > MAX_BYTES:
+        raise RuntimeError(f"the bundle of {run} is {size / 2**20:.1f} MB, over the 20 MB limit")
+    shutil.rmtree(out, ignore_errors=True)
+    temporary.rename(out)
+    print(f"bundled step {step} of {run} into {out} ({size / 2**20:.2f} MB)")
+    return out
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--run", type=pathlib.Path, default=REPO / "runs" / "synthdance" / "train" / "unpaired",
+                        help="the unpaired run's training workdir")
+    parser.add_argument("--out", type=pathlib.Path, default=BUNDLE)
+    args = parser.parse_args(argv)
+    bundle(args.run, args.out)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,342 @@
+"""Stages of the SynthDance experiments, shared by run_all.py and the per-table scripts.
+
+Every stage runs the real `python -m rd_jax ...` commands in a subprocess (so the pipeline is
+exercised unchanged), logs each command's output to `<work>/logs/`, and is skipped when its
+output already exists, so an interrupted run resumes where it stopped. Outputs are written to a
+temporary name first where the command itself does not do so.
+
+Layout of the work directory (default runs/synthdance):
+  world/                 `synthdance` output (AIST++ layout: world/aist, world/music)
+  paired_world/aist      the paired subset (sBM dances) of the train/val splits; test unchanged
+  cache/, paired_cache/  `preprocess` outputs
+  train/<model>/         `train` workdirs
+  generated/<model>/     20 s dances per test song; generated_long/<model>/ the long ones
+  gt_test/, gt_random/   the held-out dances as files, with their own / another test song's id
+  eval/                  `evaluate` / `evaluate-longterm` JSONs and the style classifier
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import re
+import shutil
+import subprocess
+import sys
+import time
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+PROTOCOL = "robustdancer"
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """Sizes of one experiment run; `quick()` is the smoke-test size."""
+    minutes_per_style: float = 5.0
+    styles: int = 4
+    seed: int = 0
+    steps: int | None = None          # None: the `synthdance` preset's steps
+    samples: int = 5                  # dances per test song
+    seconds: float = 22.0             # 2 s seed + the 20 s scored by the protocol ([40:440])
+    long_samples: int = 3
+    long_seconds: float = 75.0        # past 60 s, music looped
+    parallel_trainings: int = 2
+    extra_overrides: tuple = ()
+
+    @classmethod
+    def quick(cls) -> "Settings":
+        return cls(minutes_per_style=1.0, styles=2, steps=4, samples=2, seconds=4.0, long_samples=2,
+                   long_seconds=9.0, parallel_trainings=1,
+                   extra_overrides=("eval_every=2", "checkpoint_every=2", "log_every=1",
+                                    "data.validation_batch_size=8"))
+
+
+@dataclasses.dataclass(frozen=True)
+class Model:
+    """One trained model: which cache it reads and its `--set` overrides of the preset."""
+    name: str
+    label: str
+    cache: str                        # "cache" (all dances) or "paired_cache" (the paired subset)
+    overrides: tuple
+
+
+# "paired only CLN" of the paper (music encoder + generator, CLN fusion, paired training) has the
+# same configuration here as "paired w/o long": the model has no switch that removes the motion
+# style encoder, so both rows come from one training (see the README section).
+MODELS = {
+    "unpaired": Model("unpaired", "Robust Dancer (unpaired)", "cache", ()),
+    "paired": Model("paired", "Robust Dancer (paired)", "paired_cache", ("data.paired=true",)),
+    "paired_wo_long": Model("paired_wo_long", "paired w/o long history (= paired only CLN)", "paired_cache",
+                            ("data.paired=true", "model.use_long_history=false")),
+    "paired_only_mt": Model("paired_only_mt", "paired only MT (w/o long history, MT fusion)", "paired_cache",
+                            ("data.paired=true", "model.use_long_history=false", "model.fusion=mt")),
+}
+LONG_TERM_MODELS = ("unpaired", "paired", "paired_wo_long")
+
+
+class Paths:
+    def __init__(self, work):
+        self.work = pathlib.Path(work).absolute()
+        self.world = self.work / "world"
+        self.aist = self.world / "aist"
+        self.music = self.world / "music"
+        self.paired_aist = self.work / "paired_world" / "aist"
+        self.logs = self.work / "logs"
+        self.eval = self.work / "eval"
+        self.style_model = self.eval / "style_classifier.npz"
+        self.gt_test = self.work / "gt_test"
+        self.gt_random = self.work / "gt_random"
+        self.feature_cache = self.work / "feature_cache"
+
+    def cache(self, which: str) -> pathlib.Path:
+        return self.work / which
+
+    def train(self, model: str) -> pathlib.Path:
+        return self.work / "train" / model
+
+    def generated(self, model: str, long: bool = False) -> pathlib.Path:
+        return self.work / ("generated_long" if long else "generated") / model
+
+
+def rd_jax(arguments, log: pathlib.Path, threads: int | None = None) -> subprocess.Popen:
+    """Start `python -m rd_jax ARGUMENTS` with stdout and stderr appended to `log`."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ)
+    if threads is not None:  # one core per process when two run side by side
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false "
+                            f"intra_op_parallelism_threads={threads}").strip()
+    command = [sys.executable, "-m", "rd_jax", *map(str, arguments)]
+    handle = open(log, "a")
+    handle.write(f"\n$ {' '.join(command)}\n")
+    handle.flush()
+    return subprocess.Popen(command, cwd=REPO, stdout=handle, stderr=subprocess.STDOUT, env=env)
+
+
+def run_rd_jax(arguments, log: pathlib.Path):
+    """Run one command to completion; raise naming the log when it fails."""
+    started = time.time()
+    print(f"[{time.strftime('%H:%M:%S')}] rd_jax {' '.join(map(str, arguments[:1]))} ... (log {log})", flush=True)
+    code = rd_jax(arguments, log).wait()
+    if code != 0:
+        raise RuntimeError(f"`python -m rd_jax {' '.join(map(str, arguments))}` failed with exit code {code}; "
+                           f"see {log}")
+    print(f"    done in {time.time() - started:.0f} s", flush=True)
+
+
+def build_world(paths: Paths, settings: Settings):
+    if (paths.world / "synthdance.json").is_file():
+        return
+    run_rd_jax(["synthdance", "--out", paths.world, "--styles", settings.styles,
+                "--minutes", settings.minutes_per_style, "--seed", settings.seed, "--overwrite"],
+               paths.logs / "synthdance.log")
+
+
+def paired_names(aist_dir: pathlib.Path, split: str) -> list[str]:
+    """The paired dances (situation sBM: they follow their piece's beat grid) of a split."""
+    names = (aist_dir / "splits" / f"crossmodal_{split}.txt").read_text().split()
+    return [name for name in names if "_sBM_" in name]
+
+
+def build_paired_world(paths: Paths):
+    """An AIST++ tree whose train and val splits hold only the paired dances (motions linked)."""
+    if (paths.paired_aist / "splits" / "crossmodal_train.txt").is_file():
+        return
+    temporary = paths.paired_aist.with_name("aist.tmp")
+    shutil.rmtree(temporary, ignore_errors=True)
+    (temporary / "splits").mkdir(parents=True)
+    (temporary / "motions").symlink_to(paths.aist / "motions")
+    shutil.copy(paths.aist / "ignore_list.txt", temporary / "ignore_list.txt")
+    for split in ("train", "val"):
+        (temporary / "splits" / f"crossmodal_{split}.txt").write_text("\n".join(paired_names(paths.aist, split)) + "\n")
+    shutil.copy(paths.aist / "splits" / "crossmodal_test.txt", temporary / "splits" / "crossmodal_test.txt")
+    os.replace(temporary, paths.paired_aist)
+
+
+def preprocess(paths: Paths):
+    for which, aist_dir in (("cache", paths.aist), ("paired_cache", paths.paired_aist)):
+        if (paths.cache(which) / "index.json").is_file():
+            continue
+        run_rd_jax(["preprocess", "--aist", aist_dir, "--music", paths.music, "--out", paths.cache(which),
+                    "--workers", 2], paths.logs / f"preprocess_{which}.log")
+
+
+def train_arguments(paths: Paths, settings: Settings, model: Model) -> list:
+    arguments = ["train", "--config", "synthdance", "--data", paths.cache(model.cache),
+                 "--workdir", paths.train(model.name)]
+    if settings.steps is not None:
+        arguments += ["--steps", settings.steps]
+    for override in model.overrides + tuple(settings.extra_overrides):
+        arguments += ["--set", override]
+    return arguments
+
+
+def final_step(paths: Paths, settings: Settings, model: str) -> int | None:
+    """The step of the run's final checkpoint, or None while it is not trained to the end."""
+    config = paths.train(model) / "config.json"
+    if not config.is_file():
+        return None
+    steps = json.loads(config.read_text())["steps"]
+    return steps if (paths.train(model) / "checkpoints" / str(steps)).is_dir() else None
+
+
+def train(paths: Paths, settings: Settings, names, on_trained=None):
+    """Train the models `names`, `settings.parallel_trainings` at a time; `on_trained(name)` is
+    called as each one finishes (the bundle is made as soon as the unpaired model exists)."""
+    pending = [name for name in names if final_step(paths, settings, name) is None]
+    for name in names:
+        if name not in pending and on_trained is not None:
+            on_trained(name)
+    running = {}
+    threads = 1 if settings.parallel_trainings > 1 else None
+    while pending or running:
+        while pending and len(running) < settings.parallel_trainings:
+            name = pending.pop(0)
+            print(f"[{time.strftime('%H:%M:%S')}] training {name}", flush=True)
+            running[name] = (rd_jax(train_arguments(paths, settings, MODELS[name]),
+                                    paths.logs / f"train_{name}.log", threads), time.time())
+        time.sleep(2)
+        for name, (process, started) in list(running.items()):
+            code = process.poll()
+            if code is None:
+                continue
+            del running[name]
+            if code != 0:
+                for other, _ in running.values():
+                    other.terminate()
+                raise RuntimeError(f"training {name} failed with exit code {code}; see "
+                                   f"{paths.logs / f'train_{name}.log'}")
+            print(f"[{time.strftime('%H:%M:%S')}] trained {name} in {time.time() - started:.0f} s", flush=True)
+            if on_trained is not None:
+                on_trained(name)
+
+
+def test_songs(paths: Paths) -> list[pathlib.Path]:
+    """One audio file per test music id (the music of the held-out dances)."""
+    names = (paths.aist / "splits" / "crossmodal_test.txt").read_text().split()
+    music_ids = sorted({re.search(r"_(m[A-Z]{2}\d)_", name).group(1) for name in names})
+    return [paths.music / f"{music_id}.wav" for music_id in music_ids]
+
+
+def generate(paths: Paths, settings: Settings, model: str, long: bool = False):
+    out = paths.generated(model, long)
+    if out.is_dir():
+        return
+    temporary = out.with_name(out.name + ".tmp")
+    shutil.rmtree(temporary, ignore_errors=True)
+    step = final_step(paths, settings, model)
+    run_rd_jax(["generate", "--checkpoint", paths.train(model), "--step", step,
+                "--music", *test_songs(paths), "--formats", "npy",
+                "--samples", settings.long_samples if long else settings.samples,
+                "--seconds", settings.long_seconds if long else settings.seconds, "--out", temporary],
+               paths.logs / f"generate{'_long' if long else ''}_{model}.log")
+    os.replace(temporary, out)
+
+
+def link_ground_truth(paths: Paths):
+    """gt_test/: the held-out dances; gt_random/: the same dances filed under the next test song
+    (a derangement over the test music ids), the "random pairing" row."""
+    names = (paths.aist / "splits" / "crossmodal_test.txt").read_text().split()
+    music_ids = sorted({re.search(r"_(m[A-Z]{2}\d)_", name).group(1) for name in names})
+    other = {music_id: music_ids[(i + 1) % len(music_ids)] for i, music_id in enumerate(music_ids)}
+    for directory, rename in ((paths.gt_test, lambda m: m), (paths.gt_random, other.get)):
+        if directory.is_dir():
+            continue
+        temporary = directory.with_name(directory.name + ".tmp")
+        shutil.rmtree(temporary, ignore_errors=True)
+        temporary.mkdir(parents=True)
+        for name in names:
+            music_id = re.search(r"_(m[A-Z]{2}\d)_", name).group(1)
+            (temporary / f"{name.replace(music_id, rename(music_id))}.pkl").symlink_to(paths.aist / "motions" / f"{name}.pkl")
+        os.replace(temporary, directory)
+
+
+def evaluate(paths: Paths, name: str, pred: pathlib.Path, *, style: bool = True, gt_beat_align: bool = False,
+             gt_split: str = "test") -> dict:
+    """`evaluate` of `pred` against the held-out dances (style classifier trained on the train
+    split's dances once, then loaded); returns its JSON."""
+    result = paths.eval / f"{name}.json"
+    if not result.is_file():
+        arguments = ["evaluate", "--pred", pred, "--gt", paths.aist, "--gt-split", gt_split,
+                     "--protocol", PROTOCOL, "--music-dir", paths.music, "--cache-dir", paths.feature_cache,
+                     "--json", result]
+        if style:
+            arguments += ["--style", "--style-model", paths.style_model]
+        if gt_beat_align:
+            arguments.append("--gt-beat-align")
+        run_rd_jax(arguments, paths.logs / f"evaluate_{name}.log")
+    return json.loads(result.read_text())
+
+
+def train_style_classifier(paths: Paths):
+    """Acc_S's linear SVC, trained on the training split's dances (SPEC §5: GT train features)."""
+    if not paths.style_model.is_file():
+        evaluate(paths, "style_classifier_train_split", paths.gt_test, gt_split="train")
+
+
+def evaluate_longterm(paths: Paths, model: str) -> dict:
+    result = paths.eval / f"longterm_{model}.json"
+    if not result.is_file():
+        run_rd_jax(["evaluate-longterm", "--pred", paths.generated(model, long=True), "--gt", paths.aist,
+                    "--gt-split", "test", "--protocol", PROTOCOL, "--json", result,
+                    "--plot", paths.eval / f"longterm_{model}.png"], paths.logs / f"longterm_{model}.log")
+    return json.loads(result.read_text())
+
+
+METRICS = ("FID_k", "FID_g", "Dist_k", "Dist_g", "BeatAlign", "Acc_S")
+
+
+def table_row(label: str, result: dict, *, ground_truth: bool = False) -> dict:
+    """One table row from an `evaluate` JSON. Ground-truth rows have no FID (it is 0 against
+    themselves) and report the GT's own BeatAlign."""
+    row = {"row": label, **{key: result.get(key) for key in METRICS}}
+    if ground_truth:
+        row["FID_k"] = row["FID_g"] = None
+    row["counts"] = result["counts"]
+    return row
+
+
+def markdown_table(rows) -> str:
+    lines = ["| | " + " | ".join(METRICS) + " |", "|---|" + "---|" * len(METRICS)]
+    for row in rows:
+        cells = ["–" if row[key] is None else (f"{row[key]:.3f}" if key in ("BeatAlign", "Acc_S")
+                                                 else f"{row[key]:.2f}") for key in METRICS]
+        lines.append(f"| {row['row']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_result(name: str, payload: dict, results_dir: pathlib.Path = RESULTS):
+    """results/<name>.json (atomically), and results/<name>.md when the payload has rows."""
+    results_dir.mkdir(parents=True, exist_ok=True)
+    temporary = results_dir / f".{name}.json.tmp"
+    temporary.write_text(json.dumps(payload, indent=1) + "\n")
+    os.replace(temporary, results_dir / f"{name}.json")
+    if "rows" in payload:
+        temporary = results_dir / f".{name}.md.tmp"
+        temporary.write_text(markdown_table(payload["rows"]))
+        os.replace(temporary, results_dir / f"{name}.md")
+
+
+def plot_longterm(curves: dict, path: pathlib.Path):
+    """One PNG with the FID_k-over-time curve of every model in `curves` (label -> JSON)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axis = plt.subplots(figsize=(7, 4))
+    for label, curve in curves.items():
+        points = [(a, v) for a, v in zip(curve["anchors_s"], curve["FID_k"]) if v is not None]
+        axis.plot(*zip(*points), marker="o", markersize=3, label=label)
+    axis.set_xlabel("time (s); music looped past its end")
+    axis.set_ylabel("FID$_k$ of the 1 s window")
+    axis.set_title("SynthDance long-term synthesis: FID$_k$ over time")
+    axis.grid(alpha=0.3)
+    axis.legend()
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.tmp.png")
+    figure.savefig(temporary, dpi=120)
+    plt.close(figure)
+    os.replace(temporary, path)

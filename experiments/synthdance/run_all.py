@@ -1,0 +1,122 @@
+"""All SynthDance experiments in one resumable command: the world, its caches, the four
+trainings, the bundled model, Table 1, Table 2 and the long-term FID_k curve.
+
+    .venv/bin/python experiments/synthdance/run_all.py [--work runs/synthdance] [--quick]
+
+Stages (each skipped when its output exists, so rerunning resumes an interrupted run):
+1. `synthdance --minutes 5` (4 styles) and its paired subset (the sBM dances of train/val);
+   `preprocess` of both.
+2. `train --config synthdance`, two runs at a time: unpaired (all dances), paired, paired
+   w/o long history, paired only MT (paired subset, `data.paired=true`); the unpaired run is
+   copied into rd_jax/assets/bundled_model/ as soon as it finishes (bundle_model.py).
+3. `generate`: per model 5 dances of 22 s (2 s seed + the 20 s the `robustdancer` protocol
+   scores) for each test song; 3 dances of 75 s (music looped) for the long-term models.
+4. `evaluate` against the held-out (test split) dances, Acc_S by a linear SVC trained on the
+   train split's dances; GT and random-pairing rows from the held-out dances themselves;
+   `evaluate-longterm` per long-term model.
+Results go to experiments/synthdance/results/ (table1.json/.md, table2.json/.md,
+longterm.json/.png). --quick runs everything at smoke-test sizes into --results-dir (a tiny
+world, 4 training steps) to check the pipeline, not to produce numbers.
+"""
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+import common  # noqa: E402
+
+
+def prepare(paths: common.Paths, settings: common.Settings):
+    common.build_world(paths, settings)
+    common.build_paired_world(paths)
+    common.preprocess(paths)
+
+
+def trained(paths, settings, names, bundle_to=None):
+    """Train `names`; bundle the unpaired model when `bundle_to` is a directory."""
+    def on_trained(name):
+        if name == "unpaired" and bundle_to is not None and not (bundle_to / "config.json").is_file():
+            import bundle_model
+            bundle_model.bundle(paths.train("unpaired"), bundle_to)
+    common.train(paths, settings, names, on_trained)
+
+
+def evaluate_models(paths, settings, names) -> dict:
+    """model -> its `evaluate` JSON on the 20 s dances."""
+    common.link_ground_truth(paths)
+    common.train_style_classifier(paths)
+    results = {}
+    for name in names:
+        common.generate(paths, settings, name)
+        results[name] = common.evaluate(paths, name, paths.generated(name))
+    return results
+
+
+def ground_truth_rows(paths) -> list[dict]:
+    common.link_ground_truth(paths)
+    common.train_style_classifier(paths)
+    gt = common.evaluate(paths, "gt", paths.gt_test, gt_beat_align=False)
+    random = common.evaluate(paths, "gt_random", paths.gt_random, style=False)
+    return [common.table_row("SynthDance GT (held-out dances)", gt, ground_truth=True),
+            common.table_row("SynthDance random pairing", random, ground_truth=True)]
+
+
+def settings_record(paths, settings) -> dict:
+    import json
+    config = json.loads((paths.train("unpaired") / "config.json").read_text())
+    return {"settings": {**settings.__dict__, "extra_overrides": list(settings.extra_overrides)},
+            "protocol": common.PROTOCOL, "ground_truth": "test split of the SynthDance world",
+            "train_config_unpaired": config,
+            "models": {name: {"cache": m.cache, "overrides": list(m.overrides)} for name, m in common.MODELS.items()}}
+
+
+def table1(paths, settings, results_dir):
+    results = evaluate_models(paths, settings, ("unpaired", "paired"))
+    rows = ground_truth_rows(paths) + [common.table_row(common.MODELS[n].label, results[n]) for n in results]
+    common.write_result("table1", {"rows": rows, **settings_record(paths, settings)}, results_dir)
+    return rows
+
+
+def table2(paths, settings, results_dir):
+    names = ("paired_only_mt", "paired_wo_long", "paired", "unpaired")
+    results = evaluate_models(paths, settings, names)
+    rows = [common.table_row(common.MODELS[n].label, results[n]) for n in names]
+    common.write_result("table2", {"rows": rows, **settings_record(paths, settings)}, results_dir)
+    return rows
+
+
+def longterm(paths, settings, results_dir):
+    curves = {}
+    for name in common.LONG_TERM_MODELS:
+        common.generate(paths, settings, name, long=True)
+        curves[common.MODELS[name].label] = common.evaluate_longterm(paths, name)
+    common.write_result("longterm", {"curves": curves, **settings_record(paths, settings)}, results_dir)
+    common.plot_longterm(curves, results_dir / "longterm.png")
+    return curves
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--work", type=pathlib.Path, default=common.REPO / "runs" / "synthdance")
+    parser.add_argument("--quick", action="store_true", help="smoke-test sizes (numbers meaningless)")
+    parser.add_argument("--results-dir", type=pathlib.Path, default=common.RESULTS)
+    parser.add_argument("--no-bundle", action="store_true", help="do not write rd_jax/assets/bundled_model/")
+    args = parser.parse_args(argv)
+    if args.quick and args.results_dir == common.RESULTS:
+        parser.error("--quick needs its own --results-dir (the committed results are full-size runs)")
+    settings = common.Settings.quick() if args.quick else common.Settings()
+    paths = common.Paths(args.work)
+    bundle_to = None if (args.no_bundle or args.quick) else common.REPO / "rd_jax" / "assets" / "bundled_model"
+    prepare(paths, settings)
+    trained(paths, settings, list(common.MODELS), bundle_to)
+    for rows in (table1(paths, settings, args.results_dir), table2(paths, settings, args.results_dir)):
+        print(common.markdown_table(rows))
+    longterm(paths, settings, args.results_dir)
+    print(f"results in {args.results_dir}")
+
+
+if __name__ == "__main__":
+    main()
