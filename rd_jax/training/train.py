@@ -19,7 +19,6 @@ import tqdm
 
 from rd_jax.cli import UserError
 from rd_jax.generation import seeds
-from rd_jax.generation import seeds
 from rd_jax.model.robust_dancer import RobustDancer
 from rd_jax.training import checkpoint, config as config_lib, objective, parallel, state as state_lib
 
@@ -168,8 +167,6 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
         _write_atomically(workdir / CONFIG_FILE, json.dumps(config_dict, indent=2) + "\n")
         if not (workdir / seeds.STYLE_SEEDS_FILE).exists():
             # Lets `generate` condition on a genre without the training data at hand.
-            seeds.save_style_seeds(dataset, workdir / seeds.STYLE_SEEDS_FILE)
-        if not (workdir / seeds.STYLE_SEEDS_FILE).exists():  # what `generate` conditions on without a seed file
             seeds.save_style_seeds(dataset, workdir / seeds.STYLE_SEEDS_FILE)
         log = MetricsLog(workdir / METRICS_FILE, start_step)
 
