@@ -2,8 +2,9 @@
 
 Workdir layout: `config.json` (the run's config), `metrics.jsonl` (one JSON record per logged
 step: training metrics, and `validation_*` records every eval_every steps), `checkpoints/`
-(orbax, see rd_jax.training.checkpoint), `style_seeds.npz` (see rd_jax.generation.seeds). Rerunning the same command resumes from the newest
-readable checkpoint and reproduces the uninterrupted run bit for bit.
+(orbax, see rd_jax.training.checkpoint), `style_seeds.npz` (see rd_jax.generation.seeds).
+Rerunning the same command resumes from the newest readable checkpoint and reproduces the
+uninterrupted run bit for bit.
 """
 from __future__ import annotations
 
