@@ -150,7 +150,6 @@ def run(args):
     preferred = BUNDLED_CLIPS[args.clip].style if args.music is None else generate.song_style(source, None)
     style = choose_style(args.style, preferred, stored.genres)
     stored.for_genre(style)  # UserError when the model has no seed of a requested style
-    num_frames = int(round(args.seconds * motion.FPS))
 
     with tempfile.TemporaryDirectory(prefix="rd_jax_demo_") as folder:
         looped, source_seconds = write_demo_music(source, args.seconds, folder)
