@@ -7,7 +7,8 @@ The song is analysed once (or, with --loop, its first 8 s are repeated, as the p
 long-term experiment repeats its test music); the dance starts from the first stored seed
 of the style. Prints the analysis and rollout wall times, generated frames per second, the
 peak resident memory of this process, and the mean joint speed of every 20 s window with its
-ratio to the first window (a frozen dance drives the ratio towards 0).
+ratio to the first window (a frozen dance drives the ratio towards 0), for world and for
+root-relative joints, and how far the root travelled.
 """
 from __future__ import annotations
 
@@ -54,16 +55,22 @@ def main():
                             song.frames_to_next_beat[None], exemplar[:1], progress=True)[0]
     rollout_s = time.perf_counter() - start
     joints = motion.frames_to_joints(dance.astype(np.float64))
-    speed = np.linalg.norm(np.diff(joints, axis=0), axis=-1).mean(axis=-1) * motion.FPS
     window = WINDOW_S * motion.FPS
-    means = speed[:len(speed) // window * window].reshape(-1, window).mean(axis=1)
+
+    def window_means(positions):
+        speed = np.linalg.norm(np.diff(positions, axis=0), axis=-1).mean(axis=-1) * motion.FPS
+        return speed[:len(speed) // window * window].reshape(-1, window).mean(axis=1)
 
     print(f"{args.minutes:g} min = {frames} frames, step {loaded.step} of {args.checkpoint}")
     print(f"music analysis {analysis_s:.1f} s; rollout (compile included) {rollout_s:.1f} s = "
           f"{(frames - 40) / rollout_s:.0f} frames/s; finite: {bool(np.isfinite(dance).all())}")
     print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
-    print(f"mean joint speed per {WINDOW_S} s window (m/s): {np.array2string(means, precision=3)}")
-    print(f"ratio to the first window: min {means.min() / means[0]:.2f}, max {means.max() / means[0]:.2f}")
+    # world joints include the root's travel; root-relative joints show whether the body moves
+    for name, positions in (("world", joints), ("root-relative", joints - joints[:, :1])):
+        means = window_means(positions)
+        print(f"{name} mean joint speed per {WINDOW_S} s window (m/s): {np.array2string(means, precision=3)}")
+        print(f"  ratio to the first window: min {means.min() / means[0]:.2f}, max {means.max() / means[0]:.2f}")
+    print(f"root travelled {np.linalg.norm(dance[-1, :3] - dance[0, :3]):.1f} m")
 
 
 if __name__ == "__main__":

@@ -54,11 +54,20 @@ def test_fed_back_rotations_are_rigid(long_run):
     np.testing.assert_allclose(np.linalg.det(rotations), 1.0, atol=1e-5)
 
 
-def test_the_dance_never_freezes(long_run):
-    joints = motion.frames_to_joints(long_run["dance"][0].astype(np.float64))
-    speed = np.linalg.norm(np.diff(joints, axis=0), axis=-1).mean(axis=-1) * motion.FPS  # (T - 1,) m/s
+def window_speeds(joints):
+    """(T, 24, 3) joints -> mean joint speed (m/s) of each 20 s window, the last one ending at T."""
+    speed = np.linalg.norm(np.diff(joints, axis=0), axis=-1).mean(axis=-1) * motion.FPS  # (T - 1,)
     windows = speed[:(FRAMES // WINDOW_FRAMES - 1) * WINDOW_FRAMES].reshape(-1, WINDOW_FRAMES).mean(axis=1)
-    windows = np.append(windows, speed[-WINDOW_FRAMES:].mean())  # the last 20 s too
+    return np.append(windows, speed[-WINDOW_FRAMES:].mean())
+
+
+def test_joint_speed_never_dies_out(long_run):
+    """The issue's criterion: every 20 s window's mean joint speed within 3x of the first one.
+
+    On world joints this includes the root's travel; `experiments/long_song.py` also prints
+    the root-relative (body) speed, which this criterion does not constrain.
+    """
+    windows = window_speeds(motion.frames_to_joints(long_run["dance"][0].astype(np.float64)))
     chex.assert_shape(windows, (FRAMES // WINDOW_FRAMES,))
     ratio = windows / windows[0]
     assert ratio.min() > 1 / 3 and ratio.max() < 3, np.round(windows, 3)
