@@ -47,7 +47,7 @@ class Settings:
 
     @classmethod
     def quick(cls) -> "Settings":
-        return cls(minutes_per_style=1.0, styles=2, steps=4, samples=2, seconds=4.0, long_samples=2,
+        return cls(minutes_per_style=2.5, styles=2, steps=4, samples=2, seconds=4.0, long_samples=2,
                    long_seconds=9.0, parallel_trainings=1,
                    extra_overrides=("eval_every=2", "checkpoint_every=2", "log_every=1",
                                     "data.validation_batch_size=8"))

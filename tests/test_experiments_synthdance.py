@@ -1,0 +1,83 @@
+"""The SynthDance experiment helpers (experiments/synthdance/common.py) on a small world: the
+paired subset, the ground-truth and random-pairing files, table rows, training arguments."""
+import json
+import pathlib
+import re
+import sys
+
+import numpy as np
+import pytest
+
+EXPERIMENTS = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "synthdance"
+sys.path.insert(0, str(EXPERIMENTS))
+
+import common  # noqa: E402
+
+from rd_jax.synthdance.cli import add_arguments, run  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    import argparse
+    work = tmp_path_factory.mktemp("synthdance_work")
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    run(parser.parse_args(["--out", str(work / "world"), "--styles", "2", "--minutes", "1"]))
+    return common.Paths(work)
+
+
+def _split(aist, split):
+    return (aist / "splits" / f"crossmodal_{split}.txt").read_text().split()
+
+
+def test_paired_world_keeps_only_the_paired_dances_of_train_and_val(world):
+    common.build_paired_world(world)
+    listing = json.loads((world.world / "synthdance.json").read_text())["sequences"]
+    for split in ("train", "val"):
+        names = _split(world.paired_aist, split)
+        expected = [n for n in _split(world.aist, split) if listing[n]["paired"]]
+        assert names == expected, split
+        assert all("_sBM_" in name for name in names)
+    assert _split(world.paired_aist, "train")
+    assert _split(world.paired_aist, "test") == _split(world.aist, "test")
+    first = _split(world.paired_aist, "train")[0]
+    assert (world.paired_aist / "motions" / f"{first}.pkl").read_bytes() == \
+        (world.aist / "motions" / f"{first}.pkl").read_bytes()
+
+
+def test_ground_truth_and_random_pairing_files(world):
+    common.link_ground_truth(world)
+    test = _split(world.aist, "test")
+    own = sorted(path.stem for path in world.gt_test.iterdir())
+    assert own == sorted(test)
+    music_of = lambda name: re.search(r"_(m[A-Z]{2}\d)_", name).group(1)
+    random = {path.resolve().stem: path.stem for path in world.gt_random.iterdir()}
+    assert sorted(random) == sorted(test)
+    for original, renamed in random.items():
+        # every held-out dance is filed under another test song, and only its music id changes
+        assert music_of(renamed) != music_of(original)
+        assert music_of(renamed) in {music_of(n) for n in test}
+        assert renamed.replace(music_of(renamed), music_of(original)) == original
+    assert [song.stem for song in common.test_songs(world)] == sorted({music_of(n) for n in test})
+
+
+def test_table_rows_and_markdown():
+    result = {"FID_k": 12.345, "FID_g": 3.0, "Dist_k": 7.5, "Dist_g": 6.25, "BeatAlign": 0.2345,
+              "Acc_S": 0.5, "counts": {"generated": 4, "ground_truth": 8}}
+    model = common.table_row("model", result)
+    gt = common.table_row("GT", result, ground_truth=True)
+    assert model["FID_k"] == 12.345 and gt["FID_k"] is None and gt["FID_g"] is None
+    assert gt["Dist_k"] == 7.5 and gt["counts"] == result["counts"]
+    lines = common.markdown_table([model, gt]).splitlines()
+    assert lines[2] == "| model | 12.35 | 3.00 | 7.50 | 6.25 | 0.234 | 0.500 |"
+    assert lines[3] == "| GT | – | – | 7.50 | 6.25 | 0.234 | 0.500 |"
+
+
+def test_train_arguments_name_the_cache_and_ablation_switches(world):
+    settings = common.Settings(steps=7, extra_overrides=("log_every=1",))
+    arguments = [str(a) for a in common.train_arguments(world, settings, common.MODELS["paired_only_mt"])]
+    assert arguments[:3] == ["train", "--config", "synthdance"]
+    assert arguments[arguments.index("--data") + 1] == str(world.cache("paired_cache"))
+    sets = [arguments[i + 1] for i, a in enumerate(arguments) if a == "--set"]
+    assert sets == ["data.paired=true", "model.use_long_history=false", "model.fusion=mt", "log_every=1"]
+    assert arguments[arguments.index("--steps") + 1] == "7"
