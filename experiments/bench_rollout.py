@@ -15,16 +15,20 @@ from __future__ import annotations
 
 import argparse
 import os
+import pathlib
 import resource
+import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-import benchlib
-from rd_jax.generation.rollout import prepare_rollout
-from rd_jax.model import RobustDancer, get_config
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # run from anywhere
+
+import benchlib  # noqa: E402
+from rd_jax.generation.rollout import prepare_rollout  # noqa: E402
+from rd_jax.model import RobustDancer, get_config  # noqa: E402
 
 # Steps per timed chunk: enough to dominate the call overhead without long runs of the big model.
 CHUNK_STEPS = {"tiny": 50, "paper": 5}

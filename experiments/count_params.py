@@ -4,13 +4,16 @@ usage: python experiments/count_params.py [preset ...]   (default: paper tiny)
 """
 from __future__ import annotations
 
+import pathlib
 import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rd_jax.model import RobustDancer, get_config
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # run from anywhere
+
+from rd_jax.model import RobustDancer, get_config  # noqa: E402
 
 
 def example_inputs(config, batch: int = 1, history_frames: int = 120) -> dict:
