@@ -82,7 +82,7 @@ def main(argv=None):
     for preset, batch_size in cases:
         r = bench_case(preset, batch_size, args.steps, peak)
         print(f"{r['preset']:>6} {r['batch']:>5} {r['compile_s']:>9.1f} {r['step_s']:>8.4f} "
-              f"{r['samples_per_s']:>10.1f} {r['gflop_per_sample']:>12.3f} {r['utilisation']:>6.1%}",
+              f"{r['samples_per_s']:>10.3g} {r['gflop_per_sample']:>12.3f} {r['utilisation']:>6.1%}",
               flush=True)
 
 
