@@ -1,5 +1,5 @@
 """The SynthDance experiment helpers (experiments/synthdance/common.py) on a small world: the
-paired subset, the ground-truth and random-pairing files, table rows, training arguments."""
+paired subset, the ground-truth and random-pairing files, table rows, training arguments, and the committed bundled model."""
 import json
 import pathlib
 import re
@@ -81,3 +81,24 @@ def test_train_arguments_name_the_cache_and_ablation_switches(world):
     sets = [arguments[i + 1] for i, a in enumerate(arguments) if a == "--set"]
     assert sets == ["data.paired=true", "model.use_long_history=false", "model.fusion=mt", "log_every=1"]
     assert arguments[arguments.index("--steps") + 1] == "7"
+
+
+def test_bundled_model_loads_for_inference_and_fits_the_size_limit():
+    import jax
+
+    import bundle_model
+    from rd_jax.generation import seeds
+    from rd_jax.training import checkpoint
+    from rd_jax.training.config import get_preset
+
+    assert bundle_model.directory_bytes(bundle_model.BUNDLE) < 20 * 1024 * 1024
+    loaded = checkpoint.load_checkpoint_for_inference(bundle_model.BUNDLE, "best")
+    assert loaded.model_config == get_preset("synthdance").model
+    assert not loaded.config["data"]["paired"]
+    assert loaded.step == loaded.config["steps"]
+    leaves = jax.tree.leaves(loaded.params)
+    assert sum(leaf.size for leaf in leaves) > 100_000
+    assert all(np.all(np.isfinite(np.asarray(leaf))) for leaf in leaves)
+    style_seeds = seeds.load_style_seeds(bundle_model.BUNDLE / seeds.STYLE_SEEDS_FILE)
+    assert set(style_seeds.genre) == {"BR", "PO", "HO", "JB"}
+    assert style_seeds.seed_frames.shape[1:] == (40, 221)
