@@ -1,5 +1,6 @@
 """The SynthDance experiment helpers (experiments/synthdance/common.py) on a small world: the
-paired subset, the ground-truth and random-pairing files, table rows, training arguments, and the committed bundled model."""
+paired subset, the ground-truth and random-pairing files, table rows, training arguments; and
+the committed bundled model."""
 import json
 import pathlib
 import re
