@@ -1,5 +1,6 @@
 """Orbax checkpoints: exact round trip, last-N-plus-best retention, atomicity, damaged files."""
 import pathlib
+import time
 
 import jax
 import jax.numpy as jnp
@@ -117,3 +118,27 @@ def test_load_params_errors_name_the_workdir(tmp_path):
     save_steps(tmp_path, [3])
     with pytest.raises(checkpoint.CheckpointError, match="no checkpoint '9'"):
         checkpoint.load_params(tmp_path, "9")
+
+
+def test_save_writes_a_temporary_directory_then_renames_it(tmp_path):
+    import threading
+
+    directory = checkpoint.checkpoint_directory(tmp_path)
+    seen, done = set(), threading.Event()
+
+    def watch():
+        while not done.is_set():
+            if directory.is_dir():
+                seen.update(p.name for p in directory.iterdir())
+            time.sleep(0.001)
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    try:
+        save_steps(tmp_path, [4])
+    finally:
+        done.set()
+        watcher.join()
+    # While the save ran, only the temporary name (and, once renamed, the final one) existed.
+    assert "4.orbax-checkpoint-tmp" in seen and seen <= {"4", "4.orbax-checkpoint-tmp"}
+    assert [p.name for p in directory.iterdir()] == ["4"]
