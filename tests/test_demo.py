@@ -1,9 +1,11 @@
 """`demo` end to end (bundled clips and a user's file, on a tiny trained run), its looping and
 style choice, the printed BeatAlign against a slow reference, and bad input (one clear error,
 nothing written)."""
+import glob
 import re
 import subprocess
 import tempfile
+import tomllib
 
 import chex
 import imageio_ffmpeg
@@ -133,6 +135,35 @@ def test_every_bundled_clip_is_there_with_its_licence_notice():
         row = next(line for line in notice.splitlines() if f"`{clip.file}`" in line)
         assert f"`{name}`" in row and "freesound.org/people/" in row and "CC0" in row
         assert clip.style in aist.GENRES
+
+
+def test_every_asset_ships_as_package_data():
+    patterns = tomllib.loads((demo.ASSETS.parents[1] / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "package-data"]["rd_jax"]
+    package = demo.ASSETS.parent
+    shipped = {name for pattern in patterns for name in glob.glob(pattern, root_dir=package, recursive=True)
+               if (package / name).is_file()}
+    assets = {str(path.relative_to(package)) for path in demo.ASSETS.rglob("*") if path.is_file()}
+    assert demo.BUNDLED_MODEL.is_dir() and any(name.startswith("assets/bundled_model/checkpoints/") for name in assets)
+    assert shipped == assets
+
+
+def test_demo_runs_the_bundled_model_by_default(tmp_path, private_tempdir, capsys):
+    out = tmp_path / "demo_output"
+    status, stdout, err = run_demo(capsys, "--clip", "safari", "--seconds", SECONDS, "--out", out)
+    assert status == 0, err
+    joints = assert_demo_outputs(out, "loop_safari", FRAMES)
+    stored = seeds.load_style_seeds(demo.BUNDLED_MODEL / seeds.STYLE_SEEDS_FILE)
+    assert set(clip.style for clip in demo.BUNDLED_CLIPS.values()) <= set(stored.genres)
+    np.testing.assert_allclose(np.load(out / "loop_safari.npy")[:40], stored.for_genre("HO")[0][0, :, :motion.POSE_DIM],
+                               atol=1e-5)
+    # a trained model moves every joint after the seed, and stays on the skeleton's scale
+    assert np.linalg.norm(np.diff(joints[40:] - joints[40:, :1], axis=0), axis=-1).mean() > 1e-3
+    assert np.abs(joints - joints[:, :1]).max() < 2.0
+    assert f"model: {demo.BUNDLED_MODEL}" in stdout and "in style HO (House)" in stdout
+    beats = reference_music_beats(demo.MUSIC_DIR / "loop_safari.flac", SECONDS, tmp_path)
+    assert printed_beat_align(stdout) == pytest.approx(reference_beat_align(joints, beats), abs=5e-4)
+    assert list(private_tempdir.iterdir()) == []
 
 
 def test_demo_on_a_bundled_clip_writes_every_format_and_prints_its_beat_align(
