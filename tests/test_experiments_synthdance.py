@@ -63,15 +63,38 @@ def test_ground_truth_and_random_pairing_files(world):
 
 
 def test_table_rows_and_markdown():
-    result = {"FID_k": 12.345, "FID_g": 3.0, "Dist_k": 7.5, "Dist_g": 6.25, "BeatAlign": 0.2345,
+    result = {"FID_k": 12.345, "FID_g": 3.1e19, "Dist_k": 7.5, "Dist_g": 6.25, "BeatAlign": 0.2345,
               "Acc_S": 0.5, "counts": {"generated": 4, "ground_truth": 8}}
-    model = common.table_row("model", result)
-    gt = common.table_row("GT", result, ground_truth=True)
-    assert model["FID_k"] == 12.345 and gt["FID_k"] is None and gt["FID_g"] is None
-    assert gt["Dist_k"] == 7.5 and gt["counts"] == result["counts"]
+    varying = {"FID_g_varying": 4.5, "Dist_g_varying": 5.0}
+    model = common.table_row("model", result, varying)
+    gt = common.table_row("GT", result, varying, ground_truth=True)
+    assert model["FID_k"] == 12.345 and model["FID_g_varying"] == 4.5
+    assert gt["FID_k"] is None and gt["FID_g"] is None and gt["FID_g_varying"] is None
+    assert gt["Dist_k"] == 7.5 and gt["Dist_g_varying"] == 5.0 and gt["counts"] == result["counts"]
     lines = common.markdown_table([model, gt]).splitlines()
-    assert lines[2] == "| model | 12.35 | 3.00 | 7.50 | 6.25 | 0.234 | 0.500 |"
-    assert lines[3] == "| GT | – | – | 7.50 | 6.25 | 0.234 | 0.500 |"
+    assert lines[0] == "| | FID_k | FID_g | Dist_k | Dist_g | BeatAlign | Acc_S | FID_g* | Dist_g* |"
+    assert lines[2] == "| model | 12.35 | 3.1e+19 | 7.50 | 6.25 | 0.234 | 0.500 | 4.50 | 5.00 |"
+    assert lines[3] == "| GT | – | – | 7.50 | 6.25 | 0.234 | 0.500 | – | 5.00 |"
+
+
+def test_geometric_scores_drop_the_constant_relations(world):
+    """Against a reference computed here: FID_g / Dist_g over the varying columns only."""
+    from rd_jax.evaluation import features, inputs, metrics, protocols
+
+    common.link_ground_truth(world)
+    protocol = protocols.get_protocol(common.PROTOCOL)
+    files = inputs.list_motion_files(world.gt_test)
+    manual = np.stack([inputs.sequence_features(f, inputs.load_joints(f, 20), protocol, protocol.score_range)
+                       for f in files])[:, features.KINETIC_DIM:]
+    scores = common.geometric_scores_on_varying_features(world, world.gt_random)  # same dances
+    constant = [i for i in range(manual.shape[1]) if np.all(manual[:, i] == manual[0, i])]
+    assert scores["constant_manual_features"] == constant
+    assert scores["varying_manual_features"] == manual.shape[1] - len(constant)
+    assert abs(scores["FID_g_varying"]) < 1e-4  # the held-out dances against themselves (sqrtm round-off)
+    kept = np.delete(manual, constant, axis=1)
+    normalised = (kept - kept.mean(0)) / (kept.std(0) + 1e-10)
+    distances = [np.linalg.norm(a - b) for i, a in enumerate(normalised) for b in normalised[i + 1:]]
+    assert np.isclose(scores["Dist_g_varying"], np.mean(distances), rtol=1e-5)
 
 
 def test_train_arguments_name_the_cache_and_ablation_switches(world):

@@ -38,7 +38,7 @@ class Settings:
     styles: int = 4
     seed: int = 0
     steps: int | None = None          # None: the `synthdance` preset's steps
-    samples: int = 5                  # dances per test song
+    samples: int = 4                  # dances per test song: the 4 stored seeds of its style
     seconds: float = 22.0             # 2 s seed + the 20 s scored by the protocol ([40:440])
     long_samples: int = 3
     long_seconds: float = 75.0        # past 60 s, music looped
@@ -172,12 +172,19 @@ def train_arguments(paths: Paths, settings: Settings, model: Model) -> list:
     return arguments
 
 
+def total_steps(settings: Settings) -> int:
+    """Training length: settings.steps, else the `synthdance` preset's."""
+    if settings.steps is not None:
+        return settings.steps
+    sys.path.insert(0, str(REPO))
+    from rd_jax.training.config import get_preset
+    return get_preset("synthdance").steps
+
+
 def final_step(paths: Paths, settings: Settings, model: str) -> int | None:
-    """The step of the run's final checkpoint, or None while it is not trained to the end."""
-    config = paths.train(model) / "config.json"
-    if not config.is_file():
-        return None
-    steps = json.loads(config.read_text())["steps"]
+    """The step of the run's final checkpoint, or None while it is not trained to the end (a
+    run trained to fewer steps is resumed by `train` to the new length)."""
+    steps = total_steps(settings)
     return steps if (paths.train(model) / "checkpoints" / str(steps)).is_dir() else None
 
 
@@ -252,21 +259,47 @@ def link_ground_truth(paths: Paths):
         os.replace(temporary, directory)
 
 
-def evaluate(paths: Paths, name: str, pred: pathlib.Path, *, style: bool = True, gt_beat_align: bool = False,
-             gt_split: str = "test") -> dict:
+def evaluate(paths: Paths, name: str, pred: pathlib.Path, *, style: bool = True, gt_split: str = "test") -> dict:
     """`evaluate` of `pred` against the held-out dances (style classifier trained on the train
     split's dances once, then loaded); returns its JSON."""
     result = paths.eval / f"{name}.json"
     if not result.is_file():
+        paths.eval.mkdir(parents=True, exist_ok=True)  # `evaluate` saves --style-model without creating its folder
         arguments = ["evaluate", "--pred", pred, "--gt", paths.aist, "--gt-split", gt_split,
                      "--protocol", PROTOCOL, "--music-dir", paths.music, "--cache-dir", paths.feature_cache,
                      "--json", result]
         if style:
             arguments += ["--style", "--style-model", paths.style_model]
-        if gt_beat_align:
-            arguments.append("--gt-beat-align")
         run_rd_jax(arguments, paths.logs / f"evaluate_{name}.log")
     return json.loads(result.read_text())
+
+
+def geometric_scores_on_varying_features(paths: Paths, pred: pathlib.Path) -> dict:
+    """FID_g and Dist_g of `pred` against the held-out dances over only the geometric (manual)
+    features that vary across those dances.
+
+    Some of the 32 boolean relations never change in SynthDance (e.g. a hand never goes above
+    the head), so their GT std is 0 and the protocol's normalisation by std + 1e-10 turns any
+    generated deviation into ~1e10: FID_g then measures only those relations. Same features,
+    protocol and FID as `evaluate` (rd_jax.evaluation), minus the constant columns.
+    """
+    sys.path.insert(0, str(REPO))
+    import numpy as np
+    from rd_jax.evaluation import features, inputs, metrics, protocols
+
+    protocol = protocols.get_protocol(PROTOCOL)
+
+    def manual(files):
+        return np.stack([inputs.sequence_features(path, inputs.load_joints(path, protocol.fps), protocol,
+                                                  protocol.score_range)[features.KINETIC_DIM:] for path in files])
+
+    gt = manual(inputs.list_motion_files(paths.gt_test))
+    generated = manual(inputs.list_motion_files(pred))
+    varying = gt.std(axis=0) > 0
+    scores = metrics.fid_and_dist(gt[:, varying], generated[:, varying])
+    return {"FID_g_varying": scores["FID"], "Dist_g_varying": scores["Dist"],
+            "GT_Dist_g_varying": scores["GT_Dist"], "varying_manual_features": int(varying.sum()),
+            "constant_manual_features": [int(i) for i in np.flatnonzero(~varying)]}
 
 
 def train_style_classifier(paths: Paths):
@@ -284,24 +317,30 @@ def evaluate_longterm(paths: Paths, model: str) -> dict:
     return json.loads(result.read_text())
 
 
-METRICS = ("FID_k", "FID_g", "Dist_k", "Dist_g", "BeatAlign", "Acc_S")
+METRICS = ("FID_k", "FID_g", "Dist_k", "Dist_g", "BeatAlign", "Acc_S", "FID_g_varying", "Dist_g_varying")
+HEADERS = ("FID_k", "FID_g", "Dist_k", "Dist_g", "BeatAlign", "Acc_S", "FID_g*", "Dist_g*")
 
 
-def table_row(label: str, result: dict, *, ground_truth: bool = False) -> dict:
-    """One table row from an `evaluate` JSON. Ground-truth rows have no FID (it is 0 against
-    themselves) and report the GT's own BeatAlign."""
-    row = {"row": label, **{key: result.get(key) for key in METRICS}}
+def table_row(label: str, result: dict, varying: dict | None = None, *, ground_truth: bool = False) -> dict:
+    """One table row from an `evaluate` JSON and geometric_scores_on_varying_features. Ground-truth
+    rows have no FID (it is 0 against themselves)."""
+    row = {"row": label, **{key: result.get(key) for key in METRICS}, **(varying or {})}
     if ground_truth:
-        row["FID_k"] = row["FID_g"] = None
+        row["FID_k"] = row["FID_g"] = row["FID_g_varying"] = None
     row["counts"] = result["counts"]
     return row
 
 
+def _number(value, decimals: int) -> str:
+    if value is None:
+        return "–"
+    return f"{value:.{decimals}f}" if abs(value) < 1e5 else f"{value:.1e}"
+
+
 def markdown_table(rows) -> str:
-    lines = ["| | " + " | ".join(METRICS) + " |", "|---|" + "---|" * len(METRICS)]
+    lines = ["| | " + " | ".join(HEADERS) + " |", "|---|" + "---|" * len(METRICS)]
     for row in rows:
-        cells = ["–" if row[key] is None else (f"{row[key]:.3f}" if key in ("BeatAlign", "Acc_S")
-                                                 else f"{row[key]:.2f}") for key in METRICS]
+        cells = [_number(row.get(key), 3 if key in ("BeatAlign", "Acc_S") else 2) for key in METRICS]
         lines.append(f"| {row['row']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -331,6 +370,7 @@ def plot_longterm(curves: dict, path: pathlib.Path):
         axis.plot(*zip(*points), marker="o", markersize=3, label=label)
     axis.set_xlabel("time (s); music looped past its end")
     axis.set_ylabel("FID$_k$ of the 1 s window")
+    axis.set_yscale("log")  # the models differ by orders of magnitude
     axis.set_title("SynthDance long-term synthesis: FID$_k$ over time")
     axis.grid(alpha=0.3)
     axis.legend()

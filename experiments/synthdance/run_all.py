@@ -38,30 +38,36 @@ def prepare(paths: common.Paths, settings: common.Settings):
 def trained(paths, settings, names, bundle_to=None):
     """Train `names`; bundle the unpaired model when `bundle_to` is a directory."""
     def on_trained(name):
-        if name == "unpaired" and bundle_to is not None and not (bundle_to / "config.json").is_file():
+        final = common.final_step(paths, settings, "unpaired")
+        if name == "unpaired" and bundle_to is not None and not (bundle_to / "checkpoints" / str(final)).is_dir():
             import bundle_model
             bundle_model.bundle(paths.train("unpaired"), bundle_to)
     common.train(paths, settings, names, on_trained)
 
 
-def evaluate_models(paths, settings, names) -> dict:
-    """model -> its `evaluate` JSON on the 20 s dances."""
+def model_rows(paths, settings, names) -> list[dict]:
+    """Generate and score the 20 s dances of each model: one table row each."""
     common.link_ground_truth(paths)
     common.train_style_classifier(paths)
-    results = {}
+    rows = []
     for name in names:
         common.generate(paths, settings, name)
-        results[name] = common.evaluate(paths, name, paths.generated(name))
-    return results
+        result = common.evaluate(paths, name, paths.generated(name))
+        rows.append(common.table_row(common.MODELS[name].label, result,
+                                     common.geometric_scores_on_varying_features(paths, paths.generated(name))))
+    return rows
 
 
 def ground_truth_rows(paths) -> list[dict]:
+    """The held-out dances scored as if generated (with their own music, and with another test
+    song's: random pairing)."""
     common.link_ground_truth(paths)
     common.train_style_classifier(paths)
-    gt = common.evaluate(paths, "gt", paths.gt_test, gt_beat_align=False)
+    varying = common.geometric_scores_on_varying_features(paths, paths.gt_test)
+    gt = common.evaluate(paths, "gt", paths.gt_test)
     random = common.evaluate(paths, "gt_random", paths.gt_random, style=False)
-    return [common.table_row("SynthDance GT (held-out dances)", gt, ground_truth=True),
-            common.table_row("SynthDance random pairing", random, ground_truth=True)]
+    return [common.table_row("SynthDance GT (held-out dances)", gt, varying, ground_truth=True),
+            common.table_row("SynthDance random pairing", random, varying, ground_truth=True)]
 
 
 def settings_record(paths, settings) -> dict:
@@ -74,16 +80,13 @@ def settings_record(paths, settings) -> dict:
 
 
 def table1(paths, settings, results_dir):
-    results = evaluate_models(paths, settings, ("unpaired", "paired"))
-    rows = ground_truth_rows(paths) + [common.table_row(common.MODELS[n].label, results[n]) for n in results]
+    rows = ground_truth_rows(paths) + model_rows(paths, settings, ("unpaired", "paired"))
     common.write_result("table1", {"rows": rows, **settings_record(paths, settings)}, results_dir)
     return rows
 
 
 def table2(paths, settings, results_dir):
-    names = ("paired_only_mt", "paired_wo_long", "paired", "unpaired")
-    results = evaluate_models(paths, settings, names)
-    rows = [common.table_row(common.MODELS[n].label, results[n]) for n in names]
+    rows = model_rows(paths, settings, ("paired_only_mt", "paired_wo_long", "paired", "unpaired"))
     common.write_result("table2", {"rows": rows, **settings_record(paths, settings)}, results_dir)
     return rows
 

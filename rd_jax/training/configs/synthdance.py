@@ -1,8 +1,8 @@
 """The SynthDance experiments on CPU (experiments/synthdance/): the `tiny` model (0.62 M
 parameters, a checkpoint of about 2.5 MB without optimiser state) and a short run at batch 16,
-so the four models of Tables 1 and 2 train in about 45 minutes on 2 shared CPU cores. Adam
-with the paper's clipping and a higher learning rate than the paper's, constant over the
-1000-step run (a longer run, --steps 1500, drops it tenfold at step 1200).
+so the four models of Tables 1 and 2 train in about half an hour on 2 shared CPU cores. Adam
+with the paper's clipping and a higher learning rate than the paper's, 5e-4, dropped tenfold
+at step 1200 of 2500.
 
     python -m rd_jax train --config synthdance --data CACHE_DIR --workdir runs/synthdance/unpaired
 
@@ -19,7 +19,7 @@ def get_config() -> TrainConfig:
         data=DataConfig(paired=False, history_frames=120, mirror=True,
                         validation_split="val", validation_batch_size=32),
         batch_size=16,
-        steps=1000,
+        steps=2500,
         learning_rate=5e-4,
         lr_boundaries=(1200,),
         lr_decay=0.1,
