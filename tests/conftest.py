@@ -1,7 +1,22 @@
 """Shared pytest fixtures: a synthetic AIST++ tree (see tests/aist_fixture.py) and its cache."""
-import pytest
+import atexit
+import os
+import shutil
+import tempfile
 
-from aist_fixture import build_aist_fixture
+# One persistent XLA compilation cache for the whole session, inherited by subprocesses:
+# the tiny train step and rollout are compiled by many tests (and CLI subprocesses) with the
+# same shapes, and compiling dominates the suite's time on 2 cores. Set before jax is imported.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _cache_dir = tempfile.mkdtemp(prefix="rd_jax_xla_cache_")
+    atexit.register(shutil.rmtree, _cache_dir, ignore_errors=True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache_dir
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+
+import pytest  # noqa: E402
+
+from aist_fixture import build_aist_fixture  # noqa: E402
 
 
 @pytest.fixture(scope="session")

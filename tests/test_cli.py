@@ -4,6 +4,7 @@ import sys
 
 import pytest
 
+from rd_jax import cli
 from rd_jax.cli import COMMANDS
 
 
@@ -19,10 +20,20 @@ def test_top_level_help_lists_every_command():
 
 
 @pytest.mark.parametrize("command", sorted(COMMANDS))
-def test_every_command_has_help(command):
-    result = run_cli(command, "--help")
+def test_every_command_has_help(command, capsys):
+    # In-process: the same dispatcher as `python -m rd_jax`, without a fresh interpreter per command.
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main([command, "--help"])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    assert f"python -m rd_jax {command}" in out
+    assert "--" in out  # the command documents its options
+
+
+def test_command_help_through_the_real_entry_point():
+    result = run_cli("convert", "--help")
     assert result.returncode == 0, result.stderr
-    assert f"python -m rd_jax {command}" in result.stdout
+    assert "python -m rd_jax convert" in result.stdout
 
 
 def test_unknown_command_fails():

@@ -26,19 +26,14 @@ FOUR_DEVICE_STEPS = 10
 CADENCE = ["--set", "eval_every=20", "--set", "checkpoint_every=20"]
 
 
-@pytest.fixture(scope="module")
-def compile_cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("jax_compilation_cache")
-
-
 def command(cache_dir, workdir, steps, *extra):
     return [sys.executable, "-m", "rd_jax", "train", "--config", "tiny", "--data", str(cache_dir),
             "--workdir", str(workdir), "--steps", str(steps), *extra]
 
 
-def environment(compile_cache, devices=None):
-    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(compile_cache),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+def environment(devices=None):
+    """The subprocess environment: tests/conftest.py's shared compilation cache is inherited."""
+    env = dict(os.environ)
     if devices:
         env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}"
     return env
@@ -63,12 +58,12 @@ def validation_records(workdir):
 
 
 @pytest.fixture(scope="module")
-def runs(aist_cache, compile_cache, tmp_path_factory):
+def runs(aist_cache, tmp_path_factory):
     """The uninterrupted 1-device reference run and a 4-device run, trained concurrently."""
     root = tmp_path_factory.mktemp("train_runs")
-    reference = start(command(aist_cache, root / "reference", STEPS, *CADENCE), environment(compile_cache))
+    reference = start(command(aist_cache, root / "reference", STEPS, *CADENCE), environment())
     four = start(command(aist_cache, root / "four_devices", FOUR_DEVICE_STEPS, *CADENCE),
-                 environment(compile_cache, devices=4))
+                 environment(devices=4))
     logs = {"reference": finish(reference), "four_devices": finish(four)}
     return root, logs
 
@@ -94,11 +89,11 @@ def test_tiny_training_lowers_the_loss_and_checkpoints_with_validation(runs):
     assert "training on 1 cpu device(s)" in logs["reference"]
 
 
-def test_sigkilled_run_resumes_bit_for_bit(runs, aist_cache, compile_cache):
+def test_sigkilled_run_resumes_bit_for_bit(runs, aist_cache):
     root, _ = runs
     workdir = root / "killed"
     args = command(aist_cache, workdir, STEPS, *CADENCE)
-    process = start(args, environment(compile_cache))
+    process = start(args, environment())
     checkpoints = workdir / checkpoint.CHECKPOINT_DIR
     deadline = time.monotonic() + 240
     while not (checkpoints.is_dir() and any(p.name.isdigit() for p in checkpoints.iterdir())):
@@ -111,7 +106,7 @@ def test_sigkilled_run_resumes_bit_for_bit(runs, aist_cache, compile_cache):
     resumed_from = max(int(p.name) for p in checkpoints.iterdir() if p.name.isdigit())
     assert resumed_from < STEPS, "the run finished before it could be killed"
 
-    finish(start(args, environment(compile_cache)))
+    finish(start(args, environment()))
     reference, resumed = training_records(root / "reference"), training_records(workdir)
     assert sorted(resumed) == list(range(1, STEPS + 1)), "each step is logged exactly once"
     after = range(resumed_from + 1, STEPS + 1)

@@ -23,6 +23,30 @@ def test_distributed_initialisation_only_for_multi_process_environments(environ,
         assert parallel.initialize_distributed(environ) is False
 
 
+@pytest.mark.parametrize("environ, expected", [
+    ({"SLURM_NTASKS": "8"}, {}),
+    ({"SLURM_NTASKS": "8", "JAX_COORDINATOR_ADDRESS": "h:1"}, {"coordinator_address": "h:1"}),
+    ({"JAX_COORDINATOR_ADDRESS": "h:1", "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": "1"},
+     {"coordinator_address": "h:1", "num_processes": 2, "process_id": 1}),
+])
+def test_distributed_arguments_reach_jax(environ, expected, monkeypatch):
+    calls = []
+    monkeypatch.setattr(jax.distributed, "initialize", lambda **kwargs: calls.append(kwargs))
+    assert parallel.initialize_distributed(environ) is True
+    assert calls == [expected]
+
+
+@pytest.mark.parametrize("environ", [
+    {"JAX_COORDINATOR_ADDRESS": "h:1"},
+    {"JAX_COORDINATOR_ADDRESS": "h:1", "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": "2"},
+    {"JAX_COORDINATOR_ADDRESS": "h:1", "JAX_NUM_PROCESSES": "two", "JAX_PROCESS_ID": "0"},
+])
+def test_manual_multi_host_launch_needs_process_count_and_id(environ, monkeypatch):
+    monkeypatch.setattr(jax.distributed, "initialize", lambda **kwargs: pytest.fail("must not be called"))
+    with pytest.raises(UserError, match="JAX_NUM_PROCESSES"):
+        parallel.initialize_distributed(environ)
+
+
 def test_place_batch_shards_the_batch_axis_and_keeps_values():
     mesh = parallel.make_mesh()
     batch = {"motion": np.arange(4 * 3 * 2, dtype=np.float32).reshape(4, 3, 2),

@@ -30,12 +30,36 @@ def distributed_environment(environ: Mapping[str, str] = os.environ) -> bool:
     return False
 
 
+def distributed_arguments(environ: Mapping[str, str] = os.environ) -> dict:
+    """Keyword arguments for jax.distributed.initialize().
+
+    Under SLURM / Open MPI JAX detects everything itself (an explicit JAX_COORDINATOR_ADDRESS
+    still overrides the coordinator). A manual launch sets JAX_COORDINATOR_ADDRESS together with
+    JAX_NUM_PROCESSES and JAX_PROCESS_ID (ours: JAX itself reads no variable for those two).
+    """
+    arguments = {}
+    if environ.get("JAX_COORDINATOR_ADDRESS"):
+        arguments["coordinator_address"] = environ["JAX_COORDINATOR_ADDRESS"]
+    count, index = environ.get("JAX_NUM_PROCESSES", ""), environ.get("JAX_PROCESS_ID", "")
+    if count or index:
+        if not (count.isdigit() and index.isdigit() and int(index) < int(count)):
+            raise UserError(f"JAX_NUM_PROCESSES={count!r} and JAX_PROCESS_ID={index!r} must be "
+                            "integers with 0 <= JAX_PROCESS_ID < JAX_NUM_PROCESSES")
+        arguments.update(num_processes=int(count), process_id=int(index))
+    launched = any(environ.get(v, "").isdigit() and int(environ[v]) > 1
+                   for v in ("SLURM_NTASKS", "OMPI_COMM_WORLD_SIZE"))
+    if "coordinator_address" in arguments and "num_processes" not in arguments and not launched:
+        raise UserError("JAX_COORDINATOR_ADDRESS is set outside SLURM / Open MPI: also set "
+                        "JAX_NUM_PROCESSES and JAX_PROCESS_ID for this process")
+    return arguments
+
+
 def initialize_distributed(environ: Mapping[str, str] = os.environ) -> bool:
-    """Call jax.distributed.initialize() (which reads the same variables) for multi-host jobs.
+    """Call jax.distributed.initialize() for multi-host jobs (see distributed_arguments).
     Must run before anything touches a device. Returns whether it was called."""
     if not distributed_environment(environ):
         return False
-    jax.distributed.initialize()
+    jax.distributed.initialize(**distributed_arguments(environ))
     return True
 
 
