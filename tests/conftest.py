@@ -46,3 +46,19 @@ def tiny_checkpoint(aist_cache, tmp_path_factory):
     run_config = config.apply_overrides(config.get_preset("tiny"), ["steps=20", "log_every=10"])
     train.train_and_evaluate(run_config, workdir, load_cache(aist_cache))
     return workdir
+
+
+@pytest.fixture(scope="session")
+def golden():
+    """The upstream reference values (tests/data/GOLDEN_README.md): every array of
+    golden_metrics.npz, plus its JSON (FID/Dist) under "json"."""
+    import json
+    import pathlib
+
+    import numpy as np
+
+    data_dir = pathlib.Path(__file__).parent / "data"
+    with np.load(data_dir / "golden_metrics.npz") as data:
+        arrays = {key: data[key] for key in data.files}
+    arrays["json"] = json.loads((data_dir / "golden_metrics.json").read_text())
+    return arrays

@@ -13,14 +13,6 @@ from rd_jax.evaluation import inputs
 DATA = pathlib.Path(__file__).parent / "data"
 
 
-@pytest.fixture(scope="module")
-def golden():
-    with np.load(DATA / "golden_metrics.npz") as data:
-        arrays = {key: data[key] for key in data.files}
-    arrays["json"] = json.loads((DATA / "golden_metrics.json").read_text())
-    return arrays
-
-
 def music_onehot_20fps(bpm, length):
     beats = np.zeros(length, dtype=np.int8)
     beats[np.clip(np.round(np.arange(0, length / 20, 60 / bpm) * 20).astype(int), 0, length - 1)] = 1

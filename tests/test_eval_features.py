@@ -1,19 +1,9 @@
 """AIST++ kinetic and manual features (SPEC §5): parity with the upstream reference, invariants."""
-import pathlib
-
 import chex
 import numpy as np
 import pytest
 
 from rd_jax.evaluation import features
-
-DATA = pathlib.Path(__file__).parent / "data"
-
-
-@pytest.fixture(scope="module")
-def golden():
-    with np.load(DATA / "golden_metrics.npz") as data:
-        return {key: data[key] for key in data.files}
 
 
 def assert_close_features(actual, expected):

@@ -1,23 +1,11 @@
 """FID, Dist, BeatAlign, Acc_S (SPEC §5): parity with FACT / Bailando / Robust Dancer, properties."""
 import itertools
-import json
-import pathlib
 
 import chex
 import numpy as np
 import pytest
 
 from rd_jax.evaluation import features, metrics
-
-DATA = pathlib.Path(__file__).parent / "data"
-
-
-@pytest.fixture(scope="module")
-def golden():
-    with np.load(DATA / "golden_metrics.npz") as data:
-        arrays = {key: data[key] for key in data.files}
-    arrays["json"] = json.loads((DATA / "golden_metrics.json").read_text())
-    return arrays
 
 
 def feature_sets(joints):
