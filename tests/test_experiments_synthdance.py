@@ -72,9 +72,10 @@ def test_table_rows_and_markdown():
     assert gt["FID_k"] is None and gt["FID_g"] is None and gt["FID_g_varying"] is None
     assert gt["Dist_k"] == 7.5 and gt["Dist_g_varying"] == 5.0 and gt["counts"] == result["counts"]
     lines = common.markdown_table([model, gt]).splitlines()
-    assert lines[0] == "| | FID_k | FID_g | Dist_k | Dist_g | BeatAlign | Acc_S | FID_g* | Dist_g* |"
-    assert lines[2] == "| model | 12.35 | 3.1e+19 | 7.50 | 6.25 | 0.234 | 0.500 | 4.50 | 5.00 |"
-    assert lines[3] == "| GT | – | – | 7.50 | 6.25 | 0.234 | 0.500 | – | 5.00 |"
+    assert lines[0] == ("| | FID_k | FID_g | Dist_k | Dist_g | BeatAlign | Acc_S | FID_g* | Dist_g* | "
+                        "root travel (m) | root lowest (m) |")
+    assert lines[2] == "| model | 12.35 | 3.1e+19 | 7.50 | 6.25 | 0.234 | 0.500 | 4.50 | 5.00 | – | – |"
+    assert lines[3] == "| GT | – | – | 7.50 | 6.25 | 0.234 | 0.500 | – | 5.00 | – | – |"
 
 
 def test_geometric_scores_drop_the_constant_relations(world):

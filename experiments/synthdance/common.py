@@ -302,6 +302,30 @@ def geometric_scores_on_varying_features(paths: Paths, pred: pathlib.Path) -> di
             "constant_manual_features": [int(i) for i in np.flatnonzero(~varying)]}
 
 
+def root_drift(pred: pathlib.Path) -> dict:
+    """Means over the dances of `pred`, on the protocol's scored frames: the largest horizontal
+    distance of the root joint from its first scored position (m), its lowest height (m; the
+    floor is near 0 and a standing root near 0.85) and the root-relative joint speed (m/s).
+    The kinetic features' upstream "energy" term grows with absolute position, so drift alone
+    inflates FID_k."""
+    sys.path.insert(0, str(REPO))
+    import numpy as np
+    from rd_jax.evaluation import inputs, protocols
+
+    protocol = protocols.get_protocol(PROTOCOL)
+    start, stop = protocol.score_range
+    travel, lowest, speed = [], [], []
+    for path in inputs.list_motion_files(pred):
+        joints = inputs.load_joints(path, protocol.fps)[start:stop]
+        root = joints[:, 0]
+        travel.append(np.linalg.norm(root[:, [0, 2]] - root[0, [0, 2]], axis=1).max())
+        lowest.append(root[:, 1].min())
+        relative = joints - joints[:, :1]
+        speed.append(np.linalg.norm(np.diff(relative, axis=0), axis=-1).mean() * protocol.fps)
+    return {"root_travel_m": float(np.mean(travel)), "root_lowest_m": float(np.mean(lowest)),
+            "relative_joint_speed_m_s": float(np.mean(speed))}
+
+
 def train_style_classifier(paths: Paths):
     """Acc_S's linear SVC, trained on the training split's dances (SPEC §5: GT train features)."""
     if not paths.style_model.is_file():
@@ -317,14 +341,16 @@ def evaluate_longterm(paths: Paths, model: str) -> dict:
     return json.loads(result.read_text())
 
 
-METRICS = ("FID_k", "FID_g", "Dist_k", "Dist_g", "BeatAlign", "Acc_S", "FID_g_varying", "Dist_g_varying")
-HEADERS = ("FID_k", "FID_g", "Dist_k", "Dist_g", "BeatAlign", "Acc_S", "FID_g*", "Dist_g*")
+METRICS = ("FID_k", "FID_g", "Dist_k", "Dist_g", "BeatAlign", "Acc_S", "FID_g_varying", "Dist_g_varying",
+           "root_travel_m", "root_lowest_m")
+HEADERS = ("FID_k", "FID_g", "Dist_k", "Dist_g", "BeatAlign", "Acc_S", "FID_g*", "Dist_g*",
+           "root travel (m)", "root lowest (m)")
 
 
-def table_row(label: str, result: dict, varying: dict | None = None, *, ground_truth: bool = False) -> dict:
-    """One table row from an `evaluate` JSON and geometric_scores_on_varying_features. Ground-truth
-    rows have no FID (it is 0 against themselves)."""
-    row = {"row": label, **{key: result.get(key) for key in METRICS}, **(varying or {})}
+def table_row(label: str, result: dict, extra: dict | None = None, *, ground_truth: bool = False) -> dict:
+    """One table row from an `evaluate` JSON plus `extra` measures (geometric_scores_on_varying_features,
+    root_drift). Ground-truth rows have no FID (it is 0 against themselves)."""
+    row = {"row": label, **{key: result.get(key) for key in METRICS}, **(extra or {})}
     if ground_truth:
         row["FID_k"] = row["FID_g"] = row["FID_g_varying"] = None
     row["counts"] = result["counts"]

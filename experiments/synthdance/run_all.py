@@ -53,8 +53,9 @@ def model_rows(paths, settings, names) -> list[dict]:
     for name in names:
         common.generate(paths, settings, name)
         result = common.evaluate(paths, name, paths.generated(name))
-        rows.append(common.table_row(common.MODELS[name].label, result,
-                                     common.geometric_scores_on_varying_features(paths, paths.generated(name))))
+        extra = {**common.geometric_scores_on_varying_features(paths, paths.generated(name)),
+                 **common.root_drift(paths.generated(name))}
+        rows.append(common.table_row(common.MODELS[name].label, result, extra))
     return rows
 
 
@@ -63,7 +64,7 @@ def ground_truth_rows(paths) -> list[dict]:
     song's: random pairing)."""
     common.link_ground_truth(paths)
     common.train_style_classifier(paths)
-    varying = common.geometric_scores_on_varying_features(paths, paths.gt_test)
+    varying = {**common.geometric_scores_on_varying_features(paths, paths.gt_test), **common.root_drift(paths.gt_test)}
     gt = common.evaluate(paths, "gt", paths.gt_test)
     random = common.evaluate(paths, "gt_random", paths.gt_random, style=False)
     return [common.table_row("SynthDance GT (held-out dances)", gt, varying, ground_truth=True),
