@@ -9,14 +9,15 @@ Stages (each skipped when its output exists, so rerunning resumes an interrupted
 2. `train --config synthdance`, two runs at a time: unpaired (all dances), paired, paired
    w/o long history, paired only MT (paired subset, `data.paired=true`); the unpaired run is
    copied into rd_jax/assets/bundled_model/ as soon as it finishes (bundle_model.py).
-3. `generate`: per model 5 dances of 22 s (2 s seed + the 20 s the `robustdancer` protocol
-   scores) for each test song; 3 dances of 75 s (music looped) for the long-term models.
+3. `generate`: per model 4 dances (one per stored seed) of 22 s (2 s seed + the 20 s the
+   `robustdancer` protocol scores) for each test song; 3 dances of 75 s (music looped) for
+   the long-term models (unpaired, paired, paired w/o long history).
 4. `evaluate` against the held-out (test split) dances, Acc_S by a linear SVC trained on the
    train split's dances; GT and random-pairing rows from the held-out dances themselves;
    `evaluate-longterm` per long-term model.
 Results go to experiments/synthdance/results/ (table1.json/.md, table2.json/.md,
-longterm.json/.png). --quick runs everything at smoke-test sizes into --results-dir (a tiny
-world, 4 training steps) to check the pipeline, not to produce numbers.
+longterm.json/.png). --quick runs everything at smoke-test sizes (2 styles, 4 training steps)
+in runs/synthdance_quick/ to check the pipeline, not to produce numbers (about 10 minutes).
 """
 from __future__ import annotations
 
@@ -104,13 +105,18 @@ def longterm(paths, settings, results_dir):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--work", type=pathlib.Path, default=common.REPO / "runs" / "synthdance")
+    parser.add_argument("--work", type=pathlib.Path,
+                        help="work directory (default runs/synthdance, with --quick runs/synthdance_quick)")
     parser.add_argument("--quick", action="store_true", help="smoke-test sizes (numbers meaningless)")
-    parser.add_argument("--results-dir", type=pathlib.Path, default=common.RESULTS)
+    parser.add_argument("--results-dir", type=pathlib.Path,
+                        help="default experiments/synthdance/results, with --quick <work>/results")
     parser.add_argument("--no-bundle", action="store_true", help="do not write rd_jax/assets/bundled_model/")
     args = parser.parse_args(argv)
-    if args.quick and args.results_dir == common.RESULTS:
-        parser.error("--quick needs its own --results-dir (the committed results are full-size runs)")
+    # A quick run never shares a work or results directory with the full-size one.
+    args.work = (args.work or common.REPO / "runs" / ("synthdance_quick" if args.quick else "synthdance")).resolve()
+    args.results_dir = (args.results_dir or (args.work / "results" if args.quick else common.RESULTS)).resolve()
+    if args.quick and (args.results_dir == common.RESULTS or args.work == common.REPO / "runs" / "synthdance"):
+        parser.error("--quick needs its own --work and --results-dir (the full-size run's directories hold the committed results)")
     settings = common.Settings.quick() if args.quick else common.Settings()
     paths = common.Paths(args.work)
     bundle_to = None if (args.no_bundle or args.quick) else common.REPO / "rd_jax" / "assets" / "bundled_model"
