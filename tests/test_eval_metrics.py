@@ -142,7 +142,7 @@ def test_style_classifier_learns_save_load_round_trip(tmp_path):
     classifier = metrics.train_style_classifier(x, labels)
     assert classifier.accuracy(x, labels) == 1.0
     test = centres[[0, 1, 2]] + rng.normal(size=(3, 104))
-    path = tmp_path / "style.npz"
+    path = tmp_path / "not_yet" / "style.npz"  # the folder is created
     classifier.save(path)
     loaded = metrics.StyleClassifier.load(path)
     np.testing.assert_array_equal(loaded.predict(test), classifier.predict(test))

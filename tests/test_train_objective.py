@@ -54,3 +54,16 @@ def test_loss_is_teacher_forced_reconstruction_plus_triplet_on_music_style():
     assert float(terms["triplet"]) > 0 and np.isfinite(float(loss))
     # Dropout makes the training loss depend on the key.
     assert float(noisy_1) != float(noisy_2)
+
+
+def test_input_noise_perturbs_pose_values_only_and_is_keyed():
+    window = np.zeros((4, 40, 221), np.float32)
+    window[..., 219:] = 1.0
+    noisy = np.asarray(objective.noisy_window(window, jax.random.key(0), 0.05))
+    chex.assert_shape(noisy, window.shape)
+    np.testing.assert_array_equal(noisy[..., 219:], 1.0)  # contacts stay clean
+    assert abs(noisy[..., :219].std() - 0.05) < 0.002 and abs(noisy[..., :219].mean()) < 0.002
+    again = np.asarray(objective.noisy_window(window, jax.random.key(0), 0.05))
+    np.testing.assert_array_equal(noisy, again)
+    assert not np.array_equal(noisy, np.asarray(objective.noisy_window(window, jax.random.key(1), 0.05)))
+    assert objective.noisy_window(window, jax.random.key(0), 0.0) is window

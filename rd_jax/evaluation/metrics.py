@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import os
 import warnings
 
 import numpy as np
@@ -22,6 +21,8 @@ import scipy.linalg
 import scipy.ndimage
 import scipy.signal
 import scipy.spatial.distance
+
+from rd_jax.data.files import atomic_open
 
 log = logging.getLogger(__name__)
 
@@ -203,12 +204,10 @@ class StyleClassifier:
         return float(np.mean(self.predict(features) == np.asarray(labels)))
 
     def save(self, path):
-        """Write an .npz atomically (temp name, then rename)."""
-        path = os.fspath(path)
-        temporary = path + ".tmp.npz"
-        np.savez(temporary, mean=self.mean, std=self.std, coef=self.coef,
-                 intercept=self.intercept, classes=self.classes)
-        os.replace(temporary, path)
+        """Write an .npz atomically (temp name, then rename), creating its folder."""
+        with atomic_open(path) as handle:
+            np.savez(handle, mean=self.mean, std=self.std, coef=self.coef,
+                     intercept=self.intercept, classes=self.classes)
 
     @classmethod
     def load(cls, path):

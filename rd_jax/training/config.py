@@ -42,6 +42,9 @@ class TrainConfig:
     lr_boundaries: tuple = (35_000, 60_000)
     lr_decay: float = 0.1
     grad_clip_norm: float = 1.0
+    # Std of Gaussian noise added to the input frames' pose values during training (see
+    # rd_jax.training.objective.noisy_window); 0 trains on clean inputs as the paper does.
+    input_noise: float = 0.0
     log_every: int = 50
     eval_every: int = 1000
     checkpoint_every: int = 1000

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rd_jax import motion
 from rd_jax.model import losses
 from rd_jax.model.config import ModelConfig
 from rd_jax.model.robust_dancer import RobustDancer
@@ -39,16 +40,34 @@ def init_params(model: RobustDancer, rng: jax.Array, history_frames: int):
     return model.init({"params": rng}, **inputs, deterministic=True)["params"]
 
 
-def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossWeights()):
+def noisy_window(motion_window, rng, std: float):
+    """(B, W, 221) input frames with N(0, std²) added to the 219 pose values (not the contacts).
+
+    Training on perturbed inputs against clean targets teaches the generator to steer a slightly
+    wrong state back, which is what the autoregressive rollout needs once its own errors are fed
+    back (exposure bias); std 0 returns the window unchanged.
+    """
+    if std == 0:
+        return motion_window
+    noise = std * jax.random.normal(rng, motion_window.shape, motion_window.dtype)
+    return motion_window + noise.at[..., motion.POSE_DIM:].set(0)
+
+
+def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossWeights(),
+                 input_noise: float = 0.0):
     """loss_fn(params, batch, rng, deterministic) -> (total loss, {"rotation", "root",
     "contact", "triplet"}): teacher-forced prediction of frames W..L-1 from frames 0..W-1,
-    plus the triplet loss on the music style of the exemplar vs. the positive/negative windows."""
+    plus the triplet loss on the music style of the exemplar vs. the positive/negative windows.
+    When not deterministic, the input frames get `input_noise` (see noisy_window)."""
     window = model.config.window
 
     def loss_fn(params, batch, rng, deterministic):
         variables = {"params": params}
-        generation_rng, style_rng = jax.random.split(rng)
-        outputs = model.apply(variables, **_model_inputs(batch, window), deterministic=deterministic,
+        generation_rng, style_rng, noise_rng = jax.random.split(rng, 3)
+        inputs = _model_inputs(batch, window)
+        if not deterministic:
+            inputs["motion_window"] = noisy_window(inputs["motion_window"], noise_rng, input_noise)
+        outputs = model.apply(variables, **inputs, deterministic=deterministic,
                               rngs={"dropout": generation_rng})
         # Positive and negative windows share one encoder pass: half the kernel launches.
         contrast = model.apply(

@@ -142,7 +142,7 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
                         f"in {jax.process_count()} process(es)")
     replicated = parallel.replicated(mesh)
     model = RobustDancer(config.model)
-    loss_fn = objective.make_loss_fn(model)
+    loss_fn = objective.make_loss_fn(model, input_noise=config.input_noise)
     optimizer = state_lib.make_optimizer(config)
     schedule = state_lib.learning_rate_schedule(config)
     sampler = make_sampler(dataset, config)
