@@ -151,6 +151,18 @@ def test_bad_input_gives_one_clear_line(aist_cache, tmp_path, capsys, extra, mes
     assert not (tmp_path / "run" / "checkpoints").exists()
 
 
+def test_divergence_is_one_clear_line(aist_cache, tmp_path, capsys, monkeypatch):
+    def diverge(config, workdir, dataset):
+        raise FloatingPointError("training loss is nan at step 7; the last checkpoint is at step 5 in x")
+
+    monkeypatch.setattr(train, "train_and_evaluate", diverge)
+    args = ["train", "--config", "tiny", "--data", str(aist_cache), "--workdir", str(tmp_path / "run")]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: training diverged: training loss is nan at step 7")
+    assert err.count("\n") == 1
+
+
 def test_ablation_switches_reach_the_sampler_and_the_model(aist_cache):
     from rd_jax.data.cache import load_cache
 

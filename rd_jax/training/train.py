@@ -236,4 +236,6 @@ def run(args):
         train_and_evaluate(config, args.workdir, dataset)
     except checkpoint.CheckpointError as error:
         raise UserError(str(error)) from None
+    except FloatingPointError as error:  # diverged: the message names the last good checkpoint
+        raise UserError(f"training diverged: {error}") from None
     return 0
