@@ -78,11 +78,6 @@ def atomic_savez(path, **arrays) -> None:
         np.savez(handle, **arrays)
 
 
-def atomic_write_json(path, obj) -> None:
-    with files.atomic_open(path, "w") as handle:
-        json.dump(obj, handle, indent=1)
-
-
 def is_complete(path, keys, settings: dict) -> bool:
     """True if `path` is a readable npz holding `keys` and written with these settings."""
     try:

@@ -1,34 +1,43 @@
-"""Atomic file writing: a file under its final name is always complete."""
+"""Atomic file writing: a file under its final name is always complete.
+
+Every writer in the project goes through `atomic_path` (for tools that write a path
+themselves: ffmpeg, matplotlib) or `atomic_open` (for a file handle).
+"""
 from __future__ import annotations
 
 import contextlib
-import os
+import json
 import pathlib
-import tempfile
+import secrets
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+@contextlib.contextmanager
+def atomic_path(path, keep_suffix: bool = False):
+    """Yield a temporary path next to `path`, moved onto `path` only if the block succeeds.
+
+    On any error (or interruption) the temporary file is removed and `path` is untouched.
+    Temporary names are `.<name>.<random>.tmp` (plus the final suffix with `keep_suffix`, for
+    tools that infer the format from it), so a crashed run leaves only such files. The file is
+    not created here, so whatever writes it gives it the usual permissions.
+    """
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp{path.suffix if keep_suffix else ''}")
+    try:
+        yield temporary
+        temporary.replace(path)
+    finally:
+        temporary.unlink(missing_ok=True)
 
 
 @contextlib.contextmanager
 def atomic_open(path, mode: str = "wb"):
-    """Yield a temporary file next to `path` that replaces `path` when the block succeeds.
-
-    On any error (or interruption) the temporary file is removed and `path` is untouched.
-    Temporary names are `.<name>.<random>.tmp`, so a crashed run leaves only such files.
-    """
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, mode) as handle:
+    """Yield an open temporary file that replaces `path` when the block succeeds (see atomic_path)."""
+    with atomic_path(path) as temporary:
+        with open(temporary, mode) as handle:
             yield handle
-        # mkstemp creates 0600 files; give the result the permissions of a plain open().
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
-        raise
+
+
+def atomic_write_json(path, obj, indent: int = 1) -> None:
+    with atomic_open(path, "w") as handle:
+        json.dump(obj, handle, indent=indent)

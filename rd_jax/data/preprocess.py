@@ -18,7 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from rd_jax import skeleton
-from rd_jax.data import aist, cache, labels, music
+from rd_jax.data import aist, cache, files, labels, music
 from rd_jax.data.aist import DataError
 
 
@@ -144,7 +144,7 @@ def preprocess(aist_dir, music_dir, out_dir, *, workers: int = 1, beat_source: s
 
     index = _build_index(out_dir, kept, music_files, splits, ignored & {p.stem for p in motion_files},
                          beat_source, contact_threshold_m_s)
-    cache.atomic_write_json(out_dir / cache.INDEX_NAME, index)
+    files.atomic_write_json(out_dir / cache.INDEX_NAME, index)
     computed = [job[0] for job in jobs]
     return {"sequences": len(index["sequences"]), "music": len(index["music"]),
             "computed_sequences": computed.count("sequence"), "computed_music": computed.count("music"),

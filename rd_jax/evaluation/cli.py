@@ -8,16 +8,14 @@ The protocol (printed and stored in the JSON) fixes fps, crop, zero start and be
 """
 from __future__ import annotations
 
-import json
-import os
 import pathlib
-import tempfile
 
 import numpy as np
 from tqdm import tqdm
 
 from rd_jax.cli import UserError
 from rd_jax.data import aist
+from rd_jax.data.files import atomic_write_json
 from rd_jax.evaluation import features, inputs, metrics, protocols
 
 GT_SPLIT_CHOICES = ("protocol", "train", "val", "test", "all")
@@ -112,19 +110,6 @@ def beat_align(protocol, joints, music_beats) -> float:
     return metrics.beat_align_music(music_crop, cropped, protocol.beat_sigma, protocol.beat_smoothing_sigma)
 
 
-def write_json_atomic(path, payload):
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            json.dump(payload, handle, indent=1)
-        os.replace(temporary, path)
-    except BaseException:
-        pathlib.Path(temporary).unlink(missing_ok=True)
-        raise
-
-
 def _split_features(matrix):
     return matrix[:, :features.KINETIC_DIM], matrix[:, features.KINETIC_DIM:]
 
@@ -216,7 +201,7 @@ def evaluate(args) -> dict:
 
 def run(args):
     result = evaluate(args)
-    write_json_atomic(args.json, result)
+    atomic_write_json(args.json, result)
     shown = [key for key in ("FID_k", "FID_g", "Dist_k", "Dist_g", "BeatAlign", "Acc_S",
                                         "GT_Dist_k", "GT_Dist_g", "GT_BeatAlign") if key in result]
     print("  ".join(f"{key} {result[key]:.4f}" for key in shown))

@@ -14,13 +14,13 @@ import json
 import os
 import pathlib
 import re
-import tempfile
 
 import numpy as np
 
 from rd_jax import motion, skeleton
 from rd_jax.cli import UserError
 from rd_jax.data import aist, music
+from rd_jax.data.files import atomic_open
 from rd_jax.evaluation import features, protocols
 
 MOTION_EXTENSIONS = (".npy", ".pkl")
@@ -166,10 +166,8 @@ def cached_sequence_features(paths, protocol, frame_ranges, cache_dir, progress=
             joints = load_joints(path, protocol.fps) if joints is None else joints
             value = sequence_features(path, joints, protocol, frame_range)
             if entry is not None:
-                fd, temporary = tempfile.mkstemp(suffix=".npy", dir=cache_dir)
-                with os.fdopen(fd, "wb") as handle:
+                with atomic_open(entry) as handle:
                     np.save(handle, value)
-                os.replace(temporary, entry)
             results[index].append(value)
     return [np.stack(values) for values in results]
 

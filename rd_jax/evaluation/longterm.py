@@ -8,14 +8,12 @@ motion is read. Writes the numbers as JSON and a PNG plot.
 """
 from __future__ import annotations
 
-import os
-import pathlib
-import tempfile
 
 import numpy as np
 from tqdm import tqdm
 
 from rd_jax.cli import UserError
+from rd_jax.data import files
 from rd_jax.evaluation import cli as evaluate_cli
 from rd_jax.evaluation import features, inputs, metrics, protocols
 
@@ -112,16 +110,11 @@ def plot_curve(result, path):
     axis.set_title(f"FID_k over time, {result['window_s']:g} s windows ({result['protocol']['name']})")
     axis.grid(alpha=0.3)
     figure.tight_layout()
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
     try:
-        figure.savefig(temporary, format="png", dpi=120)
-        os.replace(temporary, path)
+        with files.atomic_path(path, keep_suffix=True) as temporary:
+            figure.savefig(temporary, format="png", dpi=120)
     finally:
         plt.close(figure)
-        pathlib.Path(temporary).unlink(missing_ok=True)
 
 
 def run(args):
@@ -133,7 +126,7 @@ def run(args):
     gt_files = evaluate_cli.ground_truth_files(args.gt, args.gt_split, protocol)
     result = longterm_curve(pred_files, gt_files, protocol, args.interval, args.window)
     plot_curve(result, args.plot)
-    evaluate_cli.write_json_atomic(args.json, result)
+    files.atomic_write_json(args.json, result)
     for anchor, value, count in zip(result["anchors_s"], result["FID_k"], result["generated_windows"]):
         print(f"  {anchor:7.1f} s  FID_k {'n/a' if value is None else f'{value:.3f}'}  ({count} windows)")
     print(f"wrote {args.json} and {args.plot}")

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from rd_jax import motion, skeleton
-from rd_jax.export.files import ExportError, atomic_path, check_frames, rigid_frames
+from rd_jax.data.files import atomic_open
+from rd_jax.export.files import ExportError, check_frames, rigid_frames
 
 CENTIMETRES_PER_METRE = 100.0
 ROTATION_CHANNELS = ("Zrotation", "Yrotation", "Xrotation")
@@ -131,8 +132,8 @@ def write_bvh(path, frames, fps: float = motion.FPS) -> Path:
     if not fps > 0:
         raise ExportError(f"{path}: fps must be positive, got {fps}")
     text = _bvh_text(check_frames(frames, name=str(path)), fps)
-    with atomic_path(path) as temporary:
-        temporary.write_text(text)
+    with atomic_open(path, "w") as handle:
+        handle.write(text)
     return Path(path)
 
 

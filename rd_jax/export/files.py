@@ -1,10 +1,6 @@
 """Shared pieces of every output writer: input validation and atomic file creation."""
 from __future__ import annotations
 
-import contextlib
-import os
-import secrets
-from pathlib import Path
 
 import numpy as np
 
@@ -53,21 +49,3 @@ def rigid_frames(frames: np.ndarray) -> np.ndarray:
     """
     root, rotations, contacts = motion.unpack_frames(frames)
     return motion.pack_frames(root, skeleton.orthonormalize(rotations), contacts)
-
-
-@contextlib.contextmanager
-def atomic_path(path):
-    """Yield a temporary path next to `path`; move it onto `path` only if the block succeeds.
-
-    Readers never see a half-written file, and a failure leaves no partial output behind.
-    The temporary name keeps the final suffix so tools that infer the format still work. The
-    file is not created here, so whatever writes it gives it the usual permissions.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.stem}.{os.getpid()}-{secrets.token_hex(4)}.partial{path.suffix}")
-    try:
-        yield temporary
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)

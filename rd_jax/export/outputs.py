@@ -20,7 +20,8 @@ import numpy as np
 from rd_jax import motion, skeleton
 from rd_jax.data import aist
 from rd_jax.export.bvh import write_bvh
-from rd_jax.export.files import ExportError, atomic_path, check_frames, rigid_frames
+from rd_jax.data.files import atomic_open
+from rd_jax.export.files import ExportError, check_frames, rigid_frames
 from rd_jax.export.footlock import foot_lock
 from rd_jax.export.video import write_stick_figure_video
 
@@ -39,7 +40,7 @@ def output_paths(out_stem, formats=FORMATS) -> dict[str, Path]:
 
 def save_npy(path, array) -> Path:
     """np.save through a temporary file."""
-    with atomic_path(path) as temporary, open(temporary, "wb") as handle:
+    with atomic_open(path) as handle:
         np.save(handle, array)
     return Path(path)
 

@@ -18,7 +18,8 @@ from matplotlib.figure import Figure
 from tqdm import tqdm
 
 from rd_jax import skeleton
-from rd_jax.export.files import ExportError, atomic_path
+from rd_jax.data.files import atomic_path
+from rd_jax.export.files import ExportError
 
 WIDTH, HEIGHT = 640, 360  # even sizes: yuv420p needs them
 _DPI = 100
@@ -136,7 +137,7 @@ def write_stick_figure_video(path, joints, fps: float, music_path=None, title: s
         raise ExportError(f"{music}: music file not found")
 
     canvas = _StickFigureCanvas(joints, fps, title)
-    with atomic_path(path) as temporary, tempfile.TemporaryFile() as log:
+    with atomic_path(path, keep_suffix=True) as temporary, tempfile.TemporaryFile() as log:
         command = _ffmpeg_command(temporary, fps, len(joints) / fps, music)
         encoder = subprocess.Popen(command, stdin=subprocess.PIPE, stderr=log)
         try:

@@ -9,7 +9,6 @@ uninterrupted run bit for bit.
 from __future__ import annotations
 
 import json
-import os
 import pathlib
 from typing import Sequence
 
@@ -19,6 +18,7 @@ import numpy as np
 import tqdm
 
 from rd_jax.cli import UserError
+from rd_jax.data import files
 from rd_jax.generation import seeds
 from rd_jax.model.robust_dancer import RobustDancer
 from rd_jax.training import checkpoint, config as config_lib, objective, parallel, state as state_lib
@@ -28,9 +28,8 @@ METRICS_FILE = "metrics.jsonl"
 
 
 def _write_atomically(path: pathlib.Path, text: str):
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_text(text)
-    os.replace(temporary, path)
+    with files.atomic_open(path, "w") as handle:
+        handle.write(text)
 
 
 class MetricsLog:
