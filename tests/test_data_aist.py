@@ -17,9 +17,8 @@ def test_parse_sequence_name_fields():
     assert aist.parse_sequence_name("/x/motions/gJB_sFM_c01_d27_mJB5_ch20.pkl").music_id == "mJB5"
 
 
-def test_golden_names_parse_to_their_genre():
-    names = np.load(os.path.join(os.path.dirname(__file__), "data", "golden_metrics.npz"))["names"]
-    for name in names:
+def test_golden_names_parse_to_their_genre(golden):
+    for name in golden["names"]:
         parsed = aist.parse_sequence_name(str(name))
         assert parsed.music_id[1:3] == parsed.genre
 

@@ -1,5 +1,4 @@
 """Format conversion between AIST++ .pkl, 219-D .npy and FK joints .npy."""
-import pathlib
 
 import chex
 import numpy as np
@@ -10,29 +9,26 @@ from rd_jax.data import aist
 from rd_jax.data.aist import DataError
 from rd_jax.data.convert import convert
 
-GOLDEN = np.load(pathlib.Path(__file__).parent / "data" / "golden_metrics.npz")
-
-
 @pytest.fixture
-def golden_pkl(tmp_path):
+def golden_pkl(golden, tmp_path):
     """Golden sequence 3 written as an AIST++ file (scaling 93, 60 fps, no fps entry)."""
-    path = tmp_path / f"{GOLDEN['names'][3]}.pkl"
-    aist.write_motion_pkl(path, GOLDEN["smpl_poses"][3], GOLDEN["smpl_trans"][3], smpl_scaling=93.0)
+    path = tmp_path / f"{golden['names'][3]}.pkl"
+    aist.write_motion_pkl(path, golden["smpl_poses"][3], golden["smpl_trans"][3], smpl_scaling=93.0)
     return path
 
 
-def test_pkl_to_joints_equals_golden_fk(golden_pkl, tmp_path):
+def test_pkl_to_joints_equals_golden_fk(golden, golden_pkl, tmp_path):
     out60 = tmp_path / "a60.joints.npy"
     assert cli.main(["convert", str(golden_pkl), str(out60), "--fps", "60"]) == 0
     joints = np.load(out60)
     chex.assert_shape(joints, (240, 24, 3))
     chex.assert_type(joints, np.float32)
-    np.testing.assert_allclose(joints, GOLDEN["joints"][3], atol=1e-5)
+    np.testing.assert_allclose(joints, golden["joints"][3], atol=1e-5)
     convert(golden_pkl, tmp_path / "a20.joints.npy", "joints")
-    np.testing.assert_allclose(np.load(tmp_path / "a20.joints.npy"), GOLDEN["joints"][3][::3], atol=1e-5)
+    np.testing.assert_allclose(np.load(tmp_path / "a20.joints.npy"), golden["joints"][3][::3], atol=1e-5)
 
 
-def test_pkl_npy_pkl_round_trip(golden_pkl, tmp_path):
+def test_pkl_npy_pkl_round_trip(golden, golden_pkl, tmp_path):
     convert(golden_pkl, tmp_path / "frames.npy", "npy")
     frames = np.load(tmp_path / "frames.npy")
     chex.assert_shape(frames, (80, motion.POSE_DIM))
@@ -41,15 +37,15 @@ def test_pkl_npy_pkl_round_trip(golden_pkl, tmp_path):
     record = aist.load_motion_pkl(tmp_path / "back.dat")
     assert record["fps"] == 20 and float(record["smpl_scaling"][0]) == 1.0
     chex.assert_shape([record["smpl_poses"], record["smpl_trans"]], [(80, 72), (80, 3)])
-    np.testing.assert_allclose(record["smpl_trans"], GOLDEN["smpl_trans"][3][::3], atol=1e-5)
+    np.testing.assert_allclose(record["smpl_trans"], golden["smpl_trans"][3][::3], atol=1e-5)
     # axis-angle may differ by 2 pi wraps; the rotations must agree
     np.testing.assert_allclose(
         skeleton.axis_angle_to_matrix(record["smpl_poses"].reshape(-1, 24, 3)),
-        skeleton.axis_angle_to_matrix(GOLDEN["smpl_poses"][3][::3].reshape(-1, 24, 3)), atol=1e-5)
+        skeleton.axis_angle_to_matrix(golden["smpl_poses"][3][::3].reshape(-1, 24, 3)), atol=1e-5)
     # a 20 fps pkl is not decimated again
     np.testing.assert_allclose(aist.motion_pkl_to_frames(tmp_path / "back.dat"), frames, atol=1e-5)
     convert(tmp_path / "back.dat", tmp_path / "back.joints.npy", "joints")
-    np.testing.assert_allclose(np.load(tmp_path / "back.joints.npy"), GOLDEN["joints"][3][::3], atol=1e-5)
+    np.testing.assert_allclose(np.load(tmp_path / "back.joints.npy"), golden["joints"][3][::3], atol=1e-5)
 
 
 def test_npy_with_contacts_and_to_joints(tmp_path):
@@ -63,8 +59,8 @@ def test_npy_with_contacts_and_to_joints(tmp_path):
     np.testing.assert_allclose(np.load(tmp_path / "f.joints.npy"), motion.frames_to_joints(frames), atol=1e-5)
 
 
-def test_impossible_and_bad_conversions_fail_clearly(golden_pkl, tmp_path, capsys):
-    np.save(tmp_path / "j.joints.npy", GOLDEN["joints"][0])
+def test_impossible_and_bad_conversions_fail_clearly(golden, golden_pkl, tmp_path, capsys):
+    np.save(tmp_path / "j.joints.npy", golden["joints"][0])
     assert cli.main(["convert", str(tmp_path / "j.joints.npy"), str(tmp_path / "x.pkl")]) == 2
     assert "j.joints.npy: joint positions cannot be converted to pkl" in capsys.readouterr().err
     assert not (tmp_path / "x.pkl").exists()

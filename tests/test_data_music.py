@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import soundfile
 
+import slow_references
 from aist_fixture import click_track
 from rd_jax.data import music
 from rd_jax.data.aist import DataError
@@ -67,14 +68,6 @@ def test_beat_track_follows_the_click_tempo():
     assert np.all(beats % 10 <= 1)
 
 
-def slow_frames_to_next_beat(beats, num_frames, cap):
-    out = []
-    for t in range(num_frames):
-        later = [b - t for b in beats if b >= t]
-        out.append(min(min(later), cap) if later else cap)
-    return np.array(out)
-
-
 @pytest.mark.parametrize("beats, num_frames, cap", [
     ([3, 10, 55], 60, 40), ([0, 5, 5, 2], 12, 3), ([], 7, 40), ([100], 20, 40), ([59], 60, 40),
 ])
@@ -82,7 +75,7 @@ def test_frames_to_next_beat_matches_slow_reference(beats, num_frames, cap):
     fast = music.frames_to_next_beat(np.array(beats, dtype=np.int64), num_frames, cap)
     chex.assert_shape(fast, (num_frames,))
     chex.assert_type(fast, np.int32)
-    np.testing.assert_array_equal(fast, slow_frames_to_next_beat(sorted(beats), num_frames, cap))
+    np.testing.assert_array_equal(fast, slow_references.frames_to_next_beat(sorted(beats), num_frames, cap))
 
 
 def test_analyze_music_of_a_fixture_file(aist_tree):

@@ -80,7 +80,7 @@ def test_table_rows_and_markdown():
 
 def test_geometric_scores_drop_the_constant_relations(world):
     """Against a reference computed here: FID_g / Dist_g over the varying columns only."""
-    from rd_jax.evaluation import features, inputs, metrics, protocols
+    from rd_jax.evaluation import features, inputs, protocols
 
     common.link_ground_truth(world)
     protocol = protocols.get_protocol(common.PROTOCOL)

@@ -10,6 +10,7 @@ from rd_jax.data.preprocess import compute_sequence
 from rd_jax.export import write_bvh
 from rd_jax.generation import inputs
 
+import slow_references
 from aist_fixture import beat_stopping_motion
 
 
@@ -118,15 +119,6 @@ def test_bad_seed_motion_is_a_user_error_naming_the_file(seed_pkl, tmp_path, cas
     assert str(path) in str(error.value)
 
 
-def next_event_countdown(events, num_frames, cap):
-    """Slow reference: frames from t to the first event at or after t, capped."""
-    out = []
-    for t in range(num_frames):
-        later = [e - t for e in events if e >= t]
-        out.append(min(min(later), cap) if later else cap)
-    return np.array(out)
-
-
 def test_loop_music_repeats_features_and_beats_across_the_loop_point():
     rng = np.random.default_rng(0)
     features = rng.normal(size=(50, 32)).astype(np.float32)
@@ -136,9 +128,9 @@ def test_loop_music_repeats_features_and_beats_across_the_loop_point():
     chex.assert_shape(looped.features, (137, 32))
     np.testing.assert_array_equal(looped.features[100:137], features[:37])
     events = [e + 50 * k for k in range(3) for e in onsets]
-    np.testing.assert_array_equal(looped.frames_to_next_beat, next_event_countdown(events, 137, 40))
+    np.testing.assert_array_equal(looped.frames_to_next_beat, slow_references.frames_to_next_beat(events, 137, 40))
     assert looped.frames_to_next_beat[46] == 7  # from 46 the next onset is 50 + 3
     short = inputs.loop_music(analysis, 37, "beat_track", beat_cap=5)
     chex.assert_shape(short.features, (37, 32))
     np.testing.assert_array_equal(short.features, features[:37])
-    np.testing.assert_array_equal(short.frames_to_next_beat, next_event_countdown([10, 30], 37, 5))
+    np.testing.assert_array_equal(short.frames_to_next_beat, slow_references.frames_to_next_beat([10, 30], 37, 5))

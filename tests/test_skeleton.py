@@ -1,6 +1,4 @@
 """Rotations and forward kinematics (SPEC §1.3) against slow references and golden FK."""
-import pathlib
-
 import chex
 import jax
 import jax.numpy as jnp
@@ -8,8 +6,6 @@ import numpy as np
 import pytest
 
 from rd_jax import motion, skeleton
-
-DATA = pathlib.Path(__file__).parent / "data"
 
 
 def random_rotations(rng, shape):
@@ -64,8 +60,7 @@ def test_fk_matches_slow_per_joint_loop_numpy_and_jit():
     np.testing.assert_allclose(np.asarray(jitted), expected, atol=2e-6)
 
 
-def test_fk_matches_golden_smpl_joints():
-    golden = np.load(DATA / "golden_metrics.npz")
+def test_fk_matches_golden_smpl_joints(golden):
     joints = skeleton.smpl_poses_to_joints(golden["smpl_poses"].astype(np.float64), golden["smpl_trans"].astype(np.float64))
     np.testing.assert_allclose(joints, golden["joints"], atol=1e-5)
 
