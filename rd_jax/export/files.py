@@ -1,4 +1,4 @@
-"""Shared pieces of every output writer: input validation and atomic file creation."""
+"""Shared pieces of every output writer: input validation (files are written through rd_jax.data.files)."""
 from __future__ import annotations
 
 
