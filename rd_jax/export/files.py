@@ -1,4 +1,4 @@
-"""Shared pieces of every output writer: input validation (files are written through rd_jax.data.files)."""
+"""Shared checks of every output writer (the files are written through rd_jax.data.files)."""
 from __future__ import annotations
 
 
