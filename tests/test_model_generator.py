@@ -108,6 +108,20 @@ def test_prediction_is_a_residual_on_the_padded_last_frame(cln_model):
     np.testing.assert_allclose(predictor(plain)(params, inputs), predict(params, inputs) - last, atol=1e-5)
 
 
+def test_fresh_model_predicts_no_change():
+    """The head is zero-initialised, so before training the residual model repeats the last
+    input frame (and without the residual, its output is not all zero: a normal init)."""
+    model, _ = small_model()
+    inputs = random_inputs(np.random.default_rng(7), model.config)
+    params = jax.jit(lambda key: model.init(key, **inputs))(jax.random.key(0))
+    np.testing.assert_array_equal(params["params"]["generator"]["head"]["kernel"], 0.0)
+    last = np.repeat(inputs["motion_window"][:, -1:], 7, axis=1)
+    np.testing.assert_allclose(predictor(model)(params, inputs), last, atol=1e-6)
+    plain = RobustDancer(dataclasses.replace(model.config, residual_on_last_frame=False))
+    plain_params = jax.jit(lambda key: plain.init(key, **inputs))(jax.random.key(0))
+    assert np.abs(plain_params["params"]["generator"]["head"]["kernel"]).max() > 0
+
+
 def test_dropout_only_when_not_deterministic(cln_model):
     model, params, predict, inputs, run = cln_model
     np.testing.assert_array_equal(predict(params, inputs), predict(params, inputs))

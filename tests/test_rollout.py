@@ -120,3 +120,20 @@ def test_bad_inputs_are_rejected_with_the_reason(song):
         rollout(model, params, **inputs, num_frames=40)
     with pytest.raises(ValueError, match="stride"):
         rollout(model, params, **inputs, stride=8)
+
+
+def test_rollout_of_a_conditioned_model_equals_step_by_step_calls(song):
+    """Standardised, horizontally invariant inputs with velocities (rd_jax.model.conditioning) are applied
+    inside the model, so the buffered keys and values built frame by frame still match; the
+    seed stands 5 m off the origin, far outside the random statistics."""
+    _, _, inputs, _ = song
+    rng = np.random.default_rng(8)
+    stats = dict(motion_mean=tuple(rng.normal(size=221)), motion_std=tuple(rng.uniform(0.05, 2, 221)),
+                 music_mean=tuple(rng.normal(size=32)), music_std=tuple(rng.uniform(0.5, 2, 32)))
+    model, params = small_model(seed=3, root_xz_relative=True, velocity_input=True, **stats)
+    x = one(inputs, 0)
+    x["seed_frames"] = x["seed_frames"] + np.float32(5.0) * np.eye(221, dtype=np.float32)[0]
+    call = jax.jit(lambda params, *args: model.apply(params, *args)["prediction"],
+                   compiler_options={"xla_backend_optimization_level": 0})
+    frames = rollout(model, params, **x, num_frames=SONG_FRAMES, chunk_steps=CHUNK)
+    np.testing.assert_allclose(frames, reference_rollout(call, params, x, SONG_FRAMES), rtol=1e-4, atol=1e-4)

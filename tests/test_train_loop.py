@@ -173,3 +173,26 @@ def test_ablation_switches_reach_the_sampler_and_the_model(aist_cache):
     assert sampler.config["paired"] is True and sampler.config["batch_size"] == 2
     batch = sampler.next_batch()
     chex.assert_shape([batch["motion"], batch["beats"], batch["history"]], [(2, 47, 221), (2, 47), (2, 30, 221)])
+
+
+def test_normalisation_and_self_feeding_reach_the_checkpoint(aist_cache, tmp_path):
+    """data.normalize_* copy the cache's statistics into the saved model config (so generation
+    standardises like training did), and self_fed_steps lengthens the sampled windows."""
+    from rd_jax.data.cache import load_cache
+
+    config = train.build_config("tiny", ["data.normalize_motion=true", "data.normalize_music=true",
+                                         "model.root_xz_relative=true", "model.velocity_input=true",
+                                         "self_fed_steps=2", "batch_size=2", "model.mag_after_layer=1",
+                                         "model.generator_layers=1", "eval_every=2", "checkpoint_every=2",
+                                         "data.validation_batch_size=4"], steps=2)
+    dataset = load_cache(aist_cache)
+    batch = train.make_sampler(dataset, config).next_batch()
+    chex.assert_shape([batch["motion"], batch["beats"]], [(2, 49, 221), (2, 49)])
+    validation = train.train_and_evaluate(config, tmp_path / "run", dataset)
+    assert np.isfinite(validation["loss"])
+    loaded = checkpoint.load_checkpoint_for_inference(tmp_path / "run", "latest")
+    for name in ("motion_mean", "motion_std", "music_mean", "music_std"):
+        np.testing.assert_array_equal(np.asarray(getattr(loaded.model_config, name), np.float32),
+                                      dataset.stats[name])
+    assert loaded.model_config.root_xz_relative and loaded.model_config.velocity_input
+    assert loaded.config["self_fed_steps"] == 2

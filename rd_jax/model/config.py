@@ -47,11 +47,29 @@ class ModelConfig:
     use_long_history: bool = True
     residual_on_last_frame: bool = True
     style_pooling: str = "mean"
+    # Input conditioning (rd_jax.model.conditioning): horizontal translation invariance, frame
+    # differences as extra window channels, and the
+    # training set's per-channel statistics ((221,) motion, (32,) music; empty = raw inputs),
+    # filled in by `train` when data.normalize_motion / data.normalize_music ask for them.
+    root_xz_relative: bool = False
+    velocity_input: bool = False
+    motion_mean: tuple = ()
+    motion_std: tuple = ()
+    music_mean: tuple = ()
+    music_std: tuple = ()
     # Compute dtype of the dense layers; parameters stay float32.
     dtype: str = "float32"
 
     def __post_init__(self):
-        object.__setattr__(self, "history_conv_kernels", tuple(self.history_conv_kernels))  # hashable
+        for name in ("history_conv_kernels", "motion_mean", "motion_std", "music_mean", "music_std"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))  # hashable
+        for kind, dim in (("motion", self.frame_dim), ("music", self.music_dim)):
+            mean, std = getattr(self, f"{kind}_mean"), getattr(self, f"{kind}_std")
+            if len(mean) != len(std) or len(mean) not in (0, dim):
+                raise ValueError(f"{kind}_mean and {kind}_std must both be empty or have {dim} values, "
+                                 f"got {len(mean)} and {len(std)}")
+            if not all(s > 0 for s in std):
+                raise ValueError(f"{kind}_std must be positive")
         if self.fusion not in FUSIONS:
             raise ValueError(f"fusion must be one of {FUSIONS}, got {self.fusion!r}")
         if self.style_pooling not in STYLE_POOLINGS:
@@ -82,7 +100,8 @@ class ModelConfig:
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
-        d["history_conv_kernels"] = list(self.history_conv_kernels)
+        for name in ("history_conv_kernels", "motion_mean", "motion_std", "music_mean", "music_std"):
+            d[name] = list(getattr(self, name))
         return d
 
     @classmethod
@@ -91,10 +110,7 @@ class ModelConfig:
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"unknown model config fields: {sorted(unknown)}")
-        d = dict(d)
-        if "history_conv_kernels" in d:
-            d["history_conv_kernels"] = tuple(d["history_conv_kernels"])
-        return cls(**d)
+        return cls(**d)  # __post_init__ turns the lists into tuples
 
 
 PRESETS = {

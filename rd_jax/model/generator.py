@@ -1,17 +1,21 @@
 """The motion generator G (SPEC §2): a Transformer over the padded window predicting n frames.
 
-Tokens: the w input frames padded to L = w + n by repeating the last frame, embedded as
+Tokens: the w input frames padded to L = w + n by repeating the last frame, conditioned
+(rd_jax.model.conditioning: root x, z relative to the last frame, standardised) and embedded as
 Dense(frame) + sinusoidal position + padding embedding (0 real, 1 padded) + beat
 time-to-arrival embedding (frames to the next beat, clipped to [0, beat_cap]).
 Style enters every sub-layer through CLN (fusion "cln"), or as extra tokens appended to the
 motion tokens of a plain-LN Transformer (fusion "mt"). The long-history embedding enters
 through the MAG after layer `mag_after_layer`; only the n padded positions carry its rows.
+The head's output, times the motion std when inputs are standardised, is added to the last
+input frame (`residual_on_last_frame`).
 """
 from __future__ import annotations
 
 import flax.linen as nn
 import jax.numpy as jnp
 
+from rd_jax.model import conditioning
 from rd_jax.model.attention import sinusoidal_positions
 from rd_jax.model.config import ModelConfig
 from rd_jax.model.mag import MultimodalAdaptationGate
@@ -43,7 +47,7 @@ class Generator(nn.Module):
                              f"{'missing' if history_embedding is None else 'given'}")
         padded = pad_window(motion_window, c.predict)
         is_padded = (jnp.arange(c.tokens) >= c.window).astype(jnp.int32)
-        x = (nn.Dense(c.model_dim, dtype=c.compute_dtype, name="embed")(padded)
+        x = (nn.Dense(c.model_dim, dtype=c.compute_dtype, name="embed")(conditioning.window_input(c, padded))
              + sinusoidal_positions(c.tokens, c.model_dim)
              + nn.Embed(2, c.model_dim, name="padding_embedding")(is_padded)
              + nn.Embed(c.beat_cap + 1, c.model_dim, name="beat_embedding")(jnp.clip(beats, 0, c.beat_cap)))
@@ -63,8 +67,12 @@ class Generator(nn.Module):
                 x, style if conditional else None, deterministic=deterministic)
             if c.use_long_history and layer + 1 == c.mag_after_layer:
                 x = MultimodalAdaptationGate(c, name="mag")(x, history_rows, deterministic=deterministic)
-        out = nn.Dense(c.frame_dim, dtype=c.compute_dtype, name="head")(x[:, c.window:c.tokens])
-        out = out.astype(jnp.float32)
+        # With the residual, a zero-initialised head makes a fresh model predict "no change"
+        # instead of random offsets of order one that training would first have to cancel.
+        head_init = nn.initializers.zeros if c.residual_on_last_frame else nn.linear.default_kernel_init
+        out = nn.Dense(c.frame_dim, dtype=c.compute_dtype, kernel_init=head_init,
+                       name="head")(x[:, c.window:c.tokens])
+        out = out.astype(jnp.float32) * conditioning.output_scale(c)
         if c.residual_on_last_frame:
             out = out + padded[:, c.window:].astype(jnp.float32)
         return out

@@ -8,12 +8,15 @@ can add one key per generated frame by running CNN_k on the newest m frames only
 
 All shapes are fixed by the buffer capacity: invalid (not yet generated) frames are excluded by a
 mask, so attention over a buffer with an invalid tail equals attention over the cropped history.
+Frames are conditioned one by one (rd_jax.model.conditioning.history_input), so a key or
+value never depends on frames outside its own window.
 """
 from __future__ import annotations
 
 import flax.linen as nn
 import jax.numpy as jnp
 
+from rd_jax.model import conditioning
 from rd_jax.model.attention import masked_softmax
 from rd_jax.model.config import ModelConfig
 
@@ -61,15 +64,16 @@ class LongHistoryEncoder(nn.Module):
 
     def keys(self, frames):
         """(B, T, frame_dim) -> (B, T - key_window + 1, d); key j covers frames [j, j + m)."""
-        return self.key_cnn(frames)
+        return self.key_cnn(conditioning.history_input(self.config, frames))
 
     def frame_values(self, frames):
         """(B, T, frame_dim) -> (B, T, d); key j's value V_j is rows [j + m, j + m + n)."""
-        return self.value_embed(frames)
+        return self.value_embed(conditioning.history_input(self.config, frames))
 
     def query(self, motion_window):
         """(B, W, frame_dim) -> (B, d) from the last key_window frames."""
-        return self.query_cnn(motion_window[:, -self.config.key_window:])[:, 0]
+        recent = conditioning.history_input(self.config, motion_window[:, -self.config.key_window:])
+        return self.query_cnn(recent)[:, 0]
 
     def attend(self, query, keys, frame_values, key_mask):
         """E_hist = Σ_j a_j V_j with a = softmax_j(q · k_j) over valid keys (no 1/√d scaling).

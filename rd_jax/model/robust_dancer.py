@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import flax.linen as nn
 
+from rd_jax.model import conditioning
 from rd_jax.model.config import ModelConfig
 from rd_jax.model.encoders import motion_style_encoder, music_style_encoder, pool_style
 from rd_jax.model.generator import Generator
@@ -54,7 +55,7 @@ class RobustDancer(nn.Module):
 
     def encode_motion_style(self, motion, deterministic: bool = True):
         """(B, W, 221) -> (B, d) motion style vector."""
-        return pool_style(self.motion_encoder(motion, deterministic=deterministic), self.config.style_pooling)
+        return pool_style(self._motion_tokens(motion, deterministic), self.config.style_pooling)
 
     def encode_style(self, music_exemplar, motion_exemplar, deterministic: bool = True):
         """-> (style, music_style (B, d)).
@@ -71,14 +72,18 @@ class RobustDancer(nn.Module):
 
         The rollout re-encodes the music window each step but the motion exemplar only once.
         """
-        tokens = self.music_encoder(music_exemplar, deterministic=deterministic)
+        tokens = self.music_encoder(conditioning.music_input(self.config, music_exemplar),
+                                    deterministic=deterministic)
         music_style = pool_style(tokens, self.config.style_pooling)
         return (tokens if self.config.fusion == "mt" else music_style), music_style
 
     def motion_style_term(self, motion_exemplar, deterministic: bool = True):
         """-> the motion part of H_style: (B, d) for fusion "cln", (B, W, d) for "mt"."""
-        tokens = self.motion_encoder(motion_exemplar, deterministic=deterministic)
+        tokens = self._motion_tokens(motion_exemplar, deterministic)
         return tokens if self.config.fusion == "mt" else pool_style(tokens, self.config.style_pooling)
+
+    def _motion_tokens(self, motion, deterministic: bool):
+        return self.motion_encoder(conditioning.window_input(self.config, motion), deterministic=deterministic)
 
     def history_keys(self, frames):
         """(B, T, 221) -> (B, T - 9, d): key j summarises frames [j, j + 10)."""

@@ -12,6 +12,7 @@ import pkgutil
 from typing import Sequence
 
 from rd_jax.model.config import ModelConfig
+from rd_jax.model.losses import LossWeights
 
 # Fields that may differ between a run and its resumption because they do not change its
 # trajectory: the length (the learning-rate boundaries are absolute steps) and the cadence of
@@ -27,12 +28,19 @@ class DataConfig:
     mirror: bool = True
     validation_split: str = "val"
     validation_batch_size: int = 32
+    # Standardise the model's motion / music inputs with the cache's training-split statistics
+    # (SPEC §1.2, §1.4 option; the release used raw values). `train` copies the statistics into
+    # the model config, so the checkpoint carries them to generation.
+    normalize_motion: bool = False
+    normalize_music: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     model: ModelConfig
     data: DataConfig = DataConfig()
+    # The loss terms' weights and triplet margin (SPEC §3 values by default).
+    loss: LossWeights = LossWeights()
     batch_size: int = 128
     steps: int = 100_000
     seed: int = 0
@@ -45,6 +53,9 @@ class TrainConfig:
     # Std of Gaussian noise added to the input frames' pose values during training (see
     # rd_jax.training.objective.noisy_window); 0 trains on clean inputs as the paper does.
     input_noise: float = 0.0
+    # Frames the model generates itself before each training prediction (see
+    # rd_jax.training.objective.make_loss_fn); 0 = teacher forcing, as the paper trains.
+    self_fed_steps: int = 0
     log_every: int = 50
     eval_every: int = 1000
     checkpoint_every: int = 1000
@@ -55,6 +66,8 @@ class TrainConfig:
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.self_fed_steps < 0:
+            raise ValueError(f"self_fed_steps must be at least 0, got {self.self_fed_steps}")
         if list(self.lr_boundaries) != sorted(self.lr_boundaries):
             raise ValueError(f"lr_boundaries must be increasing, got {self.lr_boundaries}")
 
@@ -69,11 +82,25 @@ class TrainConfig:
         d = dict(d)
         _reject_unknown(cls, d, "training")
         _reject_unknown(DataConfig, d.get("data", {}), "data")
+        _reject_unknown(LossWeights, d.get("loss", {}), "loss")
         d["model"] = ModelConfig.from_dict(d["model"])
         d["data"] = DataConfig(**d.get("data", {}))
+        d["loss"] = LossWeights(**d.get("loss", {}))
         if "lr_boundaries" in d:
             d["lr_boundaries"] = tuple(d["lr_boundaries"])
         return cls(**d)
+
+
+def with_feature_statistics(config: TrainConfig, stats: dict) -> TrainConfig:
+    """`config` with the model's motion / music statistics taken from `stats` (a cache
+    Dataset's motion_mean/std, music_mean/std) as data.normalize_* ask, and cleared otherwise."""
+    fields = {}
+    for kind in ("motion", "music"):
+        wanted = getattr(config.data, f"normalize_{kind}")
+        for moment in ("mean", "std"):
+            name = f"{kind}_{moment}"
+            fields[name] = tuple(float(value) for value in stats[name]) if wanted else ()
+    return dataclasses.replace(config, model=dataclasses.replace(config.model, **fields))
 
 
 def _reject_unknown(cls, d: dict, what: str):
@@ -152,5 +179,10 @@ def config_differences(saved: dict, current: dict, prefix: str = "") -> list[str
         if isinstance(a, dict) and isinstance(b, dict):
             differences += config_differences(a, b, f"{prefix}{name}.")
         elif a != b:
-            differences.append(f"{prefix}{name}: {a!r} -> {b!r}")
+            differences.append(f"{prefix}{name}: {_short(a)} -> {_short(b)}")
     return differences
+
+
+def _short(value, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 5] + " ...]"

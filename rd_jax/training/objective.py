@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rd_jax import motion
+from rd_jax.generation.rollout import feedback_frames
 from rd_jax.model import losses
 from rd_jax.model.config import ModelConfig
 from rd_jax.model.robust_dancer import RobustDancer
@@ -53,18 +54,47 @@ def noisy_window(motion_window, rng, std: float):
     return motion_window + noise.at[..., motion.POSE_DIM:].set(0)
 
 
+def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int):
+    """The input window after the model has generated `steps` frames itself (no dropout), as
+    the rollout would: starting from the batch's first W frames, each step appends the first
+    predicted frame (rotations re-orthonormalised) and drops the oldest. Step k reads beats
+    [k, k + W + n); the exemplars and history stay the batch's. -> (B, W, 221), no gradient.
+    """
+    window, predict = model.config.window, model.config.predict
+    inputs = _model_inputs(batch, window)
+
+    def step(frames, k):
+        beats = jax.lax.dynamic_slice_in_dim(batch["beats"], k, window + predict, axis=1)
+        prediction = model.apply(variables, **dict(inputs, motion_window=frames, beats=beats))["prediction"]
+        return jnp.concatenate([frames[:, 1:], feedback_frames(prediction[:, :1])], axis=1), None
+
+    frames, _ = jax.lax.scan(step, inputs["motion_window"], jnp.arange(steps))
+    return jax.lax.stop_gradient(frames)
+
+
 def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossWeights(),
-                 input_noise: float = 0.0):
+                 input_noise: float = 0.0, self_fed_steps: int = 0):
     """loss_fn(params, batch, rng, deterministic) -> (total loss, {"rotation", "root",
-    "contact", "triplet"}): teacher-forced prediction of frames W..L-1 from frames 0..W-1,
-    plus the triplet loss on the music style of the exemplar vs. the positive/negative windows.
-    When not deterministic, the input frames get `input_noise` (see noisy_window)."""
-    window = model.config.window
+    "contact", "triplet"}): prediction of frames W+K..W+K+n-1 from the window of frames
+    K..W+K-1, plus the triplet loss on the music style of the exemplar vs. the
+    positive/negative windows; the batch holds L = W + K + n frames.
+
+    With K = `self_fed_steps` = 0 the window is the data's (teacher forcing, as the paper
+    trains). With K > 0 its last K frames are the model's own (self_fed_window) while the
+    targets stay the data's, so the model learns to steer its own slightly wrong frames back
+    to the dance instead of compounding them, which is what the autoregressive rollout needs
+    (scheduled sampling / auto-conditioning). When not deterministic, the input frames also
+    get `input_noise` (see noisy_window).
+    """
+    window, predict = model.config.window, model.config.predict
 
     def loss_fn(params, batch, rng, deterministic):
         variables = {"params": params}
         generation_rng, style_rng, noise_rng = jax.random.split(rng, 3)
         inputs = _model_inputs(batch, window)
+        if self_fed_steps:
+            inputs["motion_window"] = self_fed_window(model, variables, batch, self_fed_steps)
+            inputs["beats"] = batch["beats"][:, self_fed_steps:self_fed_steps + window + predict]
         if not deterministic:
             inputs["motion_window"] = noisy_window(inputs["motion_window"], noise_rng, input_noise)
         outputs = model.apply(variables, **inputs, deterministic=deterministic,
@@ -74,7 +104,8 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
             variables, jnp.concatenate([batch["music_positive"], batch["music_negative"]]),
             deterministic, method=RobustDancer.encode_music_style, rngs={"dropout": style_rng})
         positive, negative = jnp.split(contrast, 2)
-        loss, terms = losses.total_loss(outputs["prediction"], batch["motion"][:, window:],
+        targets = batch["motion"][:, window + self_fed_steps:window + self_fed_steps + predict]
+        loss, terms = losses.total_loss(outputs["prediction"], targets,
                                         outputs["music_style"], positive, negative, weights)
         terms.pop("total")
         return loss, terms

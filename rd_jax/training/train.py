@@ -118,7 +118,8 @@ def make_sampler(dataset, config: config_lib.TrainConfig):
     c = config.model
     return Sampler(dataset, split="train", batch_size=config.batch_size, seed=config.seed,
                    paired=config.data.paired, history_frames=config.data.history_frames,
-                   mirror=config.data.mirror, window=c.window, predict=c.predict, beat_cap=c.beat_cap)
+                   mirror=config.data.mirror, window=c.window, predict=c.predict + config.self_fed_steps,
+                   beat_cap=c.beat_cap)
 
 
 def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
@@ -130,6 +131,7 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     """
     workdir = pathlib.Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
+    config = config_lib.with_feature_statistics(config, dataset.stats)
     config_dict = config.to_dict()
     check_workdir_config(workdir, config_dict)
     primary = jax.process_index() == 0
@@ -141,7 +143,8 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
                         f"in {jax.process_count()} process(es)")
     replicated = parallel.replicated(mesh)
     model = RobustDancer(config.model)
-    loss_fn = objective.make_loss_fn(model, input_noise=config.input_noise)
+    loss_fn = objective.make_loss_fn(model, config.loss, input_noise=config.input_noise,
+                                     self_fed_steps=config.self_fed_steps)
     optimizer = state_lib.make_optimizer(config)
     schedule = state_lib.learning_rate_schedule(config)
     sampler = make_sampler(dataset, config)

@@ -1,0 +1,97 @@
+"""Closed-loop health of a trained model: does the dancer stay on the floor and in the frame?
+
+    python experiments/closed_loop.py [--model rd_jax/assets/bundled_model] [--seconds 30]
+                                      [--samples 2] [--music FILE:GENRE ...] [--json OUT]
+
+Generates `--seconds` of dance (2 s seed included) for each bundled CC0 clip in the style the
+demo uses, and for every `--music FILE:GENRE`, from the first `--samples` stored seeds of that
+style, in one batch per song. For every dance it prints, over the generated frames:
+- travel: the largest horizontal distance of the root from where the seed left it (m);
+- root height range (m) and how far the lowest joint sinks below the seed's floor (the
+  lowest joint height over the seed; m, 0 when it never does);
+- body speed: the mean root-relative joint speed (m/s) against the seed's, so a frozen body
+  shows as a ratio near 0.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+import numpy as np
+
+from rd_jax import motion
+from rd_jax.data import music
+from rd_jax.demo import BUNDLED_CLIPS, BUNDLED_MODEL, MUSIC_DIR
+from rd_jax.generation import inputs, rollout, seeds
+from rd_jax.generation.generate import parse_style
+from rd_jax.model import RobustDancer
+from rd_jax.training import checkpoint
+
+
+def dance_health(frames: np.ndarray, seed_frames: int) -> dict:
+    """(T, 221 or 219) frames -> the numbers of the module docstring for frames [seed_frames, T)."""
+    joints = motion.frames_to_joints(frames[:, :motion.POSE_DIM].astype(np.float64))
+    root = frames[:, :3]
+    generated = slice(seed_frames, len(frames))
+    floor = joints[:seed_frames, :, 1].min()
+    start = root[seed_frames - 1, [0, 2]]
+    relative = joints - joints[:, :1]
+    speed = np.linalg.norm(np.diff(relative, axis=0), axis=-1).mean(axis=1) * motion.FPS  # (T - 1,)
+    return {"travel_m": float(np.linalg.norm(root[generated][:, [0, 2]] - start, axis=1).max()),
+            "root_height_min_m": float(root[generated, 1].min()),
+            "root_height_max_m": float(root[generated, 1].max()),
+            "sink_below_floor_m": float(max(0.0, floor - joints[generated, :, 1].min())),
+            "body_speed_m_s": float(speed[seed_frames - 1:].mean()),
+            "seed_body_speed_m_s": float(speed[:seed_frames - 1].mean())}
+
+
+def parse_song(text: str) -> tuple[pathlib.Path, str]:
+    path, sep, genre = text.rpartition(":")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"expected FILE:GENRE, got {text!r}")
+    return pathlib.Path(path), parse_style(genre)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", type=pathlib.Path, default=BUNDLED_MODEL, help="training workdir")
+    parser.add_argument("--step", default="best")
+    parser.add_argument("--seconds", type=float, default=30.0)
+    parser.add_argument("--samples", type=int, default=2)
+    parser.add_argument("--music", type=parse_song, action="append", default=[], metavar="FILE:GENRE")
+    parser.add_argument("--json", type=pathlib.Path, help="also write the numbers here")
+    args = parser.parse_args(argv)
+
+    loaded = checkpoint.load_checkpoint_for_inference(args.model, args.step)
+    config = loaded.model_config
+    model = RobustDancer(config)
+    stored = seeds.load_style_seeds(args.model / seeds.STYLE_SEEDS_FILE)
+    songs = [(MUSIC_DIR / clip.file, clip.style) for clip in BUNDLED_CLIPS.values()] + args.music
+    num_frames = int(round(args.seconds * motion.FPS))
+    report = {"model": str(args.model), "step": loaded.step, "seconds": args.seconds, "songs": []}
+    for path, style in songs:
+        style = style if style in stored.genres else stored.genres[0]
+        analysis = music.analyze_music(path, beat_cap=config.beat_cap)
+        song = inputs.loop_music(analysis, num_frames, "onset", config.beat_cap)
+        seed_frames, exemplars = stored.for_genre(style)
+        chosen = np.arange(args.samples) % len(seed_frames)
+        repeat = lambda array: np.broadcast_to(array, (args.samples,) + array.shape)
+        dances = rollout.rollout(model, {"params": loaded.params}, seed_frames[chosen], repeat(song.features),
+                                 repeat(song.frames_to_next_beat), exemplars[chosen])
+        health = [dance_health(dance, config.window) for dance in dances]
+        report["songs"].append({"music": path.name, "style": style, "dances": health})
+        for i, h in enumerate(health):
+            print(f"{path.name:22s} {style} #{i}: travel {h['travel_m']:6.2f} m, root height "
+                  f"[{h['root_height_min_m']:.2f}, {h['root_height_max_m']:.2f}] m, sinks "
+                  f"{h['sink_below_floor_m']:.2f} m, body speed {h['body_speed_m_s']:.2f} m/s "
+                  f"(seed {h['seed_body_speed_m_s']:.2f})")
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

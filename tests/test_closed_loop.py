@@ -1,0 +1,50 @@
+"""experiments/closed_loop.py: the closed-loop health numbers of a dance, and the script end to end."""
+import json
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+
+from rd_jax import motion, skeleton
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
+import closed_loop  # noqa: E402
+
+
+def standing_dance(frames=60):
+    """(T, 221) T-pose frames with the root 1 m up, contacts off."""
+    dance = np.zeros((frames, motion.FRAME_DIM), np.float32)
+    dance[:, motion.ROTATIONS] = np.tile(np.eye(3, dtype=np.float32).ravel(), 24)
+    dance[:, 1] = 1.0
+    return dance
+
+
+def test_health_of_a_known_dance():
+    dance = standing_dance()
+    seed_floor = motion.frames_to_joints(dance[:1])[0, :, 1].min()
+    dance[40:, 0] = np.linspace(0.0, 3.0, 20)   # walks 3 m along x after the seed
+    dance[40:, 2] = np.linspace(0.0, 4.0, 20)   # and 4 m along z: 5 m away at the end
+    dance[50:, 1] = 0.25                        # then sinks 0.75 m
+    bend = skeleton.axis_angle_to_matrix(np.array([0.0, 0.0, 0.5]))
+    dance[45, 3 + 9 * 16:3 + 9 * 17] = bend.ravel()  # one elbow bend: the body moves a little
+    health = closed_loop.dance_health(dance, 40)
+    assert health["travel_m"] == pytest.approx(5.0, abs=1e-5)
+    assert (health["root_height_min_m"], health["root_height_max_m"]) == (pytest.approx(0.25), pytest.approx(1.0))
+    assert health["sink_below_floor_m"] == pytest.approx(0.75, abs=1e-5)
+    assert seed_floor < 0.25  # the feet were above the origin: sinking is measured from the seed's floor
+    assert health["seed_body_speed_m_s"] == pytest.approx(0.0, abs=1e-9)
+    assert health["body_speed_m_s"] > 0.01
+
+
+def test_script_reports_every_bundled_clip(tiny_checkpoint, tmp_path, capsys):
+    out = tmp_path / "health.json"
+    assert closed_loop.main(["--model", str(tiny_checkpoint), "--step", "latest", "--seconds", "2.5",
+                             "--samples", "1", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert [song["music"] for song in report["songs"]] == ["loop_amen_full.flac", "loop_tabla.flac",
+                                                            "loop_safari.flac"]
+    for song in report["songs"]:
+        (dance,) = song["dances"]
+        assert all(np.isfinite(value) for value in dance.values())
+    assert capsys.readouterr().out.count("travel") == 3
