@@ -10,7 +10,11 @@ style, in one batch per song. For every dance it prints, over the generated fram
 - root height range (m) and how far the lowest joint sinks below the seed's floor (the
   lowest joint height over the seed; m, 0 when it never does);
 - body speed: the mean root-relative joint speed (m/s) against the seed's, so a frozen body
-  shows as a ratio near 0.
+  shows as a ratio near 0;
+- torso tilt: the angle of the pelvis-to-neck line from vertical (degrees), median and max.
+With `--reference-cache CACHE` the same numbers are printed for the first `--seconds` of every
+training dance in that preprocessed cache (its first 2 s in the role of the seed), as the
+data's own range.
 """
 from __future__ import annotations
 
@@ -21,13 +25,17 @@ import sys
 
 import numpy as np
 
-from rd_jax import motion
-from rd_jax.data import music
-from rd_jax.demo import BUNDLED_CLIPS, BUNDLED_MODEL, MUSIC_DIR
-from rd_jax.generation import inputs, rollout, seeds
-from rd_jax.generation.generate import parse_style
-from rd_jax.model import RobustDancer
-from rd_jax.training import checkpoint
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # run from anywhere
+
+from rd_jax import motion  # noqa: E402
+from rd_jax.data import music  # noqa: E402
+from rd_jax.demo import BUNDLED_CLIPS, BUNDLED_MODEL, MUSIC_DIR  # noqa: E402
+from rd_jax.generation import inputs, rollout, seeds  # noqa: E402
+from rd_jax.generation.generate import parse_style  # noqa: E402
+from rd_jax.model import RobustDancer  # noqa: E402
+from rd_jax.training import checkpoint  # noqa: E402
+
+NECK = 12  # SMPL joint index
 
 
 def dance_health(frames: np.ndarray, seed_frames: int) -> dict:
@@ -39,12 +47,22 @@ def dance_health(frames: np.ndarray, seed_frames: int) -> dict:
     start = root[seed_frames - 1, [0, 2]]
     relative = joints - joints[:, :1]
     speed = np.linalg.norm(np.diff(relative, axis=0), axis=-1).mean(axis=1) * motion.FPS  # (T - 1,)
+    torso = joints[generated, NECK] - joints[generated, 0]
+    tilt = np.degrees(np.arccos(np.clip(torso[:, 1] / np.linalg.norm(torso, axis=1), -1.0, 1.0)))
     return {"travel_m": float(np.linalg.norm(root[generated][:, [0, 2]] - start, axis=1).max()),
             "root_height_min_m": float(root[generated, 1].min()),
             "root_height_max_m": float(root[generated, 1].max()),
             "sink_below_floor_m": float(max(0.0, floor - joints[generated, :, 1].min())),
             "body_speed_m_s": float(speed[seed_frames - 1:].mean()),
-            "seed_body_speed_m_s": float(speed[:seed_frames - 1].mean())}
+            "seed_body_speed_m_s": float(speed[:seed_frames - 1].mean()),
+            "torso_tilt_median_deg": float(np.median(tilt)), "torso_tilt_max_deg": float(tilt.max())}
+
+
+def print_health(name: str, h: dict):
+    print(f"{name:34s} travel {h['travel_m']:6.2f} m, root height [{h['root_height_min_m']:.2f}, "
+          f"{h['root_height_max_m']:.2f}] m, sinks {h['sink_below_floor_m']:.2f} m, body speed "
+          f"{h['body_speed_m_s']:.2f} m/s (seed {h['seed_body_speed_m_s']:.2f}), torso tilt "
+          f"{h['torso_tilt_median_deg']:.0f}/{h['torso_tilt_max_deg']:.0f} deg")
 
 
 def parse_song(text: str) -> tuple[pathlib.Path, str]:
@@ -61,6 +79,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--samples", type=int, default=2)
     parser.add_argument("--music", type=parse_song, action="append", default=[], metavar="FILE:GENRE")
+    parser.add_argument("--reference-cache", type=pathlib.Path, metavar="CACHE",
+                        help="also report the training dances of this preprocessed cache")
     parser.add_argument("--json", type=pathlib.Path, help="also write the numbers here")
     args = parser.parse_args(argv)
 
@@ -83,10 +103,16 @@ def main(argv=None) -> int:
         health = [dance_health(dance, config.window) for dance in dances]
         report["songs"].append({"music": path.name, "style": style, "dances": health})
         for i, h in enumerate(health):
-            print(f"{path.name:22s} {style} #{i}: travel {h['travel_m']:6.2f} m, root height "
-                  f"[{h['root_height_min_m']:.2f}, {h['root_height_max_m']:.2f}] m, sinks "
-                  f"{h['sink_below_floor_m']:.2f} m, body speed {h['body_speed_m_s']:.2f} m/s "
-                  f"(seed {h['seed_body_speed_m_s']:.2f})")
+            print_health(f"{path.name} {style} #{i}", h)
+    if args.reference_cache is not None:
+        from rd_jax.data.cache import load_cache
+        dataset = load_cache(args.reference_cache, beat_cap=config.beat_cap)
+        report["reference"] = {}
+        for record in dataset.sequences:
+            if record.split == "train" and len(record.frames) > config.window + 1:
+                h = dance_health(record.frames[:num_frames], config.window)
+                report["reference"][record.name] = h
+                print_health(record.name, h)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=1) + "\n")

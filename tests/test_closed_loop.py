@@ -20,6 +20,13 @@ def standing_dance(frames=60):
     return dance
 
 
+def rest_torso_tilt(root_rotation):
+    """Degrees from vertical of the rest pose's pelvis-to-neck vector turned by root_rotation."""
+    rest = skeleton.rest_joint_positions()
+    torso = root_rotation @ (rest[closed_loop.NECK] - rest[0])
+    return np.degrees(np.arccos(torso[1] / np.linalg.norm(torso)))
+
+
 def test_health_of_a_known_dance():
     dance = standing_dance()
     seed_floor = motion.frames_to_joints(dance[:1])[0, :, 1].min()
@@ -35,16 +42,35 @@ def test_health_of_a_known_dance():
     assert seed_floor < 0.25  # the feet were above the origin: sinking is measured from the seed's floor
     assert health["seed_body_speed_m_s"] == pytest.approx(0.0, abs=1e-9)
     assert health["body_speed_m_s"] > 0.01
+    # the rest pose's pelvis-to-neck line leans slightly: its angle from vertical, every frame
+    assert health["torso_tilt_max_deg"] == pytest.approx(rest_torso_tilt(np.eye(3)), abs=1e-4)
 
 
-def test_script_reports_every_bundled_clip(tiny_checkpoint, tmp_path, capsys):
+def test_torso_tilt_is_the_angle_of_pelvis_to_neck_from_vertical():
+    dance = standing_dance()
+    expected = []
+    for t, angle in zip(range(40, 60), np.linspace(0.0, 0.6, 20)):  # lean sideways up to 0.6 rad
+        rotation = skeleton.axis_angle_to_matrix(np.array([0.0, 0.0, angle]))
+        dance[t, 3:12] = rotation.ravel()
+        expected.append(rest_torso_tilt(rotation))
+    health = closed_loop.dance_health(dance, 40)
+    assert expected[-1] > 30
+    assert health["torso_tilt_max_deg"] == pytest.approx(max(expected), abs=1e-4)
+    assert health["torso_tilt_median_deg"] == pytest.approx(np.median(expected), abs=1e-4)
+
+
+def test_script_reports_every_bundled_clip_and_the_reference_dances(tiny_checkpoint, aist_cache, tmp_path,
+                                                                    capsys):
     out = tmp_path / "health.json"
     assert closed_loop.main(["--model", str(tiny_checkpoint), "--step", "latest", "--seconds", "2.5",
-                             "--samples", "1", "--json", str(out)]) == 0
+                             "--samples", "1", "--reference-cache", str(aist_cache), "--json", str(out)]) == 0
     report = json.loads(out.read_text())
     assert [song["music"] for song in report["songs"]] == ["loop_amen_full.flac", "loop_tabla.flac",
                                                             "loop_safari.flac"]
     for song in report["songs"]:
         (dance,) = song["dances"]
         assert all(np.isfinite(value) for value in dance.values())
-    assert capsys.readouterr().out.count("travel") == 3
+    from rd_jax.data.cache import load_cache
+    training = [r.name for r in load_cache(aist_cache).sequences if r.split == "train" and len(r.frames) > 41]
+    assert sorted(report["reference"]) == sorted(training) and training
+    assert capsys.readouterr().out.count("travel") == 3 + len(training)

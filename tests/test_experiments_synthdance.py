@@ -1,6 +1,7 @@
 """The SynthDance experiment helpers (experiments/synthdance/common.py) on a small world: the
 paired subset, the ground-truth and random-pairing files, table rows, training arguments; and
 the committed bundled model."""
+import dataclasses
 import json
 import pathlib
 import re
@@ -118,7 +119,11 @@ def test_bundled_model_loads_for_inference_and_fits_the_size_limit():
 
     assert bundle_model.directory_bytes(bundle_model.BUNDLE) < 20 * 1024 * 1024
     loaded = checkpoint.load_checkpoint_for_inference(bundle_model.BUNDLE, "best")
-    assert loaded.model_config == get_preset("synthdance").model
+    statistics = ("motion_mean", "motion_std", "music_mean", "music_std")
+    # the preset's model, plus the SynthDance cache's feature statistics that training stored
+    assert [len(getattr(loaded.model_config, name)) for name in statistics] == [221, 221, 32, 32]
+    without = dataclasses.replace(loaded.model_config, **{name: () for name in statistics})
+    assert without == get_preset("synthdance").model
     assert not loaded.config["data"]["paired"]
     assert loaded.step == loaded.config["steps"]
     leaves = jax.tree.leaves(loaded.params)

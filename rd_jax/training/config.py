@@ -53,6 +53,9 @@ class TrainConfig:
     # Std of Gaussian noise added to the input frames' pose values during training (see
     # rd_jax.training.objective.noisy_window); 0 trains on clean inputs as the paper does.
     input_noise: float = 0.0
+    # Std (m) of a random shift of each training window's root height (see
+    # rd_jax.training.objective.height_shifted_window); 0 = none, as the paper.
+    height_noise: float = 0.0
     # Frames the model generates itself before each training prediction (see
     # rd_jax.training.objective.make_loss_fn); 0 = teacher forcing, as the paper trains.
     self_fed_steps: int = 0

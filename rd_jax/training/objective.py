@@ -54,6 +54,20 @@ def noisy_window(motion_window, rng, std: float):
     return motion_window + noise.at[..., motion.POSE_DIM:].set(0)
 
 
+def height_shifted_window(motion_window, rng, std: float):
+    """(B, W, 221) input frames with each sample's root height shifted by one N(0, std²) draw
+    (the whole window moves up or down together; targets are not shifted).
+
+    The rollout's height errors are slow and of one sign, so i.i.d. per-frame noise does not
+    show them; a window that is bodily too high or too low against clean targets teaches the
+    generator to bring the root back to the height its legs imply. std 0: unchanged.
+    """
+    if std == 0:
+        return motion_window
+    shift = std * jax.random.normal(rng, motion_window.shape[:1], motion_window.dtype)
+    return jnp.asarray(motion_window).at[..., 1].add(shift[:, None])
+
+
 def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int):
     """The input window after the model has generated `steps` frames itself (no dropout), as
     the rollout would: starting from the batch's first W frames, each step appends the first
@@ -73,7 +87,7 @@ def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int):
 
 
 def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossWeights(),
-                 input_noise: float = 0.0, self_fed_steps: int = 0):
+                 input_noise: float = 0.0, self_fed_steps: int = 0, height_noise: float = 0.0):
     """loss_fn(params, batch, rng, deterministic) -> (total loss, {"rotation", "root",
     "contact", "triplet"}): prediction of frames W+K..W+K+n-1 from the window of frames
     K..W+K-1, plus the triplet loss on the music style of the exemplar vs. the
@@ -84,19 +98,21 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
     targets stay the data's, so the model learns to steer its own slightly wrong frames back
     to the dance instead of compounding them, which is what the autoregressive rollout needs
     (scheduled sampling / auto-conditioning). When not deterministic, the input frames also
-    get `input_noise` (see noisy_window).
+    get `input_noise` (see noisy_window) and `height_noise` (see height_shifted_window).
     """
     window, predict = model.config.window, model.config.predict
 
     def loss_fn(params, batch, rng, deterministic):
         variables = {"params": params}
         generation_rng, style_rng, noise_rng = jax.random.split(rng, 3)
+        height_rng = jax.random.fold_in(noise_rng, 1)
         inputs = _model_inputs(batch, window)
         if self_fed_steps:
             inputs["motion_window"] = self_fed_window(model, variables, batch, self_fed_steps)
             inputs["beats"] = batch["beats"][:, self_fed_steps:self_fed_steps + window + predict]
         if not deterministic:
-            inputs["motion_window"] = noisy_window(inputs["motion_window"], noise_rng, input_noise)
+            inputs["motion_window"] = height_shifted_window(
+                noisy_window(inputs["motion_window"], noise_rng, input_noise), height_rng, height_noise)
         outputs = model.apply(variables, **inputs, deterministic=deterministic,
                               rngs={"dropout": generation_rng})
         # Positive and negative windows share one encoder pass: half the kernel launches.
