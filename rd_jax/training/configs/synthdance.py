@@ -1,6 +1,7 @@
 """The SynthDance experiments on CPU (experiments/synthdance/) and the bundled model: the `tiny`
-model (0.62 M parameters, a checkpoint of about 2.5 MB without optimiser state) and a short run
-at batch 16, so the four models of Tables 1 and 2 train in well under an hour on 2 CPU cores.
+model with velocity channels (0.65 M parameters, a checkpoint of about 3.6 MB without optimiser
+state) and a short run at batch 16, so the four models of Tables 1 and 2 train in under an hour
+on 2 CPU cores.
 Adam with the paper's clipping and a higher learning rate than the paper's, 5e-4, dropped
 tenfold at step 1200 of 2500.
 
