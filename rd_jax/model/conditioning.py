@@ -53,13 +53,13 @@ def window_input(config: ModelConfig, frames):
     """(B, T, 221) raw window frames -> what the generator and motion encoder embed:
     (B, T, 221), or (B, T, 442) with `velocity_input`."""
     frames = jnp.asarray(frames)
-    velocity = (frames[:, 1:] - frames[:, :-1]) * motion.FPS
+    conditioned = frames
     if config.root_xz_relative:
-        frames = frames.at[..., ROOT_XZ].add(-frames[..., -1:, ROOT_XZ])
-    conditioned = _standardize_motion(config, frames)
+        conditioned = conditioned.at[..., ROOT_XZ].add(-frames[..., -1:, ROOT_XZ])
+    conditioned = _standardize_motion(config, conditioned)
     if not config.velocity_input:
         return conditioned
-    velocity = jnp.concatenate([jnp.zeros_like(velocity[:, :1]), velocity], axis=1)
+    velocity = jnp.diff(frames, axis=1, prepend=frames[:, :1]) * motion.FPS  # first frame: zero
     return jnp.concatenate([conditioned, velocity], axis=-1)
 
 
