@@ -15,19 +15,25 @@ def random_params(model, history_frames, rng):
     return jax.tree.map(lambda s: (0.2 * rng.normal(size=s.shape)).astype(s.dtype), shapes)
 
 
-def test_loss_is_teacher_forced_reconstruction_plus_triplet_on_music_style():
-    # One generator layer keeps compilation short; the objective does not depend on depth.
+def one_layer_model_and_batch(rng, batch_size, self_fed_steps=0, history_frames=24):
+    """(model, random params, random batch of W + K + n frames) for the tiny preset cut to one
+    generator layer: compilation stays short, and the objective does not depend on depth."""
     config = config_lib.apply_overrides(config_lib.get_preset("tiny"),
                                         ["model.mag_after_layer=1", "model.generator_layers=1"])
     model = RobustDancer(config.model)
-    history_frames = 24
-    rng = np.random.default_rng(0)
     params = random_params(model, history_frames, rng)
-    batch = objective.example_batch(config.model, history_frames, batch_size=3)
+    batch = objective.example_batch(config.model, history_frames, batch_size=batch_size)
     for name, value in batch.items():
         if value.dtype == np.float32:
             batch[name] = rng.normal(size=value.shape).astype(np.float32)
-    batch["beats"] = rng.integers(0, 41, size=batch["beats"].shape).astype(np.int32)
+    frames = config.model.tokens + self_fed_steps
+    batch["motion"] = rng.normal(size=(batch_size, frames, 221)).astype(np.float32)
+    batch["beats"] = rng.integers(0, 41, size=(batch_size, frames)).astype(np.int32)
+    return model, params, batch
+
+
+def test_loss_is_teacher_forced_reconstruction_plus_triplet_on_music_style():
+    model, params, batch = one_layer_model_and_batch(np.random.default_rng(0), batch_size=3)
     batch["history_mask"][0, 20:] = False
     chex.assert_shape(batch["motion"], (3, 47, 221))
     loss_fn = objective.make_loss_fn(model)
@@ -86,18 +92,8 @@ def test_self_fed_loss_predicts_the_data_from_the_models_own_recent_frames():
     targets are the data's frames W+K..W+K+6, and no gradient flows through the generated frames."""
     from rd_jax.generation.rollout import feedback_frames
 
-    config = config_lib.apply_overrides(config_lib.get_preset("tiny"),
-                                        ["model.mag_after_layer=1", "model.generator_layers=1"])
-    model = RobustDancer(config.model)
-    steps, history_frames = 3, 24
-    rng = np.random.default_rng(4)
-    params = random_params(model, history_frames, rng)
-    batch = objective.example_batch(config.model, history_frames, batch_size=2)
-    for name, value in batch.items():
-        if value.dtype == np.float32:
-            batch[name] = rng.normal(size=value.shape).astype(np.float32)
-    batch["motion"] = rng.normal(size=(2, 40 + steps + 7, 221)).astype(np.float32)
-    batch["beats"] = rng.integers(0, 41, size=(2, 40 + steps + 7)).astype(np.int32)
+    steps = 3
+    model, params, batch = one_layer_model_and_batch(np.random.default_rng(4), batch_size=2, self_fed_steps=steps)
     variables = {"params": params}
     call = jax.jit(lambda p, window, beats: model.apply(
         {"params": p}, window, beats, batch["music_exemplar"], batch["motion_exemplar"], batch["history"],

@@ -66,13 +66,11 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
             music_window = jax.lax.dynamic_slice_in_dim(inputs["music"], t - w + 1, w, axis=1)
             music_term = apply(params, RobustDancer.music_style_term, music_window, rng=rng)[0]
         style = music_term + inputs["motion_term"]
-        history_embedding = None
-        if config.use_long_history:
+        context = {"style": style}
+        if config.use_long_history:  # the buffers, with the frames not yet generated masked out
             frame_mask = (jnp.arange(frames.shape[1]) < t)[None]
-            key_mask = history_key_mask(frame_mask, m, n)
-            query = model.apply(params, window, method=RobustDancer.history_query)
-            history_embedding = model.apply(params, query, keys, values, key_mask, method=RobustDancer.attend_history)
-        predicted = apply(params, RobustDancer.generate, window, beats, style, history_embedding, rng=rng)
+            context.update(keys=keys, values=values, key_mask=history_key_mask(frame_mask, m, n))
+        predicted = apply(params, RobustDancer.predict, window, beats, context, rng=rng)
         new_frames = feedback_frames(predicted[:, :stride]).astype(frames.dtype)
         frames = jax.lax.dynamic_update_slice_in_dim(frames, new_frames, t, axis=1)
         if config.use_long_history:

@@ -34,20 +34,36 @@ class RobustDancer(nn.Module):
         bool (both ignored without the long-history encoder)
         -> {"prediction": (B, n, 221), "music_style": (B, d)}.
         """
+        context = self.context(music_exemplar, motion_exemplar, history, history_mask, deterministic)
+        prediction = self.predict(motion_window, beats, context, deterministic)
+        return {"prediction": prediction, "music_style": context["music_style"]}
+
+    def context(self, music_exemplar, motion_exemplar, history=None, history_mask=None,
+                deterministic: bool = True) -> dict:
+        """Everything a prediction needs that does not depend on the input window, computed once
+        for several windows: {"style", "music_style"} (see encode_style) and, with the
+        long-history encoder, the history's {"keys", "values", "key_mask"}."""
         c = self.config
         style, music_style = self.encode_style(music_exemplar, motion_exemplar, deterministic)
-        history_embedding = None
+        context = {"style": style, "music_style": music_style}
         if c.use_long_history:
             if history is None or history_mask is None:
                 raise ValueError("this model uses the long-history encoder: pass history and history_mask")
             if history.shape[1] < c.key_window + c.predict:
                 raise ValueError(f"history has {history.shape[1]} frames; at least "
                                  f"{c.key_window + c.predict} are needed for one key")
-            history_embedding = self.attend_history(
-                self.history_query(motion_window), self.history_keys(history),
-                self.history_frame_values(history), history_key_mask(history_mask, c.key_window, c.predict))
-        prediction = self.generate(motion_window, beats, style, history_embedding, deterministic)
-        return {"prediction": prediction, "music_style": music_style}
+            context.update(keys=self.history_keys(history), values=self.history_frame_values(history),
+                           key_mask=history_key_mask(history_mask, c.key_window, c.predict))
+        return context
+
+    def predict(self, motion_window, beats, context: dict, deterministic: bool = True):
+        """(B, W, 221) window, (B, L) beats and a `context` (its "style" and, with the
+        long-history encoder, "keys" / "values" / "key_mask") -> (B, n, 221) predicted frames."""
+        history_embedding = None
+        if self.config.use_long_history:
+            history_embedding = self.attend_history(self.history_query(motion_window), context["keys"],
+                                                    context["values"], context["key_mask"])
+        return self.generate(motion_window, beats, context["style"], history_embedding, deterministic)
 
     def encode_music_style(self, music, deterministic: bool = True):
         """(B, W, 32) -> (B, d) music style vector (the triplet loss acts on it)."""

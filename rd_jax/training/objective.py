@@ -75,14 +75,16 @@ def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int):
     [k, k + W + n); the exemplars and history stay the batch's. -> (B, W, 221), no gradient.
     """
     window, predict = model.config.window, model.config.predict
-    inputs = _model_inputs(batch, window)
+    # Style and history keys/values do not change between the steps: computed once.
+    context = model.apply(variables, batch["music_exemplar"], batch["motion_exemplar"], batch["history"],
+                          batch["history_mask"], method=RobustDancer.context)
 
     def step(frames, k):
         beats = jax.lax.dynamic_slice_in_dim(batch["beats"], k, window + predict, axis=1)
-        prediction = model.apply(variables, **dict(inputs, motion_window=frames, beats=beats))["prediction"]
+        prediction = model.apply(variables, frames, beats, context, method=RobustDancer.predict)
         return jnp.concatenate([frames[:, 1:], feedback_frames(prediction[:, :1])], axis=1), None
 
-    frames, _ = jax.lax.scan(step, inputs["motion_window"], jnp.arange(steps))
+    frames, _ = jax.lax.scan(step, batch["motion"][:, :window], jnp.arange(steps))
     return jax.lax.stop_gradient(frames)
 
 
