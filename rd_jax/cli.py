@@ -9,6 +9,8 @@ import argparse
 import importlib
 import sys
 
+from rd_jax.errors import UserError
+
 # command -> (module, one-line help)
 COMMANDS = {
     "preprocess": ("rd_jax.data.preprocess", "turn an AIST++ tree into a training cache"),
@@ -20,10 +22,6 @@ COMMANDS = {
     "synthdance": ("rd_jax.synthdance.cli", "write the procedural SynthDance dataset in AIST++ format"),
     "demo": ("rd_jax.demo", "generate 30 s of dance with the bundled model"),
 }
-
-
-class UserError(Exception):
-    """Bad input from the user: printed as one clear line, exit status 2, no traceback."""
 
 
 def build_parser(commands=COMMANDS) -> argparse.ArgumentParser:

@@ -28,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from rd_jax import motion
-from rd_jax.cli import UserError
+from rd_jax.errors import UserError
 from rd_jax.data import aist, music
 from rd_jax.evaluation import inputs as evaluation_inputs, protocols
 from rd_jax.evaluation.cli import beat_align

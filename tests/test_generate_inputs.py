@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from rd_jax import motion, skeleton
-from rd_jax.cli import UserError
+from rd_jax.errors import UserError
 from rd_jax.data import aist, labels, music
 from rd_jax.data.preprocess import compute_sequence
 from rd_jax.export import write_bvh

@@ -5,7 +5,7 @@ import jax
 import numpy as np
 import pytest
 
-from rd_jax.cli import UserError
+from rd_jax.errors import UserError
 from rd_jax.training import parallel
 
 

@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from rd_jax import motion, skeleton
-from rd_jax.cli import UserError
+from rd_jax.errors import DataError
 from rd_jax.data import files
 
 GENRES = ("BR", "PO", "LO", "MH", "LH", "HO", "WA", "KR", "JS", "JB")
@@ -27,10 +27,6 @@ GENRE_NAMES = ("Break", "Pop", "Lock", "Middle Hip-hop", "LA-style Hip-hop", "Ho
 SOURCE_FPS = 60
 SPLITS = ("train", "val", "test")
 AUDIO_EXTENSIONS = (".wav", ".flac", ".ogg", ".mp3")
-
-
-class DataError(UserError, ValueError):
-    """A data file is missing, unreadable or malformed; the message names the file."""
 
 
 class SequenceName(NamedTuple):

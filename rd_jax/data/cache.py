@@ -23,7 +23,7 @@ import numpy as np
 
 from rd_jax import motion
 from rd_jax.data import aist, files, music
-from rd_jax.data.aist import DataError
+from rd_jax.errors import DataError
 
 INDEX_NAME = "index.json"
 CACHE_VERSION = 1

@@ -17,7 +17,7 @@ import numpy as np
 
 from rd_jax import motion, skeleton
 from rd_jax.data import aist, files
-from rd_jax.data.aist import DataError
+from rd_jax.errors import DataError
 
 FORMATS = ("pkl", "npy", "joints")
 

@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from rd_jax.data import aist
-from rd_jax.data.aist import DataError
+from rd_jax.errors import DataError
 
 MUSIC_SR = 10240
 HOP = 512

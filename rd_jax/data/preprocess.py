@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from rd_jax import skeleton
 from rd_jax.data import aist, cache, files, labels, music
-from rd_jax.data.aist import DataError
+from rd_jax.errors import DataError
 
 
 def add_arguments(parser):

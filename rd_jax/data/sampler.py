@@ -30,7 +30,7 @@ import numpy as np
 
 from rd_jax import motion
 from rd_jax.data import labels, music
-from rd_jax.data.aist import DataError
+from rd_jax.errors import DataError
 
 VALIDATION_SEED = 0
 

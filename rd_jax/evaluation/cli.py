@@ -13,7 +13,7 @@ import pathlib
 import numpy as np
 from tqdm import tqdm
 
-from rd_jax.cli import UserError
+from rd_jax.errors import UserError
 from rd_jax.data import aist
 from rd_jax.data.files import atomic_write_json
 from rd_jax.evaluation import features, inputs, metrics, protocols

@@ -18,7 +18,7 @@ import re
 import numpy as np
 
 from rd_jax import motion, skeleton
-from rd_jax.cli import UserError
+from rd_jax.errors import UserError
 from rd_jax.data import aist, music
 from rd_jax.data.files import atomic_open
 from rd_jax.evaluation import features, protocols

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from tqdm import tqdm
 
-from rd_jax.cli import UserError
+from rd_jax.errors import UserError
 from rd_jax.data import files
 from rd_jax.evaluation import cli as evaluate_cli
 from rd_jax.evaluation import features, inputs, metrics, protocols

@@ -5,11 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from rd_jax import motion, skeleton
-from rd_jax.cli import UserError
-
-
-class ExportError(UserError, ValueError):
-    """Bad input to an output writer or reader; the message names the file and the problem."""
+from rd_jax.errors import ExportError
 
 
 def check_frames(frames, *, name: str = "frames") -> np.ndarray:

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from rd_jax import motion, skeleton
-from rd_jax.cli import UserError
+from rd_jax.errors import UserError
 from rd_jax.data import aist, labels, music
 from rd_jax.evaluation.inputs import resample_joints
 from rd_jax.export import read_bvh

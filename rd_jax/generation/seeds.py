@@ -19,7 +19,7 @@ import pathlib
 import numpy as np
 
 from rd_jax import motion
-from rd_jax.cli import UserError
+from rd_jax.errors import UserError
 from rd_jax.data import aist
 from rd_jax.data.cache import atomic_savez
 from rd_jax.data.labels import CONTACT_THRESHOLD_M_S

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import time
 
-from rd_jax.cli import UserError
+from rd_jax.errors import UserError
 from rd_jax.synthdance.styles import STYLE_ORDER
 
 

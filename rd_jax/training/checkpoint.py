@@ -20,16 +20,13 @@ import numpy as np
 import orbax.checkpoint as ocp
 from orbax.checkpoint import checkpoint_managers
 
+from rd_jax.errors import CheckpointError
 from rd_jax.model.robust_dancer import RobustDancer
 from rd_jax.training import objective
 from rd_jax.training.config import TrainConfig, config_differences
 
 CHECKPOINT_DIR = "checkpoints"
 VALIDATION_METRIC = "validation_loss"
-
-
-class CheckpointError(Exception):
-    """No usable checkpoint, or one that belongs to a different config."""
 
 
 class _SkipMissingMetricWarning(logging.Filter):

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from rd_jax.cli import UserError
+from rd_jax.errors import UserError
 
 DATA_AXIS = "data"
 

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import tqdm
 
-from rd_jax.cli import UserError
+from rd_jax.errors import UserError
 from rd_jax.data import files
 from rd_jax.generation import seeds
 from rd_jax.model.robust_dancer import RobustDancer
@@ -236,8 +236,6 @@ def run(args):
     dataset = load_cache(args.data, beat_cap=config.model.beat_cap)  # raises DataError, a UserError
     try:
         train_and_evaluate(config, args.workdir, dataset)
-    except checkpoint.CheckpointError as error:
-        raise UserError(str(error)) from None
     except FloatingPointError as error:  # diverged: the message names the last good checkpoint
         raise UserError(f"training diverged: {error}") from None
     return 0

@@ -1,0 +1,22 @@
+"""The error types of the library, below every other module.
+
+A UserError is bad input from the user (a missing or malformed file, an impossible setting):
+its message names what is wrong in one line. The API raises them; the command line prints the
+message as one `error:` line and exits with status 2.
+"""
+
+
+class UserError(Exception):
+    """Bad input from the user: printed as one clear line, exit status 2, no traceback."""
+
+
+class DataError(UserError, ValueError):
+    """A data file is missing, unreadable or malformed; the message names the file."""
+
+
+class ExportError(UserError, ValueError):
+    """Bad input to an output writer or reader; the message names the file and the problem."""
+
+
+class CheckpointError(UserError):
+    """No usable checkpoint, or one that belongs to a different config."""
