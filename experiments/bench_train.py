@@ -22,7 +22,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 import benchlib  # noqa: E402
-from rd_jax.model.robust_dancer import RobustDancer  # noqa: E402
+from rd_jax.model.robust_dancer import RobustDancer, init_params  # noqa: E402
 from rd_jax.training import config as config_lib, objective, parallel, state as state_lib  # noqa: E402
 
 DEFAULT_CASES = ("tiny:4", "tiny:16", "tiny:64", "paper:1", "paper:4", "paper:8")
@@ -45,7 +45,7 @@ def bench_case(preset: str, batch_size: int, steps: int, peak: float) -> dict:
     model = RobustDancer(config.model)
     optimizer = state_lib.make_optimizer(config)
     create = lambda rng: state_lib.create_train_state(
-        objective.init_params(model, rng, config.data.history_frames), optimizer)
+        init_params(model, rng, config.data.history_frames), optimizer)
     train_state = jax.jit(create, out_shardings=parallel.replicated(mesh))(jax.random.key(0))
     train_step = state_lib.make_train_step(objective.make_loss_fn(model), optimizer,
                                            state_lib.learning_rate_schedule(config), mesh)

@@ -30,10 +30,11 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # run from
 from rd_jax import motion  # noqa: E402
 from rd_jax.data import music  # noqa: E402
 from rd_jax.demo import BUNDLED_CLIPS, BUNDLED_MODEL, MUSIC_DIR  # noqa: E402
-from rd_jax.generation import inputs, rollout, seeds  # noqa: E402
+from rd_jax.data import seeds  # noqa: E402
+from rd_jax.generation import inputs, rollout  # noqa: E402
 from rd_jax.generation.generate import parse_style  # noqa: E402
 from rd_jax.model import RobustDancer  # noqa: E402
-from rd_jax.training import checkpoint  # noqa: E402
+from rd_jax import workdir  # noqa: E402
 
 NECK = 12  # SMPL joint index
 
@@ -84,7 +85,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", type=pathlib.Path, help="also write the numbers here")
     args = parser.parse_args(argv)
 
-    loaded = checkpoint.load_checkpoint_for_inference(args.model, args.step)
+    loaded = workdir.load_checkpoint_for_inference(args.model, args.step)
     config = loaded.model_config
     model = RobustDancer(config)
     stored = seeds.load_style_seeds(args.model / seeds.STYLE_SEEDS_FILE)

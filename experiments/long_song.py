@@ -19,11 +19,10 @@ import time
 
 import numpy as np
 
-from rd_jax import motion
-from rd_jax.data import music
-from rd_jax.generation import inputs, rollout, seeds
+from rd_jax import motion, workdir
+from rd_jax.data import music, seeds
+from rd_jax.generation import inputs, rollout
 from rd_jax.model import RobustDancer
-from rd_jax.training import checkpoint
 
 WINDOW_S = 20
 
@@ -37,7 +36,7 @@ def main():
     parser.add_argument("--loop", action="store_true", help="repeat the song's first 8 s")
     args = parser.parse_args()
 
-    loaded = checkpoint.load_checkpoint_for_inference(args.checkpoint)
+    loaded = workdir.load_checkpoint_for_inference(args.checkpoint)
     model = RobustDancer(loaded.model_config)
     frames = int(args.minutes * 60 * motion.FPS)
     start = time.perf_counter()

@@ -33,7 +33,8 @@ from rd_jax.data import aist, music
 from rd_jax.evaluation import inputs as evaluation_inputs, protocols
 from rd_jax.evaluation.cli import beat_align
 from rd_jax.export import FORMATS, output_paths
-from rd_jax.generation import generate, seeds
+from rd_jax.data import seeds
+from rd_jax.generation import generate
 from rd_jax.generation.inputs import MIN_SEED_FRAMES
 
 ASSETS = pathlib.Path(__file__).resolve().parent / "assets"

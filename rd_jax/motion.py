@@ -1,4 +1,5 @@
-"""The model-space frame vector (SPEC §1.2): root (3) · 24 rotation matrices (216) · contacts (2).
+"""The model-space frame vector (SPEC §1.2): root (3) · 24 rotation matrices (216) · contacts (2),
+and the sequence layout every part of the project shares.
 
 Output files drop the two contact channels and keep the 219 pose values.
 """
@@ -12,6 +13,11 @@ CONTACTS = slice(219, 221)
 POSE_DIM = 219
 FRAME_DIM = 221
 FPS = 20
+# The sequence layout (SPEC §2, §1.4). ModelConfig's defaults come from here, and so does every
+# other default that has to agree with them (sampler, cache, music beats, stored seeds).
+WINDOW = 40    # frames of motion the model conditions on: also the seed length
+PREDICT = 7    # frames predicted per step
+BEAT_CAP = 40  # frames-to-next-beat cap, the same in training and inference
 
 
 def pack_frames(root, rotations, contacts=None):
@@ -37,3 +43,14 @@ def frames_to_joints(frames):
     """(..., 219 or 221) frame vectors -> (..., 24, 3) FK joints."""
     root, rotations, _ = unpack_frames(frames)
     return skeleton.forward_kinematics(rotations, root)
+
+
+def rigid_frames(frames):
+    """(..., 219|221) -> the same with every rotation block projected onto the nearest rotation.
+
+    Predicted 3x3 blocks are only approximately orthonormal: the rollout and self-fed training
+    feed back the projected frames, and every output format is written from them (Euler
+    angles and axis-angle can only describe rotations). numpy or jax arrays.
+    """
+    root, rotations, contacts = unpack_frames(frames)
+    return pack_frames(root, skeleton.orthonormalize(rotations), contacts)

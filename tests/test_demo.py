@@ -17,7 +17,7 @@ import soundfile
 from rd_jax import cli, demo, motion
 from rd_jax.data import aist
 from rd_jax.export import FORMATS, output_paths
-from rd_jax.generation import seeds
+from rd_jax.data import seeds
 
 SECONDS = 3.0
 FRAMES = int(SECONDS * motion.FPS)

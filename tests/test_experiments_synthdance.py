@@ -113,12 +113,12 @@ def test_bundled_model_loads_for_inference_and_fits_the_size_limit():
     import jax
 
     import bundle_model
-    from rd_jax.generation import seeds
-    from rd_jax.training import checkpoint
+    from rd_jax import workdir
+    from rd_jax.data import seeds
     from rd_jax.training.config import get_preset
 
     assert bundle_model.directory_bytes(bundle_model.BUNDLE) < 20 * 1024 * 1024
-    loaded = checkpoint.load_checkpoint_for_inference(bundle_model.BUNDLE, "best")
+    loaded = workdir.load_checkpoint_for_inference(bundle_model.BUNDLE, "best")
     statistics = ("motion_mean", "motion_std", "music_mean", "music_std")
     # the preset's model, plus the SynthDance cache's feature statistics that training stored
     assert [len(getattr(loaded.model_config, name)) for name in statistics] == [221, 221, 32, 32]

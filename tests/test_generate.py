@@ -10,11 +10,10 @@ import numpy as np
 import pytest
 import soundfile
 
-from rd_jax import cli, motion
-from rd_jax.data import aist
+from rd_jax import cli, motion, workdir as workdir_lib
+from rd_jax.data import aist, seeds
 from rd_jax.data.cache import load_cache
 from rd_jax.export import FORMATS, output_paths, read_bvh, write_bvh
-from rd_jax.generation import seeds
 from rd_jax.training import checkpoint, config as config_lib, state as state_lib
 
 SECONDS = 3.0
@@ -121,10 +120,10 @@ def mismatched_config_workdir(tiny_checkpoint, tmp_path, where):
         shutil.copytree(tiny_checkpoint, workdir)
         (workdir / "config.json").write_text(json.dumps(saved))
         return workdir
-    params, _, _ = checkpoint.load_params(tiny_checkpoint)
+    params, _, _ = workdir_lib.load_params(tiny_checkpoint)
     train_config = config_lib.TrainConfig.from_dict(saved)
     train_state = state_lib.create_train_state(params, state_lib.make_optimizer(train_config))
-    manager = checkpoint.open_manager(workdir)
+    manager = workdir_lib.open_manager(workdir)
     checkpoint.save(manager, train_state, jax.random.key(0), {}, saved)
     manager.close()
     shutil.copy(tiny_checkpoint / seeds.STYLE_SEEDS_FILE, workdir)

@@ -10,11 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rd_jax import motion
-from rd_jax.data import music
-from rd_jax.generation import inputs, rollout, seeds
+from rd_jax import motion, workdir
+from rd_jax.data import music, seeds
+from rd_jax.generation import inputs, rollout
 from rd_jax.model import RobustDancer
-from rd_jax.training import checkpoint
 
 MINUTES = 10
 FRAMES = MINUTES * 60 * motion.FPS
@@ -25,7 +24,7 @@ WINDOW_FRAMES = 20 * motion.FPS
 def long_run(tiny_checkpoint, aist_tree):
     """{"run": the prepared RolloutRun, "compiled": its chunk program, "dance": (1, 12000, 221),
     "config": the ModelConfig} for one 10-minute dance."""
-    loaded = checkpoint.load_checkpoint_for_inference(tiny_checkpoint)
+    loaded = workdir.load_checkpoint_for_inference(tiny_checkpoint)
     model = RobustDancer(loaded.model_config)
     analysis = music.analyze_music(aist_tree.music_dir / "mBR1.wav")
     song = inputs.loop_music(analysis, FRAMES, "onset", loaded.model_config.beat_cap)

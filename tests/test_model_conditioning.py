@@ -16,6 +16,7 @@ from rd_jax.model import ModelConfig, RobustDancer
 from rd_jax.model import conditioning
 from rd_jax.model.conditioning import MOTION_STD_FLOOR, MUSIC_STD_FLOOR
 from rd_jax.model.generator import pad_window
+from rd_jax import workdir
 from rd_jax.training import config as config_lib
 
 RNG = np.random.default_rng(11)
@@ -159,6 +160,6 @@ def test_train_config_takes_statistics_from_the_cache_only_when_asked():
     assert config_lib.TrainConfig.from_dict(json.loads(json.dumps(filled.to_dict()))) == filled
     # a resumed run on another cache is refused with a readable difference
     other = config_lib.with_feature_statistics(base, {**stats, "music_mean": stats["music_mean"] + 1})
-    differences = config_lib.config_differences(filled.to_dict(), other.to_dict())
+    differences = workdir.config_differences(filled.to_dict(), other.to_dict())
     assert len(differences) == 1
     assert differences[0].startswith("model.music_mean: [") and len(differences[0]) < 160

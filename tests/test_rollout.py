@@ -16,7 +16,7 @@ import pytest
 
 from model_testing import small_model
 from rd_jax import motion
-from rd_jax.generation.rollout import _chunk_program, feedback_frames, rollout
+from rd_jax.generation.rollout import _chunk_program, rollout
 
 SONG_FRAMES = 49
 BATCH = 2
@@ -31,7 +31,7 @@ def song():
                   music_features=rng.normal(size=(BATCH, SONG_FRAMES + 15, 32)).astype(np.float32),
                   frames_to_next_beat=rng.integers(0, 41, size=(BATCH, SONG_FRAMES + 15)).astype(np.int32),
                   motion_exemplar=rng.normal(size=(BATCH, 40, 221)).astype(np.float32))
-    inputs["seed_frames"] = np.asarray(feedback_frames(inputs["seed_frames"]))  # genuine rotations, as in data
+    inputs["seed_frames"] = np.asarray(motion.rigid_frames(inputs["seed_frames"]))  # genuine rotations, as in data
     # The reference calls the model once per history length; jit caches one program per length
     # (compiled without optimisation: the reference need not be fast, only plain).
     call = jax.jit(lambda params, *args: model.apply(params, *args)["prediction"],
@@ -48,7 +48,7 @@ def reference_rollout(call, params, inputs, num_frames, stride=1, music_exemplar
         music_window = music[:, t - 39:t + 1] if music_exemplar is None else music_exemplar
         prediction = call(params, frames[:, t - 40:t], beats[:, t - 40:t + 7], music_window, inputs["motion_exemplar"],
                           frames[:, :t], np.ones((1, t), bool))
-        frames = np.concatenate([frames, np.asarray(feedback_frames(prediction[:, :stride]))], axis=1)
+        frames = np.concatenate([frames, np.asarray(motion.rigid_frames(prediction[:, :stride]))], axis=1)
     return frames[:, :num_frames]
 
 

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from rd_jax import workdir as workdir_lib
 from rd_jax.training import checkpoint, config as config_lib, parallel, state as state_lib
 
 CONFIG = config_lib.get_preset("tiny").to_dict()
@@ -25,13 +26,13 @@ def toy_state(seed=0, step=0):
 
 
 def restore(workdir, state, config=CONFIG):
-    manager = checkpoint.open_manager(workdir, keep=2)
+    manager = workdir_lib.open_manager(workdir, keep=2)
     return checkpoint.restore_latest(manager, state.params, state.opt_state, config,
                                      parallel.replicated(parallel.make_mesh()))
 
 
 def save_steps(workdir, steps, validation_losses=None):
-    manager = checkpoint.open_manager(workdir, keep=2)
+    manager = workdir_lib.open_manager(workdir, keep=2)
     validation_losses = validation_losses or {}
     for step in steps:
         checkpoint.save(manager, toy_state(seed=step, step=step), jax.random.key(step),
@@ -54,7 +55,7 @@ def test_round_trip_is_exact(tmp_path):
     assert_trees_equal(restored.opt_state, original.opt_state)
     np.testing.assert_array_equal(jax.random.key_data(restored.base_rng), jax.random.key_data(jax.random.key(5)))
     assert restored.sampler_state == {"position": 5, "order": [5, 1]}
-    params, config, step = checkpoint.load_params(tmp_path, "latest")
+    params, config, step = workdir_lib.load_params(tmp_path, "latest")
     assert step == 5 and config == CONFIG
     assert_trees_equal(params, original.params)
 
@@ -65,16 +66,16 @@ def test_empty_workdir_restores_nothing(tmp_path):
 
 def test_keeps_the_last_two_plus_the_best_by_validation_loss(tmp_path):
     save_steps(tmp_path, range(1, 8), validation_losses={2: 0.1, 4: 0.5, 6: 0.9})
-    manager = checkpoint.open_manager(tmp_path, keep=2)
+    manager = workdir_lib.open_manager(tmp_path, keep=2)
     assert sorted(manager.all_steps()) == [2, 6, 7]
     assert manager.best_step() == 2
-    assert checkpoint.load_params(tmp_path, "best")[2] == 2
+    assert workdir_lib.load_params(tmp_path, "best")[2] == 2
 
 
 def test_unfinished_temporary_save_is_not_a_checkpoint(tmp_path):
     save_steps(tmp_path, [3])
     # What an interrupted orbax save leaves: a temporary directory, never renamed to "8".
-    partial = checkpoint.checkpoint_directory(tmp_path) / "8.orbax-checkpoint-tmp-1700000000"
+    partial = workdir_lib.checkpoint_directory(tmp_path) / "8.orbax-checkpoint-tmp-1700000000"
     (partial / "params").mkdir(parents=True)
     (partial / "params" / "manifest.ocdbt").write_bytes(b"\0" * 10)
     assert restore(tmp_path, toy_state()).step == 3
@@ -88,7 +89,7 @@ def corrupt(step_directory: pathlib.Path):
 
 def test_corrupt_newest_checkpoint_falls_back_with_a_warning(tmp_path):
     save_steps(tmp_path, [3, 6])
-    corrupt(checkpoint.checkpoint_directory(tmp_path) / "6")
+    corrupt(workdir_lib.checkpoint_directory(tmp_path) / "6")
     with pytest.warns(UserWarning, match="6 is unreadable"):
         restored = restore(tmp_path, toy_state())
     assert restored.step == 3
@@ -97,7 +98,7 @@ def test_corrupt_newest_checkpoint_falls_back_with_a_warning(tmp_path):
 
 def test_only_corrupt_checkpoints_is_an_error_not_a_fresh_start(tmp_path):
     save_steps(tmp_path, [3])
-    corrupt(checkpoint.checkpoint_directory(tmp_path) / "3")
+    corrupt(workdir_lib.checkpoint_directory(tmp_path) / "3")
     with pytest.warns(UserWarning), pytest.raises(checkpoint.CheckpointError, match="no readable checkpoint"):
         restore(tmp_path, toy_state())
 
@@ -114,16 +115,16 @@ def test_checkpoint_of_another_config_is_refused(tmp_path):
 
 def test_load_params_errors_name_the_workdir(tmp_path):
     with pytest.raises(checkpoint.CheckpointError, match="holds no checkpoints"):
-        checkpoint.load_params(tmp_path)
+        workdir_lib.load_params(tmp_path)
     save_steps(tmp_path, [3])
     with pytest.raises(checkpoint.CheckpointError, match="no checkpoint '9'"):
-        checkpoint.load_params(tmp_path, "9")
+        workdir_lib.load_params(tmp_path, "9")
 
 
 def test_save_writes_a_temporary_directory_then_renames_it(tmp_path):
     import threading
 
-    directory = checkpoint.checkpoint_directory(tmp_path)
+    directory = workdir_lib.checkpoint_directory(tmp_path)
     seen, done = set(), threading.Event()
 
     def watch():

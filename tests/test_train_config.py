@@ -6,6 +6,7 @@ import json
 import pytest
 
 from rd_jax.model.config import get_config as get_model_config
+from rd_jax import workdir
 from rd_jax.training import config as config_lib
 
 
@@ -77,7 +78,7 @@ def test_config_differences_ignore_length_and_cadence_and_name_nested_fields():
     base = config_lib.get_preset("tiny")
     longer = dataclasses.replace(base, steps=base.steps * 10, log_every=7, eval_every=9, checkpoint_every=3,
                                  keep_checkpoints=5)
-    assert config_lib.config_differences(base.to_dict(), longer.to_dict()) == []
+    assert workdir.config_differences(base.to_dict(), longer.to_dict()) == []
     changed = config_lib.apply_overrides(base, ["model.fusion=mt", "seed=3"])
-    assert config_lib.config_differences(base.to_dict(), changed.to_dict()) == [
+    assert workdir.config_differences(base.to_dict(), changed.to_dict()) == [
         "model.fusion: 'cln' -> 'mt'", "seed: 0 -> 3"]

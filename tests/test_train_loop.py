@@ -16,8 +16,8 @@ import chex
 import numpy as np
 import pytest
 
-from rd_jax import cli
-from rd_jax.training import checkpoint, train
+from rd_jax import cli, workdir as workdir_lib
+from rd_jax.training import train
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 STEPS = 40
@@ -86,7 +86,7 @@ def test_tiny_training_lowers_the_loss_and_checkpoints_with_validation(runs):
     validation = validation_records(workdir)
     assert sorted(validation) == [20, 40]
     assert validation[40]["validation_rotation"] < validation[20]["validation_rotation"]
-    manager = checkpoint.open_manager(workdir, read_only=True)
+    manager = workdir_lib.open_manager(workdir, read_only=True)
     assert sorted(manager.all_steps()) == [20, 40]
     assert manager.best_step() == min(validation, key=lambda s: validation[s]["validation_loss"])
     assert json.loads((workdir / "config.json").read_text())["model"]["fusion"] == "cln"
@@ -99,7 +99,7 @@ def test_sigkilled_run_resumes_bit_for_bit(runs, aist_cache):
     workdir = root / "killed"
     args = command(aist_cache, workdir, STEPS, *CADENCE)
     process = start(args, environment())
-    checkpoints = workdir / checkpoint.CHECKPOINT_DIR
+    checkpoints = workdir / workdir_lib.CHECKPOINT_DIR
     deadline = time.monotonic() + 240
     while not (checkpoints.is_dir() and any(p.name.isdigit() for p in checkpoints.iterdir())):
         assert process.poll() is None, process.communicate()[1][-3000:]
@@ -195,7 +195,7 @@ def test_normalisation_and_self_feeding_reach_the_checkpoint(aist_cache, tmp_pat
     chex.assert_shape([batch["motion"], batch["beats"]], [(2, 49, 221), (2, 49)])
     validation = train.train_and_evaluate(config, tmp_path / "run", dataset)
     assert np.isfinite(validation["loss"])
-    loaded = checkpoint.load_checkpoint_for_inference(tmp_path / "run", "latest")
+    loaded = workdir_lib.load_checkpoint_for_inference(tmp_path / "run", "latest")
     for name in ("motion_mean", "motion_std", "music_mean", "music_std"):
         np.testing.assert_array_equal(np.asarray(getattr(loaded.model_config, name), np.float32),
                                       dataset.stats[name])

@@ -24,8 +24,8 @@ import orbax.checkpoint as ocp
 REPO = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
-from rd_jax.generation import seeds  # noqa: E402
-from rd_jax.training import checkpoint  # noqa: E402
+from rd_jax import workdir as workdir_lib  # noqa: E402
+from rd_jax.data import seeds  # noqa: E402
 
 BUNDLE = REPO / "rd_jax" / "assets" / "bundled_model"
 MAX_BYTES = 20 * 1024 * 1024
@@ -40,19 +40,19 @@ def bundle(run: pathlib.Path, out: pathlib.Path = BUNDLE) -> pathlib.Path:
     run = pathlib.Path(run)
     run_config = json.loads((run / "config.json").read_text())
     step = run_config["steps"]
-    params, saved_config, step = checkpoint.load_params(run, str(step))
+    params, saved_config, step = workdir_lib.load_params(run, str(step))
     temporary = out.with_name(out.name + ".tmp")
     shutil.rmtree(temporary, ignore_errors=True)
     temporary.mkdir(parents=True)
     (temporary / "config.json").write_text(json.dumps(saved_config, indent=2) + "\n")
     shutil.copy(run / seeds.STYLE_SEEDS_FILE, temporary / seeds.STYLE_SEEDS_FILE)
-    manager = checkpoint.open_manager(temporary, keep=1)
+    manager = workdir_lib.open_manager(temporary, keep=1)
     manager.save(step, args=ocp.args.Composite(params=ocp.args.StandardSave(params),
                                                config=ocp.args.JsonSave(saved_config)))
     manager.wait_until_finished()
     manager.close()
 
-    loaded = checkpoint.load_checkpoint_for_inference(temporary, "latest")
+    loaded = workdir_lib.load_checkpoint_for_inference(temporary, "latest")
     original, copied = jax.tree.leaves(params), jax.tree.leaves(loaded.params)
     if (loaded.step != step or len(original) != len(copied)
             or any(not np.array_equal(a, b) for a, b in zip(original, copied))):

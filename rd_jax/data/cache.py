@@ -29,9 +29,9 @@ INDEX_NAME = "index.json"
 CACHE_VERSION = 1
 MOTION_KEYS = ("frames", "motion_beats", "settings")
 MUSIC_KEYS = ("features", "onset_frames", "beat_frames", "duration_s", "settings")
-# A window of 47 frames (40 input + 7 targets) plus one frame so that a start position exists
-# with room to spare; shorter sequences stay in the index, flagged.
-MIN_SEQUENCE_FRAMES = 47 + 1
+# A training window (input + targets) plus one frame so that a start position exists with room
+# to spare; shorter sequences stay in the index, flagged.
+MIN_SEQUENCE_FRAMES = motion.WINDOW + motion.PREDICT + 1
 STD_FLOOR = 1e-6
 
 
@@ -113,7 +113,7 @@ def _load_arrays(path: pathlib.Path, keys) -> dict:
         raise DataError(f"{path}: unreadable cache file ({type(error).__name__}: {error})") from None
 
 
-def load_cache(directory, beat_cap: int = 40) -> Dataset:
+def load_cache(directory, beat_cap: int = motion.BEAT_CAP) -> Dataset:
     """Read a cache written by preprocess. `beat_cap` caps every frames-to-next-beat array."""
     directory = pathlib.Path(directory)
     index = _read_index(directory)

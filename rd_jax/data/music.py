@@ -13,6 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from rd_jax import motion
 from rd_jax.data import aist
 from rd_jax.errors import DataError
 
@@ -124,7 +125,7 @@ def beat_track_frames(samples, start_bpm=None, envelope=None) -> np.ndarray:
     return np.asarray(frames, dtype=np.int64)
 
 
-def frames_to_next_beat(beat_frames, num_frames: int, cap: int = 40) -> np.ndarray:
+def frames_to_next_beat(beat_frames, num_frames: int, cap: int = motion.BEAT_CAP) -> np.ndarray:
     """(num_frames,) int32: b_t = (first beat >= t) - t, capped at `cap` (also where no beat follows)."""
     beats = np.unique(np.asarray(beat_frames, dtype=np.int64))
     t = np.arange(num_frames)
@@ -141,7 +142,7 @@ def start_bpm_for(path) -> float | None:
         return None
 
 
-def analyze_music(path, beat_source: str = "onset", beat_cap: int = 40,
+def analyze_music(path, beat_source: str = "onset", beat_cap: int = motion.BEAT_CAP,
                   start_bpm=None) -> MusicAnalysis:
     """Load a music file and compute everything the model and the cache need.
 

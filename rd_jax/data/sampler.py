@@ -35,18 +35,34 @@ from rd_jax.errors import DataError
 VALIDATION_SEED = 0
 
 
+def empty_batch(batch_size: int, window: int, length: int, history_frames: int) -> dict:
+    """Zeros in the batch layout (B = batch_size, W = window, L = length, H = history_frames):
+    motion (B, L, 221), beats (B, L) int32, motion_exemplar (B, W, 221), music_exemplar /
+    music_positive / music_negative (B, W, 32), history (B, H, 221), history_mask (B, H) bool
+    (all False), style (B,) int32; floats are float32."""
+    b, w = batch_size, window
+    return {
+        "motion": np.zeros((b, length, motion.FRAME_DIM), np.float32),
+        "beats": np.zeros((b, length), np.int32),
+        "motion_exemplar": np.zeros((b, w, motion.FRAME_DIM), np.float32),
+        "music_exemplar": np.zeros((b, w, music.FEATURE_DIM), np.float32),
+        "music_positive": np.zeros((b, w, music.FEATURE_DIM), np.float32),
+        "music_negative": np.zeros((b, w, music.FEATURE_DIM), np.float32),
+        "history": np.zeros((b, history_frames, motion.FRAME_DIM), np.float32),
+        "history_mask": np.zeros((b, history_frames), bool),
+        "style": np.zeros((b,), np.int32),
+    }
+
+
 class Sampler:
     """Seeded batches of one split of a cache Dataset (see the module docstring).
 
-    Batch layout (B = batch_size, W = window, L = window + predict, H = history_frames):
-    motion (B, L, 221), beats (B, L) int32, motion_exemplar (B, W, 221), music_exemplar /
-    music_positive / music_negative (B, W, 32), history (B, H, 221), history_mask (B, H)
-    bool, style (B,) int32; floats are float32.
+    Batches are in the layout of `empty_batch` with L = window + predict.
     """
 
     def __init__(self, dataset, *, split: str = "train", batch_size: int, seed: int,
                  paired: bool = False, history_frames: int = 120, mirror: bool = True,
-                 window: int = 40, predict: int = 7, beat_cap: int = 40):
+                 window: int = motion.WINDOW, predict: int = motion.PREDICT, beat_cap: int = motion.BEAT_CAP):
         if batch_size < 1 or window < 1 or predict < 1 or history_frames < 1 or beat_cap < 1:
             raise DataError("batch_size, window, predict, history_frames and beat_cap must be >= 1")
         self.dataset = dataset
@@ -147,20 +163,6 @@ class Sampler:
         start = rng.integers(0, len(array) - length + 1)
         return array[start:start + length]
 
-    def _empty_batch(self, size):
-        w, l, h = self.window, self.length, self.history_frames
-        return {
-            "motion": np.empty((size, l, motion.FRAME_DIM), np.float32),
-            "beats": np.empty((size, l), np.int32),
-            "motion_exemplar": np.empty((size, w, motion.FRAME_DIM), np.float32),
-            "music_exemplar": np.empty((size, w, music.FEATURE_DIM), np.float32),
-            "music_positive": np.empty((size, w, music.FEATURE_DIM), np.float32),
-            "music_negative": np.empty((size, w, music.FEATURE_DIM), np.float32),
-            "history": np.zeros((size, h, motion.FRAME_DIM), np.float32),
-            "history_mask": np.zeros((size, h), bool),
-            "style": np.empty((size,), np.int32),
-        }
-
     def _fill(self, batch, b, rng, record, start, pool):
         """Write sample b: dance `record` with its L-frame window starting at `start`."""
         stop = start + self.length
@@ -218,7 +220,7 @@ class Sampler:
     def next_batch(self) -> dict:
         """The next training batch: a dict of numpy arrays (layout in the module docstring)."""
         rng, pool = self._rng, self._style_pool(self._sequences)
-        batch = self._empty_batch(self.batch_size)
+        batch = empty_batch(self.batch_size, self.window, self.length, self.history_frames)
         for b in range(self.batch_size):
             record = self._sequences[rng.integers(len(self._sequences))]
             start = int(rng.integers(0, self._max_start(record) + 1))
@@ -262,7 +264,7 @@ class Sampler:
         windows = [(r, start) for r in sequences for start in range(0, self._max_start(r) + 1, self.length)]
         for first in range(0, len(windows), batch_size):
             chunk = windows[first:first + batch_size]
-            batch = self._empty_batch(len(chunk))
+            batch = empty_batch(len(chunk), self.window, self.length, self.history_frames)
             for b, (record, start) in enumerate(chunk):
                 self._fill(batch, b, rng, record, start, pool)
             yield batch

@@ -22,7 +22,7 @@ import numpy as np
 
 from rd_jax import motion, skeleton
 from rd_jax.data.files import atomic_open
-from rd_jax.export.files import ExportError, check_frames, rigid_frames
+from rd_jax.export.files import ExportError, check_frames
 
 CENTIMETRES_PER_METRE = 100.0
 ROTATION_CHANNELS = ("Zrotation", "Yrotation", "Xrotation")
@@ -95,7 +95,7 @@ def matrix_to_euler_zyx(matrix: np.ndarray) -> np.ndarray:
 
 def _bvh_text(frames: np.ndarray, fps: float) -> str:
     """Validated (T, 219|221) frames -> the text of a BVH file (contacts are not part of BVH)."""
-    frames = rigid_frames(frames)
+    frames = motion.rigid_frames(frames)
     root, rotations, _ = motion.unpack_frames(frames)
     order = depth_first_joints()
     lines = ["HIERARCHY",

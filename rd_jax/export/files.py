@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rd_jax import motion, skeleton
+from rd_jax import motion
 from rd_jax.errors import ExportError
 
 
@@ -36,12 +36,3 @@ def check_frames(frames, *, name: str = "frames") -> np.ndarray:
                          f"(first at frame {first})")
     return array
 
-
-def rigid_frames(frames: np.ndarray) -> np.ndarray:
-    """(T, 219|221) -> same shape with every rotation block projected onto the nearest rotation.
-
-    Predicted 3x3 blocks are only approximately orthonormal; Euler angles and axis-angle can
-    only describe rotations, so every format is written from the same projected motion.
-    """
-    root, rotations, contacts = motion.unpack_frames(frames)
-    return motion.pack_frames(root, skeleton.orthonormalize(rotations), contacts)

@@ -21,7 +21,7 @@ from rd_jax import motion, skeleton
 from rd_jax.data import aist
 from rd_jax.export.bvh import write_bvh
 from rd_jax.data.files import atomic_open
-from rd_jax.export.files import ExportError, check_frames, rigid_frames
+from rd_jax.export.files import ExportError, check_frames
 from rd_jax.export.footlock import foot_lock
 from rd_jax.export.video import write_stick_figure_video
 
@@ -47,7 +47,7 @@ def save_npy(path, array) -> Path:
 
 def write_aist_pkl(path, frames, fps: float = motion.FPS) -> Path:
     """(T, 219|221) frames -> AIST++-style pickle (via rd_jax.data.aist.write_motion_pkl)."""
-    frames = rigid_frames(check_frames(frames, name=str(path)))
+    frames = motion.rigid_frames(check_frames(frames, name=str(path)))
     if not float(fps).is_integer() or fps <= 0:
         raise ExportError(f"{path}: the pkl stores an integer fps, got {fps}")
     root, rotations, _ = motion.unpack_frames(frames)
@@ -86,7 +86,7 @@ def write_outputs(frames, out_stem, formats=FORMATS, fps: float = motion.FPS, mu
         raise ExportError(f"{music_path}: music file not found")
     if lock_feet:
         frames = foot_lock(frames, threshold=contact_threshold)
-    frames = rigid_frames(frames)
+    frames = motion.rigid_frames(frames)
     pose = frames[:, :motion.POSE_DIM]
     joints = motion.frames_to_joints(pose)
     writers = {

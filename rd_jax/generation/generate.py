@@ -26,13 +26,13 @@ import warnings
 import numpy as np
 import tqdm
 
-from rd_jax import motion
+from rd_jax import motion, workdir
 from rd_jax.errors import UserError
 from rd_jax.data import aist, labels, music
 from rd_jax.export import FORMATS, output_paths, write_outputs
-from rd_jax.generation import inputs, rollout, seeds
+from rd_jax.data import seeds
+from rd_jax.generation import inputs, rollout
 from rd_jax.model import RobustDancer
-from rd_jax.training import checkpoint
 
 
 def add_arguments(parser):
@@ -154,7 +154,7 @@ def prepare_jobs(args, style, model_config, stored, seed_clip) -> list[SongJob]:
 
 def load_inputs(args, style):
     """(InferenceCheckpoint, stored seeds or None, seed clip (T, 221) or None), all checked."""
-    loaded = checkpoint.load_checkpoint_for_inference(args.checkpoint, args.step)
+    loaded = workdir.load_checkpoint_for_inference(args.checkpoint, args.step)
     seeds_path = args.checkpoint / seeds.STYLE_SEEDS_FILE
     needs_stored = args.seed_motion is None or style is not None
     stored = seeds.load_style_seeds(seeds_path) if needs_stored or seeds_path.is_file() else None

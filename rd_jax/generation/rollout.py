@@ -22,15 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from rd_jax import motion, skeleton
+from rd_jax import motion
 from rd_jax.model import ModelConfig, RobustDancer
-from rd_jax.model.history import history_key_mask
-
-
-def feedback_frames(predicted):
-    """(..., 221) predicted frames -> the same with each rotation re-orthonormalised."""
-    root, rotations, contacts = motion.unpack_frames(predicted)
-    return motion.pack_frames(root, skeleton.orthonormalize(rotations), contacts)
 
 
 def step_count(num_frames: int, window: int, stride: int) -> int:
@@ -65,13 +58,12 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
         else:
             music_window = jax.lax.dynamic_slice_in_dim(inputs["music"], t - w + 1, w, axis=1)
             music_term = apply(params, RobustDancer.music_style_term, music_window, rng=rng)[0]
-        style = music_term + inputs["motion_term"]
-        context = {"style": style}
-        if config.use_long_history:  # the buffers, with the frames not yet generated masked out
-            frame_mask = (jnp.arange(frames.shape[1]) < t)[None]
-            context.update(keys=keys, values=values, key_mask=history_key_mask(frame_mask, m, n))
+        # the history buffers, with the frames not yet generated masked out
+        frame_mask = (jnp.arange(frames.shape[1]) < t)[None]
+        context = model.apply(params, music_term + inputs["motion_term"], keys, values, frame_mask,
+                              method=RobustDancer.assemble_context)
         predicted = apply(params, RobustDancer.predict, window, beats, context, rng=rng)
-        new_frames = feedback_frames(predicted[:, :stride]).astype(frames.dtype)
+        new_frames = motion.rigid_frames(predicted[:, :stride]).astype(frames.dtype)
         frames = jax.lax.dynamic_update_slice_in_dim(frames, new_frames, t, axis=1)
         if config.use_long_history:
             # The keys whose window [j, j + m) ends in a new frame: j = t − m + 1 … t + stride − m.

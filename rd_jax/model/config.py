@@ -9,6 +9,8 @@ import dataclasses
 
 import jax.numpy as jnp
 
+from rd_jax import motion
+
 FUSIONS = ("cln", "mt")
 STYLE_POOLINGS = ("mean", "first")
 
@@ -16,11 +18,11 @@ STYLE_POOLINGS = ("mean", "first")
 @dataclasses.dataclass(frozen=True)
 class ModelConfig:
     # Sequence layout (SPEC §2): w input frames, n predicted frames, m-frame history keys.
-    window: int = 40
-    predict: int = 7
+    window: int = motion.WINDOW
+    predict: int = motion.PREDICT
     key_window: int = 10
-    beat_cap: int = 40
-    frame_dim: int = 221
+    beat_cap: int = motion.BEAT_CAP
+    frame_dim: int = motion.FRAME_DIM
     music_dim: int = 32
     # Generator and motion style encoder Transformers.
     model_dim: int = 640

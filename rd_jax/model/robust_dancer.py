@@ -7,6 +7,8 @@ disables dropout; otherwise `apply` needs an rng named "dropout".
 from __future__ import annotations
 
 import flax.linen as nn
+import jax
+import numpy as np
 
 from rd_jax.model import conditioning
 from rd_jax.model.config import ModelConfig
@@ -45,15 +47,26 @@ class RobustDancer(nn.Module):
         long-history encoder, the history's {"keys", "values", "key_mask"}."""
         c = self.config
         style, music_style = self.encode_style(music_exemplar, motion_exemplar, deterministic)
-        context = {"style": style, "music_style": music_style}
+        keys = values = None
         if c.use_long_history:
             if history is None or history_mask is None:
                 raise ValueError("this model uses the long-history encoder: pass history and history_mask")
             if history.shape[1] < c.key_window + c.predict:
                 raise ValueError(f"history has {history.shape[1]} frames; at least "
                                  f"{c.key_window + c.predict} are needed for one key")
-            context.update(keys=self.history_keys(history), values=self.history_frame_values(history),
-                           key_mask=history_key_mask(history_mask, c.key_window, c.predict))
+            keys, values = self.history_keys(history), self.history_frame_values(history)
+        return {**self.assemble_context(style, keys, values, history_mask), "music_style": music_style}
+
+    def assemble_context(self, style, keys=None, frame_values=None, frame_mask=None) -> dict:
+        """A context for `predict` from its parts: H_style (see encode_style) and, with the
+        long-history encoder, history keys (B, K, d) and per-frame values (B, T, d) with the
+        (B or 1, T) bool mask of the frames they cover. The rollout, which keeps keys and values
+        in growing buffers, builds its context here too."""
+        context = {"style": style}
+        if self.config.use_long_history:
+            c = self.config
+            context.update(keys=keys, values=frame_values,
+                           key_mask=history_key_mask(frame_mask, c.key_window, c.predict))
         return context
 
     def predict(self, motion_window, beats, context: dict, deterministic: bool = True):
@@ -120,3 +133,14 @@ class RobustDancer(nn.Module):
     def generate(self, motion_window, beats, style, history_embedding, deterministic: bool = True):
         """(B, W, 221), (B, L) int, style, (B, n, d) or None -> (B, n, 221) predicted frames."""
         return self.generator(motion_window, beats, style, history_embedding, deterministic=deterministic)
+
+
+def init_params(model: RobustDancer, rng: jax.Array, history_frames: int):
+    """Fresh parameters (the "params" collection) from `rng`, initialised on zero inputs of
+    batch 1 with `history_frames` frames of history (the shapes do not depend on it)."""
+    c = model.config
+    zeros = lambda *shape, dtype=np.float32: np.zeros((1,) + shape, dtype)
+    inputs = dict(motion_window=zeros(c.window, c.frame_dim), beats=zeros(c.tokens, dtype=np.int32),
+                  music_exemplar=zeros(c.window, c.music_dim), motion_exemplar=zeros(c.window, c.frame_dim),
+                  history=zeros(history_frames, c.frame_dim), history_mask=np.ones((1, history_frames), bool))
+    return model.init({"params": rng}, **inputs, deterministic=True)["params"]

@@ -1,61 +1,23 @@
 """Orbax checkpoints of a training run: parameters, optimiser state, step, base RNG key,
-sampler state and the config, in `<workdir>/checkpoints/<step>/`.
+sampler state and the config, in `<workdir>/checkpoints/<step>/` (rd_jax.workdir).
 
 Saves are atomic: orbax writes `<step>.orbax-checkpoint-tmp-*` and renames it once complete,
-and unfinished temporary directories are never listed as checkpoints. The manager keeps the
-last `keep` checkpoints plus the one with the lowest validation loss.
+and unfinished temporary directories are never listed as checkpoints. The manager
+(rd_jax.workdir.open_manager) keeps the last `keep` checkpoints plus the one with the lowest
+validation loss.
 """
 from __future__ import annotations
 
 import dataclasses
-import json
-import logging
-import pathlib
 import warnings
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
-from orbax.checkpoint import checkpoint_managers
 
+from rd_jax import workdir
 from rd_jax.errors import CheckpointError
-from rd_jax.model.robust_dancer import RobustDancer
-from rd_jax.training import objective
-from rd_jax.training.config import TrainConfig, config_differences
-
-CHECKPOINT_DIR = "checkpoints"
-VALIDATION_METRIC = "validation_loss"
-
-
-class _SkipMissingMetricWarning(logging.Filter):
-    # Checkpoints between validations carry no metric by design; orbax warns about each one.
-    def filter(self, record):
-        return "did not provide metrics" not in record.getMessage()
-
-
-logging.getLogger("absl").addFilter(_SkipMissingMetricWarning())
-
-
-def checkpoint_directory(workdir) -> pathlib.Path:
-    return pathlib.Path(workdir).absolute() / CHECKPOINT_DIR
-
-
-def open_manager(workdir, keep: int = 3, *, read_only: bool = False) -> ocp.CheckpointManager:
-    """CheckpointManager keeping the `keep` newest checkpoints and the best by validation loss."""
-    validation_loss = lambda metrics: metrics[VALIDATION_METRIC]
-    preservation = checkpoint_managers.AnyPreservationPolicy([
-        checkpoint_managers.LatestN(n=keep),
-        # reverse=True sorts descending, so the kept tail holds the lowest loss.
-        checkpoint_managers.BestN(get_metric_fn=validation_loss, reverse=True, n=1,
-                                  keep_checkpoints_without_metrics=False),
-    ])
-    options = ocp.CheckpointManagerOptions(
-        best_fn=validation_loss, best_mode="min", preservation_policy=None if read_only else preservation,
-        # Synchronous: the next train step donates the state buffers being saved.
-        enable_async_checkpointing=False, create=not read_only, read_only=read_only)
-    return ocp.CheckpointManager(checkpoint_directory(workdir), options=options)
 
 
 def save(manager: ocp.CheckpointManager, state, base_rng: jax.Array, sampler_state: dict, config: dict,
@@ -67,7 +29,7 @@ def save(manager: ocp.CheckpointManager, state, base_rng: jax.Array, sampler_sta
     manager.save(step, args=ocp.args.Composite(
         params=ocp.args.StandardSave(state.params), opt_state=ocp.args.StandardSave(state.opt_state),
         progress=ocp.args.JsonSave(progress), config=ocp.args.JsonSave(config)),
-        metrics=None if validation_loss is None else {VALIDATION_METRIC: float(validation_loss)})
+        metrics=None if validation_loss is None else {workdir.VALIDATION_METRIC: float(validation_loss)})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,11 +47,8 @@ def _abstract(tree, sharding):
 
 def _check_config(manager, step: int, config: dict):
     saved = manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore())).config
-    differences = config_differences(saved, config)
-    if differences:
-        raise CheckpointError(
-            f"checkpoint {manager.directory / str(step)} was written with a different config "
-            f"({'; '.join(differences)}); use a new --workdir or the original settings")
+    workdir.require_same_config(saved, config, f"checkpoint {manager.directory / str(step)} was written with a "
+                                "different config", "; use a new --workdir or the original settings")
 
 
 def restore_latest(manager: ocp.CheckpointManager, params_like, opt_state_like, config: dict,
@@ -126,73 +85,3 @@ def restore_latest(manager: ocp.CheckpointManager, params_like, opt_state_like, 
         raise CheckpointError("no readable checkpoint; refusing to start from scratch over them:\n  "
                               + "\n  ".join(failures))
     return None
-
-
-def load_params(workdir, which: str = "best"):
-    """(params, config dict, step) of the run in `workdir`: which = "best" (lowest validation
-    loss, else the latest), "latest", or a step number as a string. Parameters come back as
-    host-local arrays, for generation and evaluation."""
-    directory = checkpoint_directory(workdir)
-    if not directory.is_dir():
-        raise CheckpointError(f"{workdir} holds no checkpoints (expected {directory})")
-    manager = open_manager(workdir, read_only=True)
-    if which == "best":
-        step = manager.best_step() or manager.latest_step()
-    elif which == "latest":
-        step = manager.latest_step()
-    elif which.isdigit() and int(which) in manager.all_steps():
-        step = int(which)
-    else:
-        raise CheckpointError(f"no checkpoint {which!r} in {directory}; steps: {manager.all_steps()}")
-    if step is None:
-        raise CheckpointError(f"{directory} holds no complete checkpoint")
-    restored = manager.restore(step, args=ocp.args.Composite(
-        params=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()))
-    params = jax.tree.map(jnp.asarray, restored.params)
-    return params, restored.config, step
-
-
-@dataclasses.dataclass(frozen=True)
-class InferenceCheckpoint:
-    model_config: Any  # rd_jax.model.ModelConfig of the run
-    params: Any        # the "params" collection
-    config: dict       # the run's TrainConfig.to_dict()
-    step: int
-
-
-def load_checkpoint_for_inference(workdir, which: str = "best") -> InferenceCheckpoint:
-    """Parameters and model config of a run, checked against each other, for generation.
-
-    Raises CheckpointError naming the checkpoint when there is none, when its config cannot be
-    read by this version, when `<workdir>/config.json` describes a different run, or when the
-    stored parameters do not have the shapes the config's model needs.
-    """
-    params, saved, step = load_params(workdir, which)
-    where = checkpoint_directory(workdir) / str(step)
-    try:
-        train_config = TrainConfig.from_dict(saved)
-    except (ValueError, TypeError, KeyError) as error:
-        raise CheckpointError(f"checkpoint {where}: its config does not fit this version ({error})") from None
-    run_config = pathlib.Path(workdir) / "config.json"
-    if run_config.is_file():
-        try:
-            differences = config_differences(json.loads(run_config.read_text()), saved)
-        except json.JSONDecodeError as error:
-            raise CheckpointError(f"{run_config} is not valid JSON ({error})") from None
-        if differences:
-            raise CheckpointError(f"checkpoint {where} does not match {run_config} ({'; '.join(differences)})")
-    model = RobustDancer(train_config.model)
-    expected = jax.eval_shape(lambda rng: objective.init_params(model, rng, train_config.data.history_frames),
-                              jax.random.key(0))
-    expected_leaves = {jax.tree_util.keystr(path): leaf.shape
-                       for path, leaf in jax.tree_util.tree_leaves_with_path(expected)}
-    stored_leaves = {jax.tree_util.keystr(path): leaf.shape
-                     for path, leaf in jax.tree_util.tree_leaves_with_path(params)}
-    if expected_leaves != stored_leaves:
-        mismatched = sorted(name for name in set(expected_leaves) | set(stored_leaves)
-                            if expected_leaves.get(name) != stored_leaves.get(name))
-        details = ", ".join(f"{name}: stored {stored_leaves.get(name)}, config needs {expected_leaves.get(name)}"
-                            for name in mismatched[:3])
-        raise CheckpointError(f"checkpoint {where}: parameters do not match its model config "
-                              f"({len(mismatched)} differ: {details})")
-    return InferenceCheckpoint(train_config.model, params, saved, step)

@@ -14,11 +14,6 @@ from typing import Sequence
 from rd_jax.model.config import ModelConfig
 from rd_jax.model.losses import LossWeights
 
-# Fields that may differ between a run and its resumption because they do not change its
-# trajectory: the length (the learning-rate boundaries are absolute steps) and the cadence of
-# logging, validation and checkpoints.
-RESUMABLE_FIELDS = ("steps", "log_every", "eval_every", "checkpoint_every", "keep_checkpoints")
-
 
 @dataclasses.dataclass(frozen=True)
 class DataConfig:
@@ -170,22 +165,3 @@ def apply_overrides(config: TrainConfig, overrides: Sequence[str]) -> TrainConfi
         config = _replace(config, key.strip().split("."), text.strip(), key.strip())
     return config
 
-
-def config_differences(saved: dict, current: dict, prefix: str = "") -> list[str]:
-    """Dotted names of fields whose values differ between two `to_dict()` trees, except
-    RESUMABLE_FIELDS at the top level."""
-    differences = []
-    for name in sorted(set(saved) | set(current)):
-        if not prefix and name in RESUMABLE_FIELDS:
-            continue
-        a, b = saved.get(name), current.get(name)
-        if isinstance(a, dict) and isinstance(b, dict):
-            differences += config_differences(a, b, f"{prefix}{name}.")
-        elif a != b:
-            differences.append(f"{prefix}{name}: {_short(a)} -> {_short(b)}")
-    return differences
-
-
-def _short(value, limit: int = 60) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[:limit - 5] + " ...]"

@@ -6,39 +6,24 @@ import jax.numpy as jnp
 import numpy as np
 
 from rd_jax import motion
-from rd_jax.generation.rollout import feedback_frames
+from rd_jax.data.sampler import empty_batch
 from rd_jax.model import losses
 from rd_jax.model.config import ModelConfig
 from rd_jax.model.robust_dancer import RobustDancer
 
 
 def example_batch(model_config: ModelConfig, history_frames: int, batch_size: int = 1) -> dict:
-    """Zeros shaped like a sampler batch (B, L = W + N, H as in rd_jax.data.sampler)."""
-    c = model_config
-    w, frames, music = c.window, c.frame_dim, c.music_dim
-    return {
-        "motion": np.zeros((batch_size, c.tokens, frames), np.float32),
-        "beats": np.zeros((batch_size, c.tokens), np.int32),
-        "motion_exemplar": np.zeros((batch_size, w, frames), np.float32),
-        "music_exemplar": np.zeros((batch_size, w, music), np.float32),
-        "music_positive": np.zeros((batch_size, w, music), np.float32),
-        "music_negative": np.zeros((batch_size, w, music), np.float32),
-        "history": np.zeros((batch_size, history_frames, frames), np.float32),
-        "history_mask": np.ones((batch_size, history_frames), bool),
-        "style": np.zeros((batch_size,), np.int32),
-    }
+    """Zeros in the sampler's batch layout (rd_jax.data.sampler.empty_batch) for this model,
+    L = W + n frames, every history frame valid."""
+    batch = empty_batch(batch_size, model_config.window, model_config.tokens, history_frames)
+    batch["history_mask"][:] = True
+    return batch
 
 
 def _model_inputs(batch: dict, window: int) -> dict:
     return dict(motion_window=batch["motion"][:, :window], beats=batch["beats"],
                 music_exemplar=batch["music_exemplar"], motion_exemplar=batch["motion_exemplar"],
                 history=batch["history"], history_mask=batch["history_mask"])
-
-
-def init_params(model: RobustDancer, rng: jax.Array, history_frames: int):
-    """Fresh parameters (the "params" collection) from `rng`."""
-    inputs = _model_inputs(example_batch(model.config, history_frames), model.config.window)
-    return model.init({"params": rng}, **inputs, deterministic=True)["params"]
 
 
 def noisy_window(motion_window, rng, std: float):
@@ -82,7 +67,7 @@ def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int):
     def step(frames, k):
         beats = jax.lax.dynamic_slice_in_dim(batch["beats"], k, window + predict, axis=1)
         prediction = model.apply(variables, frames, beats, context, method=RobustDancer.predict)
-        return jnp.concatenate([frames[:, 1:], feedback_frames(prediction[:, :1])], axis=1), None
+        return jnp.concatenate([frames[:, 1:], motion.rigid_frames(prediction[:, :1])], axis=1), None
 
     frames, _ = jax.lax.scan(step, batch["motion"][:, :window], jnp.arange(steps))
     return jax.lax.stop_gradient(frames)

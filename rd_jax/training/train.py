@@ -1,8 +1,8 @@
 """`python -m rd_jax train`: train Robust Dancer on a preprocessed cache, resumably.
 
-Workdir layout: `config.json` (the run's config), `metrics.jsonl` (one JSON record per logged
-step: training metrics, and `validation_*` records every eval_every steps), `checkpoints/`
-(orbax, see rd_jax.training.checkpoint), `style_seeds.npz` (see rd_jax.generation.seeds).
+Workdir layout (rd_jax.workdir): `config.json` (the run's config), `metrics.jsonl` (one JSON
+record per logged step: training metrics, and `validation_*` records every eval_every steps),
+`checkpoints/` (orbax, see rd_jax.training.checkpoint), `style_seeds.npz` (see rd_jax.data.seeds).
 Rerunning the same command resumes from the newest readable checkpoint and reproduces the
 uninterrupted run bit for bit.
 """
@@ -17,14 +17,11 @@ import jax.numpy as jnp
 import numpy as np
 import tqdm
 
+from rd_jax import workdir as workdir_lib
+from rd_jax.data import files, seeds
 from rd_jax.errors import UserError
-from rd_jax.data import files
-from rd_jax.generation import seeds
-from rd_jax.model.robust_dancer import RobustDancer
+from rd_jax.model.robust_dancer import RobustDancer, init_params as init_model_params
 from rd_jax.training import checkpoint, config as config_lib, objective, parallel, state as state_lib
-
-CONFIG_FILE = "config.json"
-METRICS_FILE = "metrics.jsonl"
 
 
 def _write_atomically(path: pathlib.Path, text: str):
@@ -77,25 +74,17 @@ def _tensorboard_writer(workdir: pathlib.Path):
 
 def read_metrics(workdir) -> list[dict]:
     """Every record of `<workdir>/metrics.jsonl`, in order."""
-    path = pathlib.Path(workdir) / METRICS_FILE
+    path = pathlib.Path(workdir) / workdir_lib.METRICS_FILE
     return [json.loads(line) for line in path.read_text().splitlines()]
 
 
 def check_workdir_config(workdir: pathlib.Path, config: dict):
     """A workdir belongs to one run: refuse a config that differs from the one it was started
-    with (except the fields that may change on resume, see config.RESUMABLE_FIELDS)."""
-    path = workdir / CONFIG_FILE
-    if not path.exists():
-        return
-    try:
-        saved = json.loads(path.read_text())
-    except json.JSONDecodeError as error:
-        raise checkpoint.CheckpointError(f"{path} is not valid JSON ({error})") from None
-    differences = config_lib.config_differences(saved, config)
-    if differences:
-        raise checkpoint.CheckpointError(
-            f"{workdir} holds a run with a different config ({'; '.join(differences)}); use a new "
-            f"--workdir or the original settings")
+    with (except the fields that may change on resume, see rd_jax.workdir.RESUMABLE_FIELDS)."""
+    saved = workdir_lib.read_run_config(workdir)
+    if saved is not None:
+        workdir_lib.require_same_config(saved, config, f"{workdir} holds a run with a different config",
+                                        "; use a new --workdir or the original settings")
 
 
 def evaluate(eval_step, params, sampler, data_config, mesh) -> dict:
@@ -150,11 +139,11 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     sampler = make_sampler(dataset, config)
 
     init_rng, base_rng = jax.random.split(jax.random.key(config.seed))
-    init_params = lambda rng: objective.init_params(model, rng, config.data.history_frames)
+    init_params = lambda rng: init_model_params(model, rng, config.data.history_frames)
     abstract_params = jax.eval_shape(init_params, init_rng)
     abstract_opt_state = jax.eval_shape(optimizer.init, abstract_params)
 
-    manager = checkpoint.open_manager(workdir, config.keep_checkpoints)
+    manager = workdir_lib.open_manager(workdir, config.keep_checkpoints)
     restored = checkpoint.restore_latest(manager, abstract_params, abstract_opt_state, config_dict, replicated)
     if restored is None:
         create = lambda rng: state_lib.create_train_state(init_params(rng), optimizer)
@@ -167,11 +156,11 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     start_step = 0 if restored is None else restored.step
     base_rng = jax.device_put(base_rng, replicated)
     if primary:
-        _write_atomically(workdir / CONFIG_FILE, json.dumps(config_dict, indent=2) + "\n")
+        _write_atomically(workdir / workdir_lib.CONFIG_FILE, json.dumps(config_dict, indent=2) + "\n")
         if not (workdir / seeds.STYLE_SEEDS_FILE).exists():
             # Lets `generate` condition on a genre without the training data at hand.
-            seeds.save_style_seeds(dataset, workdir / seeds.STYLE_SEEDS_FILE)
-        log = MetricsLog(workdir / METRICS_FILE, start_step)
+            seeds.save_style_seeds(dataset, workdir / seeds.STYLE_SEEDS_FILE, window=config.model.window)
+        log = MetricsLog(workdir / workdir_lib.METRICS_FILE, start_step)
 
     train_step = state_lib.make_train_step(loss_fn, optimizer, schedule, mesh)
     eval_step = state_lib.make_eval_step(loss_fn)

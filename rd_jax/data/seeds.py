@@ -1,7 +1,7 @@
-"""Stored style seeds: a few 40-frame seed clips and motion style exemplars per genre.
+"""Stored style seeds: a few seed clips and motion style exemplars of the model's window per genre.
 
-The `train` command writes `<workdir>/style_seeds.npz` from the training split once at the
-start of a run, so `generate` can condition on a genre without the training data at hand.
+Training writes `<workdir>/style_seeds.npz` from the training split once at the start of a
+run, so generation can condition on a genre without the training data at hand.
 
 File contents (N clips in all, grouped by genre in GENRES order):
   seed_frames       (N, W, 221) float32  seed clips (the first W frames of a dance)
@@ -25,7 +25,6 @@ from rd_jax.data.cache import atomic_savez
 from rd_jax.data.labels import CONTACT_THRESHOLD_M_S
 
 STYLE_SEEDS_FILE = "style_seeds.npz"
-SEED_FRAMES = 40
 SEEDS_PER_GENRE = 4
 _KEYS = ("seed_frames", "exemplar_frames", "genre", "seed_source", "seed_start", "exemplar_source",
          "exemplar_start", "contact_threshold_m_s")
@@ -61,7 +60,7 @@ def _exemplar_start(num_frames: int, window: int) -> int:
     return (num_frames - window) // 2
 
 
-def save_style_seeds(dataset, path, per_genre: int = SEEDS_PER_GENRE, window: int = SEED_FRAMES) -> pathlib.Path:
+def save_style_seeds(dataset, path, per_genre: int = SEEDS_PER_GENRE, window: int = motion.WINDOW) -> pathlib.Path:
     """Pick seeds and exemplars from `dataset` (rd_jax.data.cache.Dataset) and write them to `path`.
 
     Per genre, the first `per_genre` usable training dances (not flagged too short, at least
