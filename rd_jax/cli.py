@@ -14,7 +14,7 @@ from rd_jax.errors import UserError
 # command -> (module, one-line help)
 COMMANDS = {
     "preprocess": ("rd_jax.data.preprocess", "turn an AIST++ tree into a training cache"),
-    "convert": ("rd_jax.data.convert", "convert between AIST++ .pkl, 219-D .npy and joints .npy"),
+    "convert": ("rd_jax.export.convert", "convert between AIST++ .pkl, 219-D .npy and joints .npy"),
     "evaluate": ("rd_jax.evaluation.cli", "score generated dances under a named protocol"),
     "evaluate-longterm": ("rd_jax.evaluation.longterm", "FID_k over time for long generated dances"),
     "train": ("rd_jax.training.train", "train a model on a preprocessed cache"),

@@ -35,7 +35,7 @@ from rd_jax.evaluation.cli import beat_align
 from rd_jax.export import FORMATS, output_paths
 from rd_jax.data import seeds
 from rd_jax.generation import generate
-from rd_jax.generation.inputs import MIN_SEED_FRAMES
+from rd_jax.motion import WINDOW as MIN_SEED_FRAMES
 
 ASSETS = pathlib.Path(__file__).resolve().parent / "assets"
 BUNDLED_MODEL = ASSETS / "bundled_model"

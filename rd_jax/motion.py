@@ -5,6 +5,8 @@ Output files drop the two contact channels and keep the 219 pose values.
 """
 from __future__ import annotations
 
+import numpy as np
+
 from rd_jax import skeleton
 
 ROOT = slice(0, 3)
@@ -54,3 +56,23 @@ def rigid_frames(frames):
     """
     root, rotations, contacts = unpack_frames(frames)
     return pack_frames(root, skeleton.orthonormalize(rotations), contacts)
+
+
+def resample(values, source_fps: float, target_fps: float) -> np.ndarray:
+    """(T, ...) per-frame values at source_fps -> (T', ...) at target_fps.
+
+    Integer ratios take every k-th frame (how AIST++ 60 fps becomes 20 fps); otherwise the
+    values are interpolated linearly at t / target_fps within the source duration (joint
+    positions, or frame vectors whose rotation blocks the caller projects back onto rotations).
+    """
+    values = np.asarray(values)
+    if source_fps == target_fps:
+        return values
+    if source_fps % target_fps == 0:
+        return values[::int(round(source_fps / target_fps))]
+    count = int(np.floor((len(values) - 1) * target_fps / source_fps + 1e-9)) + 1
+    position = np.arange(count) * (source_fps / target_fps)
+    lower = np.minimum(np.floor(position).astype(int), len(values) - 1)
+    upper = np.minimum(lower + 1, len(values) - 1)
+    weight = (position - lower).reshape((-1,) + (1,) * (values.ndim - 1))
+    return (1.0 - weight) * values[lower] + weight * values[upper]

@@ -7,7 +7,7 @@ import pytest
 from rd_jax import cli, motion, skeleton
 from rd_jax.data import aist
 from rd_jax.data.aist import DataError
-from rd_jax.data.convert import convert
+from rd_jax.export.convert import convert
 
 @pytest.fixture
 def golden_pkl(golden, tmp_path):

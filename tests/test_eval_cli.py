@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import soundfile
 
+from rd_jax import motion
 from rd_jax.cli import main
 from rd_jax.data import aist
 from rd_jax.evaluation import inputs
@@ -153,8 +154,8 @@ def test_music_audio_is_beat_tracked_at_the_protocol_fps(tmp_path):
 
 def test_resampling_strides_integer_ratios_and_interpolates_others():
     joints = np.arange(10 * 24 * 3, dtype=np.float64).reshape(10, 24, 3)
-    np.testing.assert_array_equal(inputs.resample_joints(joints, 60, 20), joints[::3])
-    up = inputs.resample_joints(joints, 20, 60)
+    np.testing.assert_array_equal(motion.resample(joints, 60, 20), joints[::3])
+    up = motion.resample(joints, 20, 60)
     assert up.shape == (28, 24, 3)
     np.testing.assert_allclose(up[::3], joints)
     np.testing.assert_allclose(up[1], joints[0] + (joints[1] - joints[0]) / 3)
@@ -265,7 +266,7 @@ def test_joints_fps_resamples_generated_joint_files(golden, dirs, tmp_path):
     upsampled = tmp_path / "up"
     upsampled.mkdir()
     for path in sorted(dirs["pred20"].iterdir()):
-        np.save(upsampled / path.name, inputs.resample_joints(np.load(path), 20, 60).astype(np.float32))
+        np.save(upsampled / path.name, motion.resample(np.load(path), 20, 60).astype(np.float32))
     common = ("--gt", dirs["gt60"], "--protocol", "fact", "--seed-frames", 0, "--frames", "all", "--no-cache")
     code, out = evaluate(tmp_path, "--pred", dirs["pred20"], "--joints-fps", 20, *common)
     assert code == 0

@@ -84,7 +84,7 @@ def test_generate_writes_every_format_at_the_requested_length(
     if seed_kind == "stored":
         expected_seed = seeds.load_style_seeds(tiny_checkpoint / seeds.STYLE_SEEDS_FILE).for_genre("PO")[0][0]
     else:
-        from rd_jax.generation.inputs import load_seed_motion
+        from rd_jax.generation.generate import load_seed_motion
         expected_seed = load_seed_motion(seed_files[seed_kind])[:40]
     np.testing.assert_allclose(frames[:40], expected_seed[:, :motion.POSE_DIM], atol=1e-5)
     assert np.abs(np.diff(frames[40:], axis=0)).max() > 0  # it moves after the seed

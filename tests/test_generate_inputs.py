@@ -9,6 +9,7 @@ from rd_jax.data import aist, labels, music
 from rd_jax.data.preprocess import compute_sequence
 from rd_jax.export import write_bvh
 from rd_jax.generation import inputs
+from rd_jax.generation.generate import load_seed_motion
 
 import slow_references
 from aist_fixture import beat_stopping_motion
@@ -24,7 +25,7 @@ def seed_pkl(tmp_path_factory):
 
 
 def test_pkl_seed_equals_the_training_cache_frames(seed_pkl, tmp_path):
-    frames = inputs.load_seed_motion(seed_pkl)
+    frames = load_seed_motion(seed_pkl)
     chex.assert_shape(frames, (100, motion.FRAME_DIM))
     chex.assert_type(frames, np.float32)
     compute_sequence(seed_pkl, tmp_path / "cached.npz", labels.CONTACT_THRESHOLD_M_S)
@@ -38,7 +39,7 @@ def test_npy_seed_keeps_the_pose_and_labels_contacts_at_20fps(seed_pkl, tmp_path
     pose = aist.motion_pkl_to_frames(seed_pkl)
     path = tmp_path / "seed.npy"
     np.save(path, pose)
-    frames = inputs.load_seed_motion(path)
+    frames = load_seed_motion(path)
     chex.assert_shape(frames, (len(pose), motion.FRAME_DIM))
     np.testing.assert_allclose(frames[:, :motion.POSE_DIM], pose, atol=1e-5)
     expected, _ = labels.sequence_labels(motion.frames_to_joints(pose.astype(np.float64)), 20.0)
@@ -49,15 +50,15 @@ def test_npy_seed_with_contacts_has_them_recomputed(seed_pkl, tmp_path):
     pose = aist.motion_pkl_to_frames(seed_pkl)
     np.save(tmp_path / "pose.npy", pose)
     np.save(tmp_path / "full.npy", np.concatenate([pose, np.full((len(pose), 2), 7.0, np.float32)], axis=1))
-    np.testing.assert_array_equal(inputs.load_seed_motion(tmp_path / "full.npy"),
-                                  inputs.load_seed_motion(tmp_path / "pose.npy"))
+    np.testing.assert_array_equal(load_seed_motion(tmp_path / "full.npy"),
+                                  load_seed_motion(tmp_path / "pose.npy"))
 
 
 def test_bvh_seed_at_60fps_matches_the_pkl(seed_pkl, tmp_path):
     smpl = aist.read_smpl_motion(seed_pkl)
     write_bvh(tmp_path / "seed.bvh", aist.smpl_to_frames(smpl.poses, smpl.translation), fps=60)
-    from_bvh = inputs.load_seed_motion(tmp_path / "seed.bvh")
-    from_pkl = inputs.load_seed_motion(seed_pkl)
+    from_bvh = load_seed_motion(tmp_path / "seed.bvh")
+    from_pkl = load_seed_motion(seed_pkl)
     chex.assert_equal_shape([from_bvh, from_pkl])
     np.testing.assert_allclose(from_bvh[:, :motion.POSE_DIM], from_pkl[:, :motion.POSE_DIM], atol=1e-4)
     np.testing.assert_array_equal(from_bvh[:, motion.CONTACTS], from_pkl[:, motion.CONTACTS])
@@ -66,7 +67,7 @@ def test_bvh_seed_at_60fps_matches_the_pkl(seed_pkl, tmp_path):
 def test_bvh_seed_at_30fps_is_interpolated_to_20fps(seed_pkl, tmp_path):
     pose30 = aist.motion_pkl_to_frames(seed_pkl)  # 100 frames, written as if 30 fps
     write_bvh(tmp_path / "seed30.bvh", pose30, fps=30)
-    frames = inputs.load_seed_motion(tmp_path / "seed30.bvh")
+    frames = load_seed_motion(tmp_path / "seed30.bvh")
     chex.assert_shape(frames, (67, motion.FRAME_DIM))  # floor(99 * 20 / 30) + 1
     # 20 fps frame 2k is 30 fps frame 3k exactly; odd frames lie halfway between two frames
     np.testing.assert_allclose(frames[::2, :motion.POSE_DIM], pose30[::3], atol=1e-4)
@@ -115,7 +116,7 @@ def test_bad_seed_motion_is_a_user_error_naming_the_file(seed_pkl, tmp_path, cas
         path = tmp_path / "seed.txt"
         path.write_text("hello")
     with pytest.raises(UserError, match=message) as error:
-        inputs.load_seed_motion(path)
+        load_seed_motion(path)
     assert str(path) in str(error.value)
 
 

@@ -194,10 +194,11 @@ def read_smpl_motion(path_or_dict, source: str | None = None) -> SmplMotion:
                       (trans.astype(np.float64) / scaling[0]).astype(np.float32), fps)
 
 
-def smpl_to_frames(poses, translation) -> np.ndarray:
-    """(N, 72) axis-angle + (N, 3) translation -> (N, 219) float32 frame vectors (no resampling)."""
-    rotations = skeleton.axis_angle_to_matrix(np.asarray(poses, np.float32).reshape(-1, 24, 3))
-    return motion.pack_frames(np.asarray(translation, np.float32), rotations).astype(np.float32)
+def smpl_to_frames(poses, translation, dtype=np.float32) -> np.ndarray:
+    """(N, 72) axis-angle + (N, 3) translation -> (N, 219) frame vectors computed in `dtype`
+    (no resampling): the training cache is float32, the motion-file reader float64."""
+    rotations = skeleton.axis_angle_to_matrix(np.asarray(poses, dtype).reshape(-1, 24, 3))
+    return motion.pack_frames(np.asarray(translation, dtype), rotations).astype(dtype)
 
 
 def motion_pkl_to_frames(path_or_dict) -> np.ndarray:

@@ -1,6 +1,7 @@
 """Reading what the evaluation scores: motion files as joints, music as beat one-hots.
 
-Motion files (one sequence each), matched to music by the AIST++ music id in their names:
+Motion files (one sequence each, read by rd_jax.export.motion_files), matched to music by the
+AIST++ music id in their names:
 - `.npy` (T, 24, 3): FK joints, y up, metres, already at the protocol's fps;
 - `.npy` (T, 219) or (T, 221): our frame vectors at 20 fps (FK via rd_jax.motion);
 - `.pkl`: an AIST++ motion (60 fps unless it has an "fps" entry), FK of its SMPL poses.
@@ -17,11 +18,12 @@ import re
 
 import numpy as np
 
-from rd_jax import motion, skeleton
-from rd_jax.errors import UserError
+from rd_jax import motion
 from rd_jax.data import aist, music
 from rd_jax.data.files import atomic_open
+from rd_jax.errors import UserError
 from rd_jax.evaluation import features, protocols
+from rd_jax.export.motion_files import read_motion
 
 MOTION_EXTENSIONS = (".npy", ".pkl")
 # bump when feature code changes, so cached GT features are recomputed
@@ -56,58 +58,19 @@ def genre_of(path) -> int:
     return aist.genre_index(aist.music_genre(music_id_of(path)))
 
 
-def resample_joints(joints, source_fps, target_fps) -> np.ndarray:
-    """(T, J, 3) at source_fps -> (T', J, 3) at target_fps.
-
-    Integer ratios take every k-th frame (how AIST++ 60 fps becomes 20 fps); otherwise joint
-    positions are interpolated linearly at t / target_fps within the source duration.
-    """
-    joints = np.asarray(joints)
-    if source_fps == target_fps:
-        return joints
-    if source_fps % target_fps == 0:
-        return joints[::source_fps // target_fps]
-    count = int(np.floor((len(joints) - 1) * target_fps / source_fps + 1e-9)) + 1
-    position = np.arange(count) * (source_fps / target_fps)
-    lower = np.minimum(np.floor(position).astype(int), len(joints) - 1)
-    upper = np.minimum(lower + 1, len(joints) - 1)
-    weight = (position - lower)[:, None, None]
-    return (1.0 - weight) * joints[lower] + weight * joints[upper]
-
-
 def load_joints(path, fps, joints_fps=None) -> np.ndarray:
-    """One motion file as (T, 24, 3) float32 joints at `fps`; UserError naming the file if bad.
+    """One motion file (rd_jax.export.motion_files) as (T, 24, 3) float32 joints at `fps`;
+    UserError naming the file if bad.
 
     joints_fps: the rate of (T, 24, 3) .npy joint files (default `fps`); frame vectors are
     always 20 fps and .pkl files carry theirs.
     """
-    path = pathlib.Path(path)
-    if path.suffix == ".pkl":
-        smpl = aist.read_smpl_motion(path)
-        joints = skeleton.smpl_poses_to_joints(smpl.poses.astype(np.float64),
-                                               smpl.translation.astype(np.float64))
-        source_fps = smpl.fps
-    elif path.suffix == ".npy":
-        try:
-            array = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as error:
-            raise UserError(f"{path}: cannot read .npy ({error})") from None
-        if array.ndim == 3 and array.shape[1:] == (skeleton.NUM_JOINTS, 3):
-            joints, source_fps = array, joints_fps or fps
-        elif array.ndim == 2 and array.shape[1] in (motion.POSE_DIM, motion.FRAME_DIM):
-            if not np.all(np.isfinite(array)):
-                raise UserError(f"{path}: frame vectors contain NaN or infinite values")
-            joints, source_fps = motion.frames_to_joints(array.astype(np.float64)), motion.FPS
-        else:
-            raise UserError(f"{path}: expected joints (T, 24, 3) or frame vectors (T, 219|221), "
-                            f"got shape {array.shape}")
+    source = read_motion(path, extensions=MOTION_EXTENSIONS)
+    if source.joints is not None:
+        joints, source_fps = source.joints, joints_fps or fps
     else:
-        raise UserError(f"{path}: unsupported motion file (use .npy or .pkl)")
-    if not np.issubdtype(np.asarray(joints).dtype, np.number):
-        raise UserError(f"{path}: joints are not numeric")
-    if not np.all(np.isfinite(joints)):
-        raise UserError(f"{path}: joints contain NaN or infinite values")
-    joints = resample_joints(joints, source_fps, fps)
+        joints, source_fps = motion.frames_to_joints(source.pose), source.fps
+    joints = motion.resample(joints, source_fps, fps)
     if len(joints) < 3:
         raise UserError(f"{path}: only {len(joints)} frames at {fps} fps; need at least 3")
     return np.asarray(joints, dtype=np.float32)

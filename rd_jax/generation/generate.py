@@ -30,9 +30,12 @@ from rd_jax import motion, workdir
 from rd_jax.errors import UserError
 from rd_jax.data import aist, labels, music
 from rd_jax.export import FORMATS, output_paths, write_outputs
+from rd_jax.export.motion_files import read_motion
 from rd_jax.data import seeds
 from rd_jax.generation import inputs, rollout
 from rd_jax.model import RobustDancer
+
+SEED_EXTENSIONS = (".npy", ".pkl", ".bvh")
 
 
 def add_arguments(parser):
@@ -163,8 +166,19 @@ def load_inputs(args, style):
     seed_clip = None
     if args.seed_motion is not None:
         threshold = stored.contact_threshold_m_s if stored is not None else labels.CONTACT_THRESHOLD_M_S
-        seed_clip = inputs.load_seed_motion(args.seed_motion, threshold, loaded.model_config.window)
+        seed_clip = load_seed_motion(args.seed_motion, threshold, loaded.model_config.window)
     return loaded, stored, seed_clip
+
+
+def load_seed_motion(path, contact_threshold_m_s: float = labels.CONTACT_THRESHOLD_M_S,
+                     min_frames: int = motion.WINDOW) -> np.ndarray:
+    """A seed motion file (.npy, .pkl or .bvh) -> (T20, 221) float32 frames at 20 fps, T20 >= min_frames.
+
+    Raises UserError naming the file: unsupported type, unreadable, wrong shape, NaN/inf,
+    blocks that are not rotations, or fewer than `min_frames` frames at 20 fps.
+    """
+    source = read_motion(path, allow_joints=False, extensions=SEED_EXTENSIONS, what="seed motion file")
+    return inputs.seed_clip(source.pose, source.fps, source.path, contact_threshold_m_s, min_frames)
 
 
 def generate_song(model, params, job: SongJob) -> np.ndarray:

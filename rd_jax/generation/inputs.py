@@ -1,56 +1,23 @@
-"""What `generate` conditions on: seed motion clips and per-song music features and beats.
+"""What generation conditions on: seed motion clips and per-song music features and beats.
 
-Seed motion files (any of):
-- `.npy` (T, 219) or (T, 221) frame vectors at 20 fps (contacts, if present, are recomputed);
-- `.pkl` an AIST++ motion (60 fps unless it has an "fps" entry);
-- `.bvh` on the SMPL skeleton (rd_jax.export.read_bvh), at the rate its Frame Time gives.
-Rates that are a multiple of 20 fps are decimated like the training data, with foot contacts
-computed at the source rate and OR-pooled (rd_jax.data.labels); other rates are interpolated
-to 20 fps first and labelled there.
+A seed clip arrives as (T, 219) frame vectors at any rate (rd_jax.export.motion_files reads
+them from .npy, .pkl or .bvh files). Rates that are a multiple of 20 fps are decimated like
+the training data, with foot contacts computed at the source rate (rd_jax.data.labels);
+other rates are interpolated to 20 fps first and labelled there.
 """
 from __future__ import annotations
 
-import pathlib
 from typing import NamedTuple
 
 import numpy as np
 
 from rd_jax import motion, skeleton
+from rd_jax.data import labels, music
 from rd_jax.errors import UserError
-from rd_jax.data import aist, labels, music
-from rd_jax.evaluation.inputs import resample_joints
-from rd_jax.export import read_bvh
 
-SEED_EXTENSIONS = (".npy", ".pkl", ".bvh")
-MIN_SEED_FRAMES = 40
 # Largest entry-wise distance of a stored 3x3 block from the nearest rotation that still counts
 # as a rotation matrix (float32 files written by this project are within 1e-6).
 ROTATION_TOLERANCE = 0.05
-
-
-def read_seed_pose(path) -> tuple[np.ndarray, float]:
-    """A seed motion file -> (pose (T, 219) float64 frame vectors, fps); UserError naming the file."""
-    path = pathlib.Path(path)
-    if path.suffix not in SEED_EXTENSIONS:
-        raise UserError(f"{path}: unsupported seed motion file (use {', '.join(SEED_EXTENSIONS)})")
-    if not path.is_file():
-        raise UserError(f"{path}: seed motion file not found")
-    if path.suffix == ".pkl":
-        smpl = aist.read_smpl_motion(path)
-        return aist.smpl_to_frames(smpl.poses, smpl.translation).astype(np.float64), float(smpl.fps)
-    if path.suffix == ".bvh":
-        pose, fps = read_bvh(path)
-        return pose.astype(np.float64), fps
-    try:
-        array = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as error:
-        raise UserError(f"{path}: cannot read .npy ({error})") from None
-    if array.ndim != 2 or array.shape[1] not in (motion.POSE_DIM, motion.FRAME_DIM):
-        raise UserError(f"{path}: expected 20 fps frame vectors (T, {motion.POSE_DIM}) or "
-                        f"(T, {motion.FRAME_DIM}), got shape {array.shape}")
-    if not np.issubdtype(array.dtype, np.number):
-        raise UserError(f"{path}: frame vectors are not numeric (dtype {array.dtype})")
-    return array[:, :motion.POSE_DIM].astype(np.float64), float(motion.FPS)
 
 
 def _check_rotations(path, pose):
@@ -72,8 +39,7 @@ def seed_frames_at_20fps(pose, fps: float, contact_threshold_m_s: float = labels
     pose = np.asarray(pose, dtype=np.float64)
     ratio = fps / motion.FPS
     if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
-        # 219 = 73 x 3: the interpolating joint resampler handles the vector as 73 "points"
-        pose = resample_joints(pose.reshape(len(pose), -1, 3), fps, motion.FPS).reshape(-1, motion.POSE_DIM)
+        pose = motion.resample(pose, fps, motion.FPS)  # rotations are projected back below
         fps = motion.FPS
     root, rotations, _ = motion.unpack_frames(pose)
     rotations = skeleton.orthonormalize(rotations)
@@ -84,27 +50,22 @@ def seed_frames_at_20fps(pose, fps: float, contact_threshold_m_s: float = labels
     return frames.astype(np.float32)
 
 
-def load_seed_motion(path, contact_threshold_m_s: float = labels.CONTACT_THRESHOLD_M_S,
-                     min_frames: int = MIN_SEED_FRAMES) -> np.ndarray:
-    """A seed motion file -> (T20, 221) float32 frames at 20 fps, T20 >= min_frames.
+def seed_clip(pose, fps: float, name, contact_threshold_m_s: float = labels.CONTACT_THRESHOLD_M_S,
+              min_frames: int = motion.WINDOW) -> np.ndarray:
+    """(T, 219) finite frame vectors at `fps` -> (T20, 221) float32 frames at 20 fps, T20 >= min_frames.
 
-    Raises UserError naming the file: unsupported type, unreadable, wrong shape, NaN/inf,
-    blocks that are not rotations, or fewer than `min_frames` frames at 20 fps.
+    Raises UserError naming `name` (the file) when the blocks are not rotations or the clip
+    has fewer than `min_frames` frames at 20 fps.
     """
-    path = pathlib.Path(path)
-    pose, fps = read_seed_pose(path)
-    if not np.isfinite(pose).all():
-        frame = int(np.argwhere(~np.isfinite(pose))[0, 0])
-        raise UserError(f"{path}: seed motion has NaN/inf values (first at frame {frame})")
-    _check_rotations(path, pose)
+    _check_rotations(name, pose)
     frames = seed_frames_at_20fps(pose, fps, contact_threshold_m_s)
     if len(frames) < min_frames:
-        raise UserError(f"{path}: seed motion has {len(frames)} frames at {motion.FPS} fps "
+        raise UserError(f"{name}: seed motion has {len(frames)} frames at {motion.FPS} fps "
                         f"({len(pose)} at {fps:g} fps); at least {min_frames} are needed")
     return frames
 
 
-def seed_windows(frames, count: int, window: int = MIN_SEED_FRAMES) -> np.ndarray:
+def seed_windows(frames, count: int, window: int = motion.WINDOW) -> np.ndarray:
     """(T, F) clip -> (count, window, F): windows starting at `count` evenly spaced frames of
     [0, T - window] (all at 0 when T == window), so sample i of a song gets seed window i."""
     frames = np.asarray(frames)

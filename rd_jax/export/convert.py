@@ -5,9 +5,9 @@ Formats:
           smpl_scaling, optional "fps" entry (AIST++ files have none: 60 fps)
   npy     our frame vectors (T, 219) float32 at 20 fps (a (T, 221) input keeps contacts out)
   joints  SMPL-male FK joints (T, 24, 3) float32 in metres, `*.joints.npy`
-The input format is recognised from the file (.npy magic bytes and shape, else a pickle); the output
-format from --to or else the output name. Joints cannot be converted back: they carry no
-joint rotations.
+The input is read by rd_jax.export.motion_files (.npy magic bytes and shape, a .bvh by its name,
+else a pickle); the output format comes from --to or else the output name. Joints cannot be
+converted back: they carry no joint rotations.
 """
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ import numpy as np
 from rd_jax import motion, skeleton
 from rd_jax.data import aist, files
 from rd_jax.errors import DataError
+from rd_jax.export.motion_files import read_motion
 
 FORMATS = ("pkl", "npy", "joints")
 
@@ -50,38 +51,6 @@ def output_format(path) -> str:
     raise DataError(f"{path}: cannot tell the output format from the name; use --to pkl|npy|joints")
 
 
-def _is_npy(path: pathlib.Path) -> bool:
-    """True for a .npy file (by its magic bytes, whatever the name); a missing file counts as
-    .npy only when so named, so the error comes from the right reader."""
-    try:
-        with open(path, "rb") as handle:
-            return handle.read(6) == b"\x93NUMPY"
-    except OSError:
-        return path.suffix.lower() == ".npy"
-
-
-def _load_npy(path: pathlib.Path):
-    """(format, array) of a .npy input: frames (T, 219|221) or joints (T, 24, 3)."""
-    try:
-        array = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise DataError(f"{path}: file not found") from None
-    except Exception as error:
-        raise DataError(f"{path}: unreadable .npy ({type(error).__name__}: {error})") from None
-    if array.ndim == 3 and array.shape[1:] == (24, 3):
-        kind = "joints"
-    elif array.ndim == 2 and array.shape[1] in (motion.POSE_DIM, motion.FRAME_DIM):
-        kind = "npy"
-    else:
-        raise DataError(f"{path}: expected frames (T, 219) / (T, 221) or joints (T, 24, 3), "
-                        f"got shape {array.shape}")
-    if len(array) == 0:
-        raise DataError(f"{path}: contains no frames")
-    if not np.issubdtype(array.dtype, np.floating) or not np.isfinite(array).all():
-        raise DataError(f"{path}: values must be finite floats (dtype {array.dtype})")
-    return kind, array
-
-
 def _atomic_save_npy(path, array) -> None:
     with files.atomic_open(path) as handle:
         np.save(handle, array)
@@ -100,26 +69,21 @@ def convert(input_path, output_path, target: str, fps: int = motion.FPS) -> None
     input_path, output_path = pathlib.Path(input_path), pathlib.Path(output_path)
     if target not in FORMATS:
         raise DataError(f"unknown output format {target!r} (choose from {', '.join(FORMATS)})")
-    if not _is_npy(input_path):
-        smpl = aist.read_smpl_motion(input_path)
-        if fps <= 0 or smpl.fps % fps:
-            raise DataError(f"{input_path}: --fps {fps} does not divide the source rate {smpl.fps}")
-        if target == "npy" and fps != motion.FPS:
-            raise DataError(f"{output_path}: our .npy frames are {motion.FPS} fps; --fps {fps} applies "
-                            "to pkl and joints outputs only")
-        step = smpl.fps // fps
-        root = smpl.translation[::step].astype(np.float64)
-        rotations = skeleton.axis_angle_to_matrix(
-            smpl.poses[::step].astype(np.float64).reshape(-1, 24, 3))
-    else:
-        kind, array = _load_npy(input_path)
-        if kind == "joints":
-            raise DataError(f"{input_path}: joint positions cannot be converted to {target}: they "
-                            "carry no joint rotations (convert from the .pkl or 219-D .npy instead)")
+    source = read_motion(input_path)
+    if source.joints is not None:
+        raise DataError(f"{input_path}: joint positions cannot be converted to {target}: they "
+                        "carry no joint rotations (convert from the .pkl or 219-D .npy instead)")
+    if source.source == "npy":
         if fps != motion.FPS:
             raise DataError(f"{input_path}: 219-D frames are {motion.FPS} fps and cannot be "
                             f"resampled to {fps} fps")
-        root, rotations, _ = motion.unpack_frames(array.astype(np.float64))
+    else:
+        if fps <= 0 or source.fps % fps:
+            raise DataError(f"{input_path}: --fps {fps} does not divide the source rate {source.fps}")
+        if target == "npy" and fps != motion.FPS:
+            raise DataError(f"{output_path}: our .npy frames are {motion.FPS} fps; --fps {fps} applies "
+                            "to pkl and joints outputs only")
+    root, rotations, _ = motion.unpack_frames(motion.resample(source.pose, source.fps, fps))
     if target == "pkl":
         aist.write_motion_pkl(output_path, rotations_to_axis_angle(rotations), root,
                               smpl_scaling=1.0, fps=fps)
