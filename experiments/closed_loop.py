@@ -5,7 +5,8 @@
 
 Generates `--seconds` of dance (2 s seed included) for each bundled CC0 clip in the style the
 demo uses, and for every `--music FILE:GENRE`, from the first `--samples` stored seeds of that
-style, in one batch per song. For every dance it prints, over the generated frames:
+style, all in one batched rollout (rd_jax.generate). For every dance it prints, over the
+generated frames:
 - travel: the largest horizontal distance of the root from where the seed left it (m);
 - root height range (m) and how far the lowest joint sinks below the seed's floor (the
   lowest joint height over the seed; m, 0 when it never does);
@@ -27,14 +28,10 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # run from anywhere
 
+import rd_jax  # noqa: E402
 from rd_jax import motion  # noqa: E402
-from rd_jax.data import music  # noqa: E402
-from rd_jax.demo import BUNDLED_CLIPS, BUNDLED_MODEL, MUSIC_DIR  # noqa: E402
-from rd_jax.data import seeds  # noqa: E402
-from rd_jax.generation import inputs, rollout  # noqa: E402
-from rd_jax.generation.generate import parse_style  # noqa: E402
-from rd_jax.model import RobustDancer  # noqa: E402
-from rd_jax import workdir  # noqa: E402
+from rd_jax.bundled import BUNDLED_CLIPS, BUNDLED_MODEL, MUSIC_DIR  # noqa: E402
+from rd_jax.data import aist, seeds  # noqa: E402
 
 NECK = 12  # SMPL joint index
 
@@ -70,7 +67,7 @@ def parse_song(text: str) -> tuple[pathlib.Path, str]:
     path, sep, genre = text.rpartition(":")
     if not sep:
         raise argparse.ArgumentTypeError(f"expected FILE:GENRE, got {text!r}")
-    return pathlib.Path(path), parse_style(genre)
+    return pathlib.Path(path), aist.parse_style(genre)
 
 
 def main(argv=None) -> int:
@@ -85,29 +82,23 @@ def main(argv=None) -> int:
     parser.add_argument("--json", type=pathlib.Path, help="also write the numbers here")
     args = parser.parse_args(argv)
 
-    loaded = workdir.load_checkpoint_for_inference(args.model, args.step)
-    config = loaded.model_config
-    model = RobustDancer(config)
-    stored = seeds.load_style_seeds(args.model / seeds.STYLE_SEEDS_FILE)
+    model = rd_jax.load_model(args.model, args.step)
+    config = model.config
     songs = [(MUSIC_DIR / clip.file, clip.style) for clip in BUNDLED_CLIPS.values()] + args.music
-    num_frames = int(round(args.seconds * motion.FPS))
-    report = {"model": str(args.model), "step": loaded.step, "seconds": args.seconds, "songs": []}
-    for path, style in songs:
-        style = style if style in stored.genres else stored.genres[0]
-        analysis = music.analyze_music(path, beat_cap=config.beat_cap)
-        song = inputs.loop_music(analysis, num_frames, "onset", config.beat_cap)
-        seed_frames, exemplars = stored.for_genre(style)
-        chosen = np.arange(args.samples) % len(seed_frames)
-        repeat = lambda array: np.broadcast_to(array, (args.samples,) + array.shape)
-        dances = rollout.rollout(model, {"params": loaded.params}, seed_frames[chosen], repeat(song.features),
-                                 repeat(song.frames_to_next_beat), exemplars[chosen])
-        health = [dance_health(dance, config.window) for dance in dances]
+    styles = [seeds.choose_style(None, style, model.styles) for _, style in songs]
+    report = {"model": str(args.model), "step": model.step, "seconds": args.seconds, "songs": []}
+    dances = rd_jax.generate(model, [path for path, _ in songs], seconds=args.seconds, style=styles,
+                             samples=args.samples, progress=False)
+    for index, ((path, _), style) in enumerate(zip(songs, styles)):
+        rows = range(index * args.samples, (index + 1) * args.samples)
+        health = [dance_health(dances.frames[i, :dances.lengths[i]], config.window) for i in rows]
         report["songs"].append({"music": path.name, "style": style, "dances": health})
         for i, h in enumerate(health):
             print_health(f"{path.name} {style} #{i}", h)
     if args.reference_cache is not None:
         from rd_jax.data.cache import load_cache
         dataset = load_cache(args.reference_cache, beat_cap=config.beat_cap)
+        num_frames = int(round(args.seconds * motion.FPS))
         report["reference"] = {}
         for record in dataset.sequences:
             if record.split == "train" and len(record.frames) > config.window + 1:

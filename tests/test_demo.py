@@ -14,10 +14,9 @@ import numpy as np
 import pytest
 import soundfile
 
-from rd_jax import cli, demo, motion
-from rd_jax.data import aist
+from rd_jax import bundled, cli, motion
+from rd_jax.data import aist, music, seeds
 from rd_jax.export import FORMATS, output_paths
-from rd_jax.data import seeds
 
 SECONDS = 3.0
 FRAMES = int(SECONDS * motion.FPS)
@@ -52,15 +51,15 @@ def reference_beat_align(joints, music_beat_frames, order=3, sigma=1.0, start=40
     speed = [0.0] + [sum(np.linalg.norm(crop[t, j] - crop[t - 1, j]) for j in range(24)) for t in range(1, count)]
     kinematic = [t for t in range(1, count - 1)
                  if all(speed[t] < speed[u] for u in range(max(0, t - order), min(count, t + order + 1)) if u != t)]
-    music = [b - start for b in music_beat_frames if start <= b < len(joints)]
-    if not kinematic or not music:
+    music_beats = [b - start for b in music_beat_frames if start <= b < len(joints)]
+    if not kinematic or not music_beats:
         return 0.0
-    return float(np.mean([np.exp(-min(abs(k - m) for m in music) ** 2 / (2 * sigma ** 2)) for k in kinematic]))
+    return float(np.mean([np.exp(-min(abs(k - m) for m in music_beats) ** 2 / (2 * sigma ** 2)) for k in kinematic]))
 
 
 def reference_music_beats(source, seconds, folder, start_bpm=120.0):
     """beat_track frames of `source` looped to `seconds`, straight from librosa (SPEC §5)."""
-    looped, _ = demo.write_demo_music(source, seconds, folder)
+    looped, _ = music.write_looped_audio(source, seconds, folder)
     y, _ = librosa.load(looped, sr=10240, mono=True)
     envelope = librosa.onset.onset_strength(y=y, sr=10240, hop_length=512)
     _, frames = librosa.beat.beat_track(onset_envelope=envelope, sr=10240, hop_length=512, start_bpm=start_bpm,
@@ -95,11 +94,11 @@ def soundtrack_seconds(mp4) -> float:
 
 def test_loop_to_length_repeats_the_clip_end_to_end():
     clip = np.arange(10, dtype=np.float32).reshape(2, 5)
-    looped = demo.loop_to_length(clip, 12)
+    looped = music.loop_to_length(clip, 12)
     chex.assert_shape(looped, (2, 12))
     np.testing.assert_array_equal(looped[0], [0, 1, 2, 3, 4, 0, 1, 2, 3, 4, 0, 1])
     np.testing.assert_array_equal(looped[1], [5, 6, 7, 8, 9, 5, 6, 7, 8, 9, 5, 6])
-    np.testing.assert_array_equal(demo.loop_to_length(clip, 3), clip[:, :3])
+    np.testing.assert_array_equal(music.loop_to_length(clip, 3), clip[:, :3])
 
 
 def test_write_demo_music_loops_or_cuts_to_the_requested_length(tmp_path):
@@ -109,7 +108,7 @@ def test_write_demo_music_loops_or_cuts_to_the_requested_length(tmp_path):
     for seconds in (7.0, 1.0):
         folder = tmp_path / f"out{seconds:g}"
         folder.mkdir()
-        path, source_seconds = demo.write_demo_music(tmp_path / "clip.wav", seconds, folder)
+        path, source_seconds = music.write_looped_audio(tmp_path / "clip.wav", seconds, folder)
         written, written_rate = soundfile.read(path, always_2d=True)
         assert path.name == "clip.wav" and written_rate == rate and abs(source_seconds - 2.5) < 1e-9
         chex.assert_shape(written, (int(seconds * rate), 2))
@@ -120,17 +119,17 @@ def test_write_demo_music_loops_or_cuts_to_the_requested_length(tmp_path):
 
 def test_style_is_the_request_else_the_preference_the_model_knows_else_its_first():
     available = ["BR", "PO", "HO"]
-    assert demo.choose_style("house", "BR", available) == "HO"
-    assert demo.choose_style(None, "PO", available) == "PO"
-    assert demo.choose_style(None, "JB", available) == "BR"
-    assert demo.choose_style(None, None, available) == "BR"
+    assert seeds.choose_style("house", "BR", available) == "HO"
+    assert seeds.choose_style(None, "PO", available) == "PO"
+    assert seeds.choose_style(None, "JB", available) == "BR"
+    assert seeds.choose_style(None, None, available) == "BR"
 
 
 def test_every_bundled_clip_is_there_with_its_licence_notice():
-    notice = (demo.MUSIC_DIR / "NOTICE.md").read_text()
+    notice = (bundled.MUSIC_DIR / "NOTICE.md").read_text()
     assert "sonic-pi-samples" in notice and "3.2.2~repack-8" in notice
-    for name, clip in demo.BUNDLED_CLIPS.items():
-        info = soundfile.info(demo.MUSIC_DIR / clip.file)
+    for name, clip in bundled.BUNDLED_CLIPS.items():
+        info = soundfile.info(bundled.MUSIC_DIR / clip.file)
         assert 6.0 < info.duration < 11.0 and info.samplerate == 44100, name
         row = next(line for line in notice.splitlines() if f"`{clip.file}`" in line)
         assert f"`{name}`" in row and "freesound.org/people/" in row and "CC0" in row
@@ -138,13 +137,13 @@ def test_every_bundled_clip_is_there_with_its_licence_notice():
 
 
 def test_every_asset_ships_as_package_data():
-    patterns = tomllib.loads((demo.ASSETS.parents[1] / "pyproject.toml").read_text())["tool"]["setuptools"][
+    patterns = tomllib.loads((bundled.ASSETS.parents[1] / "pyproject.toml").read_text())["tool"]["setuptools"][
         "package-data"]["rd_jax"]
-    package = demo.ASSETS.parent
+    package = bundled.ASSETS.parent
     shipped = {name for pattern in patterns for name in glob.glob(pattern, root_dir=package, recursive=True)
                if (package / name).is_file()}
-    assets = {str(path.relative_to(package)) for path in demo.ASSETS.rglob("*") if path.is_file()}
-    assert demo.BUNDLED_MODEL.is_dir() and any(name.startswith("assets/bundled_model/checkpoints/") for name in assets)
+    assets = {str(path.relative_to(package)) for path in bundled.ASSETS.rglob("*") if path.is_file()}
+    assert bundled.BUNDLED_MODEL.is_dir() and any(name.startswith("assets/bundled_model/checkpoints/") for name in assets)
     assert shipped == assets
 
 
@@ -153,15 +152,15 @@ def test_demo_runs_the_bundled_model_by_default(tmp_path, private_tempdir, capsy
     status, stdout, err = run_demo(capsys, "--clip", "safari", "--seconds", SECONDS, "--out", out)
     assert status == 0, err
     joints = assert_demo_outputs(out, "loop_safari", FRAMES)
-    stored = seeds.load_style_seeds(demo.BUNDLED_MODEL / seeds.STYLE_SEEDS_FILE)
-    assert set(clip.style for clip in demo.BUNDLED_CLIPS.values()) <= set(stored.genres)
+    stored = seeds.load_style_seeds(bundled.BUNDLED_MODEL / seeds.STYLE_SEEDS_FILE)
+    assert set(clip.style for clip in bundled.BUNDLED_CLIPS.values()) <= set(stored.genres)
     np.testing.assert_allclose(np.load(out / "loop_safari.npy")[:40], stored.for_genre("HO")[0][0, :, :motion.POSE_DIM],
                                atol=1e-5)
     # a trained model moves every joint after the seed, and stays on the skeleton's scale
     assert np.linalg.norm(np.diff(joints[40:] - joints[40:, :1], axis=0), axis=-1).mean() > 1e-3
     assert np.abs(joints - joints[:, :1]).max() < 2.0
-    assert f"model: {demo.BUNDLED_MODEL}" in stdout and "in style HO (House)" in stdout
-    beats = reference_music_beats(demo.MUSIC_DIR / "loop_safari.flac", SECONDS, tmp_path)
+    assert f"model: {bundled.BUNDLED_MODEL}" in stdout and "in style HO (House)" in stdout
+    beats = reference_music_beats(bundled.MUSIC_DIR / "loop_safari.flac", SECONDS, tmp_path)
     assert printed_beat_align(stdout) == pytest.approx(reference_beat_align(joints, beats), abs=5e-4)
     assert list(private_tempdir.iterdir()) == []
 
@@ -178,7 +177,7 @@ def test_demo_on_a_bundled_clip_writes_every_format_and_prints_its_beat_align(
     assert "in style PO (Pop)" in stdout and "cut to 3 s" in stdout
     for path in output_paths(out / "loop_tabla", FORMATS).values():
         assert path.name in stdout
-    beats = reference_music_beats(demo.MUSIC_DIR / "loop_tabla.flac", SECONDS, tmp_path)
+    beats = reference_music_beats(bundled.MUSIC_DIR / "loop_tabla.flac", SECONDS, tmp_path)
     assert printed_beat_align(stdout) == pytest.approx(reference_beat_align(joints, beats), abs=5e-4)
     assert list(private_tempdir.iterdir()) == []  # the looped music is cleaned up
 

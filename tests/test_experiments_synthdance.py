@@ -15,7 +15,7 @@ sys.path.insert(0, str(EXPERIMENTS))
 
 import common  # noqa: E402
 
-from rd_jax.synthdance.cli import add_arguments, run  # noqa: E402
+from rd_jax.cli.synthdance import add_arguments, run  # noqa: E402
 
 
 @pytest.fixture(scope="module")

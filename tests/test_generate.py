@@ -84,7 +84,7 @@ def test_generate_writes_every_format_at_the_requested_length(
     if seed_kind == "stored":
         expected_seed = seeds.load_style_seeds(tiny_checkpoint / seeds.STYLE_SEEDS_FILE).for_genre("PO")[0][0]
     else:
-        from rd_jax.generation.generate import load_seed_motion
+        from rd_jax.api import load_seed_motion
         expected_seed = load_seed_motion(seed_files[seed_kind])[:40]
     np.testing.assert_allclose(frames[:40], expected_seed[:, :motion.POSE_DIM], atol=1e-5)
     assert np.abs(np.diff(frames[40:], axis=0)).max() > 0  # it moves after the seed
@@ -191,19 +191,19 @@ def test_bad_input_is_one_clear_error_and_writes_nothing(
 
 
 def test_sample_seeds_and_exemplars_follow_the_documented_choice(tiny_checkpoint, tmp_path):
-    from rd_jax.generation.generate import seeds_and_exemplars
+    from rd_jax.generation.inputs import seeds_and_exemplars
     stored = seeds.load_style_seeds(tiny_checkpoint / seeds.STYLE_SEEDS_FILE)
     stored_seeds, stored_exemplars = stored.for_genre("HO")
     clip = np.random.default_rng(0).normal(size=(100, motion.FRAME_DIM)).astype(np.float32)
     # a seed file: evenly spaced windows; exemplars stored for --style, else the windows themselves
-    seed, exemplar = seeds_and_exemplars("HO", 5, clip, stored, 40, tmp_path / "song.wav")
+    seed, exemplar = seeds_and_exemplars("HO", 5, clip, stored, 40)
     chex.assert_shape([seed, exemplar], (5, 40, motion.FRAME_DIM))
     np.testing.assert_array_equal(seed[1], clip[15:55])
     np.testing.assert_array_equal(exemplar, stored_exemplars[[0, 1, 2, 3, 0]])
-    seed, exemplar = seeds_and_exemplars(None, 2, clip, None, 40, tmp_path / "song.wav")
+    seed, exemplar = seeds_and_exemplars(None, 2, clip, None, 40)
     np.testing.assert_array_equal(seed, exemplar)
     np.testing.assert_array_equal(seed[1], clip[60:])
     # stored seeds: seed i and exemplar i, cycling
-    seed, exemplar = seeds_and_exemplars("HO", 6, None, stored, 40, tmp_path / "song.wav")
+    seed, exemplar = seeds_and_exemplars("HO", 6, None, stored, 40)
     np.testing.assert_array_equal(seed, stored_seeds[[0, 1, 2, 3, 0, 1]])
     np.testing.assert_array_equal(exemplar, stored_exemplars[[0, 1, 2, 3, 0, 1]])

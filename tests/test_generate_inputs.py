@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 
 from rd_jax import motion, skeleton
+from rd_jax.api import load_seed_motion
 from rd_jax.errors import UserError
 from rd_jax.data import aist, labels, music
 from rd_jax.data.preprocess import compute_sequence
 from rd_jax.export import write_bvh
 from rd_jax.generation import inputs
-from rd_jax.generation.generate import load_seed_motion
 
 import slow_references
 from aist_fixture import beat_stopping_motion

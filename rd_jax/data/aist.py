@@ -72,6 +72,24 @@ def music_genre(music_id: str) -> str:
     return match.group(1)
 
 
+def music_file_genre(path) -> str | None:
+    """The genre of a music file named after an AIST++ music id (mBR0.wav -> "BR"), else None."""
+    try:
+        return music_genre(pathlib.Path(path).stem)
+    except DataError:
+        return None
+
+
+def parse_style(text: str) -> str:
+    """A genre code or name (case-insensitive) -> the code; DataError for anything else."""
+    wanted = text.strip().lower()
+    for code, name in zip(GENRES, GENRE_NAMES):
+        if wanted in (code.lower(), name.lower()):
+            return code
+    raise DataError(f"unknown style {text!r}; known: "
+                    + ", ".join(f"{code} ({name})" for code, name in zip(GENRES, GENRE_NAMES)))
+
+
 def music_tempo(music_id: str) -> float:
     """Tempo in BPM of an AIST Dance DB piece: 80 + 10 d, House 110 + 5 d (d = music index)."""
     genre = music_genre(music_id)

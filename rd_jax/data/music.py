@@ -43,6 +43,17 @@ def num_frames(num_samples: int) -> int:
     return -(-int(num_samples) // HOP)
 
 
+def _decode(path):
+    """librosa.load at the file's own rate and channel count -> (samples (N,) or (C, N), rate)."""
+    import librosa
+
+    with warnings.catch_warnings():
+        # librosa announces its audioread fallback; a failure is reported by the caller instead
+        warnings.filterwarnings("ignore", message="PySoundFile failed")
+        warnings.filterwarnings("ignore", category=FutureWarning)
+        return librosa.load(path, sr=None, mono=False)
+
+
 def load_audio(path, min_duration_s: float = MIN_DURATION_S):
     """Read any file librosa/soundfile can decode (wav, flac, ogg, mp3; any rate, mono or
     stereo) as mono float32 at MUSIC_SR. Returns (samples (N,), MUSIC_SR).
@@ -56,11 +67,7 @@ def load_audio(path, min_duration_s: float = MIN_DURATION_S):
     if not path.is_file():
         raise DataError(f"{path}: audio file not found")
     try:
-        with warnings.catch_warnings():
-            # librosa announces its audioread fallback; a failure is reported below instead
-            warnings.filterwarnings("ignore", message="PySoundFile failed")
-            warnings.filterwarnings("ignore", category=FutureWarning)
-            samples, native_sr = librosa.load(path, sr=None, mono=False)
+        samples, native_sr = _decode(path)
     except Exception as error:  # soundfile / audioread raise assorted types
         raise DataError(f"{path}: cannot decode audio ({type(error).__name__}: {error})") from None
     if samples.size == 0:
@@ -77,6 +84,31 @@ def load_audio(path, min_duration_s: float = MIN_DURATION_S):
     if duration < min_duration_s:
         raise DataError(f"{path}: audio is too short ({duration:.2f} s < {min_duration_s:g} s)")
     return samples.astype(np.float32), sr
+
+
+def loop_to_length(samples: np.ndarray, num_samples: int) -> np.ndarray:
+    """(C, N) audio repeated end to end and cut to (C, num_samples)."""
+    repeats = -(-num_samples // samples.shape[1])
+    return np.tile(samples, (1, repeats))[:, :num_samples]
+
+
+def write_looped_audio(source, seconds: float, folder) -> tuple[pathlib.Path, float]:
+    """Loop or cut `source` to `seconds` and write it as `<folder>/<source name>.wav` (float WAV
+    at the source's rate and channels) -> (that path, the source's duration in seconds).
+
+    Raises DataError naming `source` when it is missing, undecodable, empty, silent or too
+    short (load_audio's checks).
+    """
+    import soundfile
+
+    source = pathlib.Path(source)
+    load_audio(source)  # every check, with errors that name the user's file
+    samples, rate = _decode(source)
+    samples, rate = np.atleast_2d(samples).astype(np.float32), int(rate)
+    looped = loop_to_length(samples, int(np.ceil(seconds * rate)))
+    path = pathlib.Path(folder) / f"{source.stem}.wav"
+    soundfile.write(path, looped.T, rate, subtype="FLOAT")
+    return path, samples.shape[1] / rate
 
 
 def music_features(samples) -> np.ndarray:
@@ -142,6 +174,12 @@ def start_bpm_for(path) -> float | None:
         return None
 
 
+def check_beat_source(beat_source: str):
+    """DataError unless `beat_source` is one of BEAT_SOURCES."""
+    if beat_source not in BEAT_SOURCES:
+        raise DataError(f"unknown beat source {beat_source!r} (choose from {', '.join(BEAT_SOURCES)})")
+
+
 def analyze_music(path, beat_source: str = "onset", beat_cap: int = motion.BEAT_CAP,
                   start_bpm=None) -> MusicAnalysis:
     """Load a music file and compute everything the model and the cache need.
@@ -150,8 +188,7 @@ def analyze_music(path, beat_source: str = "onset", beat_cap: int = motion.BEAT_
     "beat_track" (the release). Both event lists are returned. start_bpm for beat_track
     defaults to the AIST++ tempo of the file's music id when its name is one.
     """
-    if beat_source not in BEAT_SOURCES:
-        raise DataError(f"unknown beat source {beat_source!r} (choose from {', '.join(BEAT_SOURCES)})")
+    check_beat_source(beat_source)
     samples, sr = load_audio(path)
     features = music_features(samples)
     envelope = onset_envelope(samples)

@@ -1,4 +1,4 @@
-"""`python -m rd_jax preprocess`: an AIST++ tree -> the training cache (see rd_jax.data.cache).
+"""An AIST++ tree -> the training cache (see rd_jax.data.cache; the `preprocess` command).
 
 Per sequence: FK joints at the 60 fps source rate, foot contacts and motion beats there,
 OR-pooled to 20 fps next to the decimated frames. Per music piece: the 32 features, onsets
@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing
-import os
 import pathlib
 
 import numpy as np
@@ -20,30 +19,6 @@ from tqdm import tqdm
 from rd_jax import skeleton
 from rd_jax.data import aist, cache, files, labels, music
 from rd_jax.errors import DataError
-
-
-def add_arguments(parser):
-    parser.add_argument("--aist", required=True, type=pathlib.Path,
-                        help="AIST++ root holding motions/, splits/ and ignore_list.txt")
-    parser.add_argument("--music", required=True, type=pathlib.Path,
-                        help="folder of <music_id>.wav (or .flac/.ogg/.mp3)")
-    parser.add_argument("--out", required=True, type=pathlib.Path, help="cache directory to write")
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
-                        help="worker processes (default: all cores)")
-    parser.add_argument("--beat-source", choices=music.BEAT_SOURCES, default="onset",
-                        help="music events behind the music frames-to-next-beat (default: onset)")
-    parser.add_argument("--contact-threshold", type=float, default=labels.CONTACT_THRESHOLD_M_S,
-                        help="ankle speed in m/s below which a foot is in contact (default 0.6)")
-
-
-def run(args):
-    summary = preprocess(args.aist, args.music, args.out, workers=args.workers,
-                         beat_source=args.beat_source, contact_threshold_m_s=args.contact_threshold)
-    print(f"{summary['sequences']} sequences ({summary['computed_sequences']} computed, "
-          f"{summary['too_short']} too short), {summary['music']} music pieces "
-          f"({summary['computed_music']} computed), {summary['ignored']} ignored -> "
-          f"{pathlib.Path(args.out) / cache.INDEX_NAME}")
-    return 0
 
 
 def sequence_settings(contact_threshold_m_s: float) -> dict:
@@ -95,8 +70,7 @@ def preprocess(aist_dir, music_dir, out_dir, *, workers: int = 1, beat_source: s
                progress: bool = True) -> dict:
     """Build or complete the cache in `out_dir`; returns counts of what was (re)computed."""
     aist_dir, music_dir, out_dir = map(pathlib.Path, (aist_dir, music_dir, out_dir))
-    if beat_source not in music.BEAT_SOURCES:
-        raise DataError(f"unknown beat source {beat_source!r} (choose from {', '.join(music.BEAT_SOURCES)})")
+    music.check_beat_source(beat_source)
     if not music_dir.is_dir():
         raise DataError(f"{music_dir}: music directory not found")
     motion_files = aist.list_motion_files(aist_dir)

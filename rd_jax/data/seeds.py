@@ -55,6 +55,14 @@ class StyleSeeds:
         return self.seed_frames[chosen], self.exemplar_frames[chosen]
 
 
+def choose_style(requested: str | None, preferred: str | None, available: list[str]) -> str:
+    """The genre to dance in: `requested` (a code or name) as given, else `preferred` when it is
+    `available` (has stored seeds), else the first available genre."""
+    if requested is not None:
+        return aist.parse_style(requested)
+    return preferred if preferred in available else available[0]
+
+
 def _exemplar_start(num_frames: int, window: int) -> int:
     # the middle of a dance: in full swing, past the opening pose most AIST++ dances start from
     return (num_frames - window) // 2
@@ -95,12 +103,17 @@ def save_style_seeds(dataset, path, per_genre: int = SEEDS_PER_GENRE, window: in
     return path
 
 
+def missing_seeds_error(path) -> UserError:
+    """The error for a workdir without stored style seeds at `path`."""
+    return UserError(f"{path}: no stored style seeds (written by `python -m rd_jax train`); "
+                     "pass --seed-motion instead")
+
+
 def load_style_seeds(path) -> StyleSeeds:
     """Read a file written by save_style_seeds; UserError naming it when missing or malformed."""
     path = pathlib.Path(path)
     if not path.is_file():
-        raise UserError(f"{path}: no stored style seeds (written by `python -m rd_jax train`); "
-                        "pass --seed-motion instead")
+        raise missing_seeds_error(path)
     try:
         with np.load(path, allow_pickle=False) as stored:
             missing = [key for key in _KEYS if key not in stored.files]

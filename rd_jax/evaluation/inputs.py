@@ -15,6 +15,7 @@ import json
 import os
 import pathlib
 import re
+from typing import NamedTuple
 
 import numpy as np
 
@@ -32,6 +33,17 @@ FEATURE_CACHE_VERSION = 1
 _MUSIC_ID_RE = re.compile(r"(?:^|_)(m[A-Z]{2}\d+)(?:_|$)")
 
 
+class GeneratedMotion(NamedTuple):
+    """A dance held in memory instead of a file: its name (in messages, and its music id) and
+    (T, 24, 3) joints at `fps`."""
+    name: str
+    joints: np.ndarray
+    fps: float
+
+    def __str__(self):
+        return self.name
+
+
 def list_motion_files(directory) -> list[pathlib.Path]:
     """Sorted .npy / .pkl files of a directory; UserError if it is missing or has none."""
     directory = pathlib.Path(directory)
@@ -45,7 +57,7 @@ def list_motion_files(directory) -> list[pathlib.Path]:
 
 def music_id_of(path) -> str:
     """The AIST++ music id in a file name ("gBR_sFM_cAll_d04_mBR0_ch01.pkl" -> "mBR0")."""
-    match = _MUSIC_ID_RE.search(pathlib.Path(path).stem)
+    match = _MUSIC_ID_RE.search(pathlib.Path(str(path)).stem)
     if match is None:
         raise UserError(f"{path}: no AIST++ music id (like mBR0) in the file name")
     music_id = match.group(1)
@@ -59,21 +71,28 @@ def genre_of(path) -> int:
 
 
 def load_joints(path, fps, joints_fps=None) -> np.ndarray:
-    """One motion file (rd_jax.export.motion_files) as (T, 24, 3) float32 joints at `fps`;
-    UserError naming the file if bad.
+    """One motion file (rd_jax.export.motion_files) or GeneratedMotion as (T, 24, 3) float32
+    joints at `fps`; UserError naming the file if bad.
 
     joints_fps: the rate of (T, 24, 3) .npy joint files (default `fps`); frame vectors are
     always 20 fps and .pkl files carry theirs.
     """
+    if isinstance(path, GeneratedMotion):
+        joints = motion.resample(path.joints, path.fps, fps)
+    else:
+        joints = _file_joints(path, fps, joints_fps)
+    if len(joints) < 3:
+        raise UserError(f"{path}: only {len(joints)} frames at {fps} fps; need at least 3")
+    return np.asarray(joints, dtype=np.float32)
+
+
+def _file_joints(path, fps, joints_fps) -> np.ndarray:
     source = read_motion(path, extensions=MOTION_EXTENSIONS)
     if source.joints is not None:
         joints, source_fps = source.joints, joints_fps or fps
     else:
         joints, source_fps = motion.frames_to_joints(source.pose), source.fps
-    joints = motion.resample(joints, source_fps, fps)
-    if len(joints) < 3:
-        raise UserError(f"{path}: only {len(joints)} frames at {fps} fps; need at least 3")
-    return np.asarray(joints, dtype=np.float32)
+    return motion.resample(joints, source_fps, fps)
 
 
 def crop_for_scoring(path, joints, frame_range, zero_start) -> np.ndarray:
@@ -162,8 +181,14 @@ def load_music_beats(music_dir, music_id, fps) -> np.ndarray:
             raise UserError(f"{precomputed}: expected a 1-D 0/1 beat one-hot at {fps} fps, "
                             f"got shape {beats.shape}")
         return beats.astype(bool)
-    audio_path = aist.find_music_file(music_dir, music_id)
-    samples, _ = music.load_audio(audio_path)
-    beat_frames = music.beat_track_frames(samples, start_bpm=aist.music_tempo(music_id))
+    return audio_beats(aist.find_music_file(music_dir, music_id), fps, aist.music_tempo(music_id))
+
+
+def audio_beats(path, fps, start_bpm=None) -> np.ndarray:
+    """Music-beat one-hot (T,) bool at `fps` of an audio file, beat-tracked as the protocols do
+    (librosa beat_track, sr 10240, hop 512 = 20 fps, tightness 100; start_bpm default 120),
+    beat times placed at round(t * fps)."""
+    samples, _ = music.load_audio(path)
+    beat_frames = music.beat_track_frames(samples, start_bpm=start_bpm)
     num_frames = int(np.ceil(len(samples) / music.MUSIC_SR * fps))
     return beat_frames_to_onehot(np.round(beat_frames * (fps / music.FPS)).astype(np.int64), num_frames)

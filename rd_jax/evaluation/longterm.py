@@ -1,4 +1,4 @@
-"""`python -m rd_jax evaluate-longterm`: FID_k over time for long generated dances (SPEC §5).
+"""FID_k over time for long generated dances (SPEC §5; the `evaluate-longterm` command).
 
 Every `--interval` seconds (default 3) the `--window` seconds (default 1) of motion centred
 there are cut from each generated dance; FID_k of those windows against the same windows of
@@ -8,27 +8,12 @@ motion is read. Writes the numbers as JSON and a PNG plot.
 """
 from __future__ import annotations
 
-
 import numpy as np
-from tqdm import tqdm
 
-from rd_jax.errors import UserError
 from rd_jax.data import files
-from rd_jax.evaluation import cli as evaluate_cli
-from rd_jax.evaluation import features, inputs, metrics, protocols
-
-
-def add_arguments(parser):
-    parser.add_argument("--pred", required=True, help="directory of long generated motions")
-    parser.add_argument("--gt", required=True, help="directory of GT motions, or the AIST++ root with --gt-split")
-    parser.add_argument("--gt-split", choices=evaluate_cli.GT_SPLIT_CHOICES,
-                        help="read GT from <gt>/motions by AIST++ split minus the ignore list")
-    parser.add_argument("--protocol", default="robustdancer", choices=sorted(protocols.PROTOCOLS),
-                        help="fps, zero start and kinetic variant of the features (default robustdancer)")
-    parser.add_argument("--interval", type=float, default=3.0, help="seconds between anchors (default 3)")
-    parser.add_argument("--window", type=float, default=1.0, help="seconds of motion per anchor (default 1)")
-    parser.add_argument("--json", required=True, help="output JSON file")
-    parser.add_argument("--plot", required=True, help="output PNG file")
+from rd_jax.errors import UserError
+from rd_jax.evaluation import features, inputs, metrics, protocols, scoring
+from rd_jax.progress import progress_bar
 
 
 def anchor_windows(num_frames, fps, interval_s, window_s) -> list[tuple[float, int, int]]:
@@ -63,7 +48,7 @@ def longterm_curve(pred_files, gt_files, protocol, interval_s, window_s) -> dict
     if interval_s <= 0:
         raise UserError(f"--interval must be positive, got {interval_s:g}")
     gt_windows = []
-    for path in tqdm(gt_files, desc="ground truth", unit="file"):
+    for path in progress_bar(gt_files, desc="ground truth", unit="file"):
         joints = inputs.load_joints(path, protocol.fps)
         gt_windows.extend(window_kinetic_features(
             joints, anchor_windows(len(joints), protocol.fps, interval_s, window_s), protocol).values())
@@ -71,7 +56,7 @@ def longterm_curve(pred_files, gt_files, protocol, interval_s, window_s) -> dict
         raise UserError(f"the ground truth has {len(gt_windows)} windows of {window_s:g} s at "
                         f"{interval_s:g} s anchors; need at least 2")
     per_anchor = {}
-    for path in tqdm(pred_files, desc="generated", unit="file"):
+    for path in progress_bar(pred_files, desc="generated", unit="file"):
         joints = inputs.load_joints(path, protocol.fps)
         windows = anchor_windows(len(joints), protocol.fps, interval_s, window_s)
         for anchor, value in window_kinetic_features(joints, windows, protocol).items():
@@ -117,17 +102,11 @@ def plot_curve(result, path):
         plt.close(figure)
 
 
-def run(args):
-    protocol = protocols.get_protocol(args.protocol)
-    print(protocol.summary_line())
-    pred_files = inputs.list_motion_files(args.pred)
+def evaluate_longterm(pred_dir, gt, gt_split, protocol, interval_s: float, window_s: float) -> dict:
+    """The curve of longterm_curve for a folder of generated dances against ground truth (a
+    folder, or the AIST++ root with gt_split as in rd_jax.evaluation.scoring)."""
+    pred_files = inputs.list_motion_files(pred_dir)
     if len(pred_files) < 2:
-        raise UserError(f"{args.pred}: FID needs at least 2 generated files, found {len(pred_files)}")
-    gt_files = evaluate_cli.ground_truth_files(args.gt, args.gt_split, protocol)
-    result = longterm_curve(pred_files, gt_files, protocol, args.interval, args.window)
-    plot_curve(result, args.plot)
-    files.atomic_write_json(args.json, result)
-    for anchor, value, count in zip(result["anchors_s"], result["FID_k"], result["generated_windows"]):
-        print(f"  {anchor:7.1f} s  FID_k {'n/a' if value is None else f'{value:.3f}'}  ({count} windows)")
-    print(f"wrote {args.json} and {args.plot}")
-    return 0
+        raise UserError(f"{pred_dir}: FID needs at least 2 generated files, found {len(pred_files)}")
+    gt_files = scoring.ground_truth_files(gt, gt_split, protocol)
+    return longterm_curve(pred_files, gt_files, protocol, interval_s, window_s)

@@ -1,4 +1,4 @@
-"""`python -m rd_jax convert IN OUT [--to pkl|npy|joints] [--fps N]`.
+"""Converting one motion file into another format (the `convert` command).
 
 Formats:
   pkl     AIST++ motion pickle: smpl_poses (T, 72) axis-angle, smpl_trans (T, 3) times
@@ -21,23 +21,6 @@ from rd_jax.errors import DataError
 from rd_jax.export.motion_files import read_motion
 
 FORMATS = ("pkl", "npy", "joints")
-
-
-def add_arguments(parser):
-    parser.add_argument("input", type=pathlib.Path, help="a .pkl, a (T, 219|221) .npy or a (T, 24, 3) .npy")
-    parser.add_argument("output", type=pathlib.Path, help="output file (.pkl, .npy or .joints.npy)")
-    parser.add_argument("--to", choices=FORMATS, default=None,
-                        help="output format (default: from the output name)")
-    parser.add_argument("--fps", type=int, default=motion.FPS,
-                        help="output frame rate for pkl/joints outputs from a pkl input: a divisor "
-                             "of the source rate, e.g. 60 keeps AIST++'s rate (default 20)")
-
-
-def run(args):
-    target = args.to or output_format(args.output)
-    convert(args.input, args.output, target, fps=args.fps)
-    print(f"wrote {args.output} ({target})")
-    return 0
 
 
 def output_format(path) -> str:

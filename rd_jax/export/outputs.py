@@ -13,6 +13,7 @@ blocks are projected onto the nearest rotation first, so all formats describe th
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ from rd_jax import motion, skeleton
 from rd_jax.data import aist
 from rd_jax.export.bvh import write_bvh
 from rd_jax.data.files import atomic_open
+from rd_jax.errors import UserError
 from rd_jax.export.files import ExportError, check_frames
 from rd_jax.export.footlock import foot_lock
 from rd_jax.export.video import write_stick_figure_video
@@ -36,6 +38,16 @@ def output_paths(out_stem, formats=FORMATS) -> dict[str, Path]:
         raise ExportError(f"unknown output format(s) {', '.join(unknown)} (known: {', '.join(FORMATS)})")
     stem = Path(out_stem)
     return {name: stem.with_name(stem.name + FORMAT_SUFFIXES[name]) for name in FORMATS if name in formats}
+
+
+def check_output_directory(out):
+    """UserError when `out` cannot become a directory of new files (checked, not created, here)."""
+    out = Path(out)
+    existing = next(parent for parent in (out, *out.parents) if parent.exists())
+    if not existing.is_dir():
+        raise UserError(f"--out {out}: {existing} is not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise UserError(f"--out {out}: {existing} is not writable")
 
 
 def save_npy(path, array) -> Path:

@@ -73,6 +73,27 @@ def seed_windows(frames, count: int, window: int = motion.WINDOW) -> np.ndarray:
     return np.stack([frames[start:start + window] for start in starts])
 
 
+def seeds_and_exemplars(style, samples: int, seed_clip, stored, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """(seeds (N, W, 221), motion exemplars (N, W, 221)) of one song's N = `samples` dances.
+
+    Sample i takes
+    - with a `seed_clip` (T, 221): the i-th of N evenly spaced W-frame windows of it as its seed,
+      and as motion exemplar the stored exemplar i (mod K) of `style`, or without a style the
+      seed window itself;
+    - without: stored seed i (mod K) of `style` and its stored exemplar.
+    `stored`: rd_jax.data.seeds.StyleSeeds (UserError for a style it has no seed of).
+    """
+    if seed_clip is not None:
+        seed_frames = seed_windows(seed_clip, samples, window)
+        if style is None:
+            return seed_frames, seed_frames
+        _, exemplars = stored.for_genre(style)
+        return seed_frames, exemplars[np.arange(samples) % len(exemplars)]
+    stored_seeds, exemplars = stored.for_genre(style)
+    chosen = np.arange(samples) % len(stored_seeds)
+    return stored_seeds[chosen], exemplars[chosen]
+
+
 class SongConditioning(NamedTuple):
     features: np.ndarray             # (T, 32) float32 music features, looped to T frames
     frames_to_next_beat: np.ndarray  # (T,) int32, from the looped beat events

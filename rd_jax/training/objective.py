@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from rd_jax import motion
 from rd_jax.data.sampler import empty_batch

@@ -1,4 +1,4 @@
-"""`python -m rd_jax train`: train Robust Dancer on a preprocessed cache, resumably.
+"""Training Robust Dancer on a preprocessed cache, resumably (the `train` command).
 
 Workdir layout (rd_jax.workdir): `config.json` (the run's config), `metrics.jsonl` (one JSON
 record per logged step: training metrics, and `validation_*` records every eval_every steps),
@@ -199,16 +199,6 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     return validation
 
 
-def add_arguments(parser):
-    parser.add_argument("--config", required=True,
-                        help=f"training preset: one of {', '.join(config_lib.preset_names())}")
-    parser.add_argument("--data", required=True, help="cache directory written by `python -m rd_jax preprocess`")
-    parser.add_argument("--workdir", required=True, help="run directory: config, metrics, checkpoints")
-    parser.add_argument("--steps", type=int, help="total steps (overrides the preset's)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a config field, e.g. model.fusion=mt, data.paired=true, batch_size=8")
-
-
 def build_config(name: str, overrides: Sequence[str], steps: int | None = None) -> config_lib.TrainConfig:
     """Preset `name` with `--set` overrides and --steps applied."""
     overrides = list(overrides) + ([] if steps is None else [f"steps={steps}"])
@@ -218,13 +208,14 @@ def build_config(name: str, overrides: Sequence[str], steps: int | None = None) 
         raise UserError(str(error)) from None
 
 
-def run(args):
+def train(config: config_lib.TrainConfig, data_dir, workdir) -> dict:
+    """Train `config` on the cache in `data_dir` into `workdir` (see train_and_evaluate), after
+    starting jax.distributed when a multi-host launch asks for it. A diverged run raises a
+    UserError naming the last good checkpoint. Returns the last validation metrics."""
     parallel.initialize_distributed()
-    config = build_config(args.config, args.overrides, args.steps)
     from rd_jax.data.cache import load_cache
-    dataset = load_cache(args.data, beat_cap=config.model.beat_cap)  # raises DataError, a UserError
+    dataset = load_cache(data_dir, beat_cap=config.model.beat_cap)  # raises DataError, a UserError
     try:
-        train_and_evaluate(config, args.workdir, dataset)
+        return train_and_evaluate(config, workdir, dataset)
     except FloatingPointError as error:  # diverged: the message names the last good checkpoint
         raise UserError(f"training diverged: {error}") from None
-    return 0

@@ -1,4 +1,4 @@
-"""`python -m rd_jax synthdance --out DIR [--styles N] [--minutes M] [--seed S]`."""
+"""`python -m rd_jax synthdance --out DIR [--styles N] [--minutes M] [--seed S]` (rd_jax.synthdance.world)."""
 from __future__ import annotations
 
 import time

@@ -1,0 +1,59 @@
+"""`rd-jax <command>` / `python -m rd_jax <command>`: one entry point for every job.
+
+Each command is a thin adapter in its own module of this package: `add_arguments(parser)`
+declares its options, `run(args)` parses them, calls the Python API (rd_jax.api, or the one
+library function of a command the API does not cover) and prints. A UserError from below
+becomes one `error:` line and exit status 2. Modules are imported only when their command
+runs, so `--help` stays fast. A new command is one entry below plus its module.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import pathlib
+import sys
+
+from rd_jax.errors import UserError
+
+# command -> (module, one-line help)
+COMMANDS = {
+    "preprocess": ("rd_jax.cli.preprocess", "turn an AIST++ tree into a training cache"),
+    "convert": ("rd_jax.cli.convert", "convert between AIST++ .pkl, 219-D .npy and joints .npy"),
+    "evaluate": ("rd_jax.cli.evaluate", "score generated dances under a named protocol"),
+    "evaluate-longterm": ("rd_jax.cli.evaluate_longterm", "FID_k over time for long generated dances"),
+    "train": ("rd_jax.cli.train", "train a model on a preprocessed cache"),
+    "generate": ("rd_jax.cli.generate", "generate dances for music files from a checkpoint"),
+    "synthdance": ("rd_jax.cli.synthdance", "write the procedural SynthDance dataset in AIST++ format"),
+    "demo": ("rd_jax.cli.demo", "generate 30 s of dance with the bundled model"),
+}
+
+
+def program_name() -> str:
+    """How the user started us: the `rd-jax` console script, else `python -m rd_jax`."""
+    return "rd-jax" if pathlib.Path(sys.argv[0]).name == "rd-jax" else "python -m rd_jax"
+
+
+def build_parser(commands=COMMANDS) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=program_name(), description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="<command>", required=True)
+    for name, (module, help_text) in commands.items():
+        sub.add_parser(name, help=help_text, add_help=False)
+    return parser
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    if not argv or argv[0] not in COMMANDS:
+        parser.parse_args(argv)  # prints usage / the command list and exits
+        return 2
+    name, rest = argv[0], argv[1:]
+    module = importlib.import_module(COMMANDS[name][0])
+    command_parser = argparse.ArgumentParser(prog=f"{program_name()} {name}", description=COMMANDS[name][1])
+    module.add_arguments(command_parser)
+    args = command_parser.parse_args(rest)
+    try:
+        return int(module.run(args) or 0)
+    except UserError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2

@@ -1,0 +1,103 @@
+"""`python -m rd_jax demo`: 30 s of dance to a bundled CC0 clip (or your music) with the bundled model.
+
+    python -m rd_jax demo [--music FILE | --clip NAME] [--style GENRE] [--seconds S] [--out DIR]
+
+1. The music (by default the bundled clip `amen`, rd_jax/assets/music/) is checked, then
+   looped or cut to `--seconds` and written as a WAV in a temporary folder, so the model's
+   conditioning, the mp4's soundtrack and the BeatAlign music beats all come from that one
+   audio signal.
+2. rd_jax.api.generate dances to it with the bundled model (rd_jax/assets/bundled_model/, a
+   training workdir; `--model` takes any other) from the stored seed of the style, and
+   rd_jax.api.save writes `<out>/<music name>.{pkl,npy,bvh,mp4}` and `<out>/<music name>_joints.npy`.
+3. The BeatAlign of the generated frames (all frames after the 2 s seed) is computed from the
+   dance's joints with the robustdancer protocol's beat detector (SPEC §5: kinematic beats =
+   order-3 minima of the root-relative joint speed, music beats from beat_track, sigma 1 frame)
+   and printed with the list of files.
+
+Nothing is written before the music, the style and the model have been checked.
+"""
+from __future__ import annotations
+
+import pathlib
+import tempfile
+import time
+
+import numpy as np
+
+from rd_jax import api, motion
+from rd_jax.bundled import BUNDLED_CLIPS, BUNDLED_MODEL, DEFAULT_CLIP, MUSIC_DIR
+from rd_jax.data import aist, music, seeds
+from rd_jax.errors import UserError
+from rd_jax.evaluation import inputs as evaluation_inputs, protocols
+from rd_jax.evaluation.scoring import beat_align
+from rd_jax.export import FORMATS
+
+DEFAULT_SECONDS = 30.0
+DEFAULT_OUT = pathlib.Path("demo_output")
+BEAT_PROTOCOL = "robustdancer"
+
+
+def add_arguments(parser):
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--music", type=pathlib.Path, metavar="FILE",
+                        help="your own song (wav, flac, ogg, mp3), looped or cut to --seconds")
+    source.add_argument("--clip", choices=sorted(BUNDLED_CLIPS), default=DEFAULT_CLIP,
+                        help=f"bundled CC0 clip (default: {DEFAULT_CLIP}; see rd_jax/assets/music/NOTICE.md)")
+    parser.add_argument("--style", metavar="GENRE",
+                        help="genre code or name to dance in (default: the clip's style; for --music the "
+                             "genre of an AIST++ music id file name, else the model's first style)")
+    parser.add_argument("--seconds", type=float, default=DEFAULT_SECONDS,
+                        help=f"length of the dance including the 2 s seed (default: {DEFAULT_SECONDS:g})")
+    parser.add_argument("--out", type=pathlib.Path, default=DEFAULT_OUT,
+                        help=f"output directory (default: {DEFAULT_OUT})")
+    parser.add_argument("--model", type=pathlib.Path, default=BUNDLED_MODEL,
+                        help="training workdir of the model (default: the bundled model)")
+
+
+def generated_beat_align(joints: np.ndarray, music_beats: np.ndarray, seed_frames: int):
+    """BeatAlign of (T, 24, 3) joints at 20 fps against (T,) music beats over frames
+    [seed_frames, T), with the robustdancer protocol's detector -> (score, that protocol)."""
+    protocol = protocols.get_protocol(BEAT_PROTOCOL).with_crop(seed_frames, frames=None)
+    return beat_align(protocol, joints, music_beats), protocol
+
+
+def run(args):
+    started = time.perf_counter()
+    if not args.model.is_dir():
+        where = "the bundled model is missing" if args.model == BUNDLED_MODEL else "no such directory"
+        raise UserError(f"{args.model}: {where}; pass --model with a training workdir")
+    model = api.load_model(args.model)
+    seed_frames = model.config.window
+    if not np.isfinite(args.seconds) or round(args.seconds * motion.FPS) <= seed_frames:
+        raise UserError(f"--seconds must be longer than the {seed_frames / motion.FPS:g} s seed, "
+                        f"got {args.seconds:g}")
+    source = args.music if args.music is not None else MUSIC_DIR / BUNDLED_CLIPS[args.clip].file
+    stored = model.stored_seeds()
+    preferred = BUNDLED_CLIPS[args.clip].style if args.music is None else aist.music_file_genre(source)
+    style = seeds.choose_style(args.style, preferred, stored.genres)
+    stored.for_genre(style)  # UserError when the model has no seed of a requested style
+    api.check_save(args.out, FORMATS)
+
+    with tempfile.TemporaryDirectory(prefix="rd_jax_demo_") as folder:
+        looped, source_seconds = music.write_looped_audio(source, args.seconds, folder)
+        dances = api.generate(model, looped, seconds=args.seconds, style=style)
+        (paths,) = api.save(dances, args.out, FORMATS)
+        joints = dances.joints[0, :dances.lengths[0]]
+        music_beats = evaluation_inputs.audio_beats(looped, motion.FPS, music.start_bpm_for(source))[:len(joints)]
+    score, protocol = generated_beat_align(joints, music_beats, seed_frames)
+
+    start, _ = protocol.score_range
+    print(f"\ndemo: {len(joints) / motion.FPS:g} s of dance ({len(joints)} frames at {motion.FPS} fps, "
+          f"the first {seed_frames} the seed) in style {style} "
+          f"({aist.GENRE_NAMES[aist.genre_index(style)]})")
+    print(f"music: {source} ({source_seconds:.2f} s, "
+          f"{'looped' if source_seconds < args.seconds else 'cut'} to {args.seconds:g} s)")
+    print(f"model: {args.model}")
+    print(f"files in {args.out.resolve()}:")
+    for name, path in paths.items():
+        print(f"  {name:<7} {path.name}")
+    print(f"BeatAlign {score:.3f} over frames [{start}:{len(joints)}] with the {BEAT_PROTOCOL} protocol's "
+          f"beat detector (kinematic beats: order-{protocol.beat_order} minima of the root-relative joint "
+          f"speed; {int(music_beats.sum())} beat_track music beats; sigma {protocol.beat_sigma:g} frame)")
+    print(f"done in {time.perf_counter() - started:.0f} s")
+    return 0

@@ -1,0 +1,87 @@
+"""`python -m rd_jax generate`: dances for music files from a trained checkpoint
+(rd_jax.api.generate, then rd_jax.api.save).
+
+Per song: music features and beats over the whole track (onsets by default, SPEC §1.4 / §4),
+repeated end to end when `--seconds` asks for more than the song; a 40-frame seed; one
+batched rollout for every song and all `--samples`; every requested format via
+rd_jax.export.write_outputs.
+
+Seeds and samples: the model runs without dropout, so samples differ by their seed and
+motion style exemplar. Sample i takes
+- with `--seed-motion`: the i-th of N evenly spaced 40-frame windows of the clip as its seed,
+  and as motion exemplar the stored exemplar i (mod K) of `--style`, or without `--style`
+  the seed window itself;
+- without: stored seed i (mod K) of the style and its stored exemplar, where the style is
+  `--style` or the genre of the song's AIST++ music id (mBR0.wav -> BR).
+Output files: `<out>/<song>.<ext>`, or `<out>/<song>_sample<i>.<ext>` for several samples;
+frames 0..39 are the seed, frame t is aligned with music time t / 20 s.
+
+Every input (checkpoint, style, seed, each song) is checked before anything is generated.
+"""
+from __future__ import annotations
+
+import pathlib
+
+from rd_jax import api
+from rd_jax.data import aist, music
+from rd_jax.errors import UserError
+from rd_jax.export import FORMATS, output_paths
+
+
+def add_arguments(parser):
+    parser.add_argument("--checkpoint", required=True, type=pathlib.Path,
+                        help="training workdir (holds checkpoints/, config.json, style_seeds.npz)")
+    parser.add_argument("--step", default="best",
+                        help="which checkpoint: best (lowest validation loss), latest, or a step number")
+    parser.add_argument("--music", required=True, nargs="+", type=pathlib.Path, metavar="FILE",
+                        help="songs, any format librosa reads (wav, flac, ogg, mp3)")
+    parser.add_argument("--seed-motion", type=pathlib.Path, metavar="FILE",
+                        help="seed clip: 219-D .npy at 20 fps, AIST++ .pkl or SMPL-skeleton .bvh "
+                             "(at least 40 frames at 20 fps); default: a stored seed of the style")
+    parser.add_argument("--style", metavar="GENRE",
+                        help=f"genre code ({' '.join(aist.GENRES)}) or name; default: the genre of "
+                             "each song's AIST++ music id")
+    parser.add_argument("--seconds", type=float,
+                        help="length of each dance including the 2 s seed (default: the song's "
+                             "length; a longer dance loops the music)")
+    parser.add_argument("--samples", type=int, default=1, help="dances per song, generated in one batch")
+    parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("generated"), help="output directory")
+    parser.add_argument("--formats", default=",".join(FORMATS),
+                        help=f"comma-separated subset of {','.join(FORMATS)} (default: all)")
+    parser.add_argument("--beats", choices=music.BEAT_SOURCES, default="onset",
+                        help="music events driving the beat context (default: onset, as the paper)")
+
+
+def parse_formats(text: str) -> tuple[str, ...]:
+    formats = tuple(part.strip() for part in text.split(",") if part.strip())
+    if not formats:
+        raise UserError("--formats is empty")
+    output_paths("dance", formats)  # ExportError (a UserError) for unknown names
+    return formats
+
+
+def music_id_style(path: pathlib.Path) -> str:
+    """Without --style or --seed-motion, a song dances in the genre of its AIST++ music id."""
+    genre = aist.music_file_genre(path)
+    if genre is None:
+        raise UserError(f"{path}: no style to dance in: its name is not an AIST++ music id; "
+                        "pass --style or --seed-motion")
+    return genre
+
+
+def run(args):
+    if args.samples < 1:
+        raise UserError(f"--samples must be at least 1, got {args.samples}")
+    if args.seconds is not None and not args.seconds > 0:
+        raise UserError(f"--seconds must be positive, got {args.seconds}")
+    style = None if args.style is None else aist.parse_style(args.style)
+    formats = parse_formats(args.formats)
+    api.check_save(args.out, formats)
+    model = api.load_model(args.checkpoint, args.step)
+    if style is None and args.seed_motion is None:
+        style = [music_id_style(path) for path in args.music]
+    dances = api.generate(model, args.music, seconds=args.seconds, style=style, seed_motion=args.seed_motion,
+                          samples=args.samples, beats=args.beats)
+    api.save(dances, args.out, formats)
+    print(f"{len(dances.names)} dance(s) of {len(args.music)} song(s) -> {args.out}")
+    return 0

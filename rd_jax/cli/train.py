@@ -1,0 +1,20 @@
+"""`python -m rd_jax train --config NAME --data CACHE --workdir DIR` (rd_jax.training.train)."""
+from __future__ import annotations
+
+from rd_jax.training import config as config_lib
+from rd_jax.training.train import build_config, train
+
+
+def add_arguments(parser):
+    parser.add_argument("--config", required=True,
+                        help=f"training preset: one of {', '.join(config_lib.preset_names())}")
+    parser.add_argument("--data", required=True, help="cache directory written by `python -m rd_jax preprocess`")
+    parser.add_argument("--workdir", required=True, help="run directory: config, metrics, checkpoints")
+    parser.add_argument("--steps", type=int, help="total steps (overrides the preset's)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config field, e.g. model.fusion=mt, data.paired=true, batch_size=8")
+
+
+def run(args):
+    train(build_config(args.config, args.overrides, args.steps), args.data, args.workdir)
+    return 0
