@@ -35,13 +35,17 @@ VALIDATION_METRIC = "validation_loss"
 RESUMABLE_FIELDS = ("steps", "log_every", "eval_every", "checkpoint_every", "keep_checkpoints")
 
 
-class _SkipMissingMetricWarning(logging.Filter):
-    # Checkpoints between validations carry no metric by design; orbax warns about each one.
+# What orbax warns about (through absl logging) that is by design here: checkpoints between
+# validations carry no metric, and generation opens the checkpoints read-only.
+_EXPECTED_ORBAX_WARNINGS = ("did not provide metrics", "Given directory is read only")
+
+
+class _SkipExpectedOrbaxWarnings(logging.Filter):
     def filter(self, record):
-        return "did not provide metrics" not in record.getMessage()
+        return not any(text in record.getMessage() for text in _EXPECTED_ORBAX_WARNINGS)
 
 
-logging.getLogger("absl").addFilter(_SkipMissingMetricWarning())
+logging.getLogger("absl").addFilter(_SkipExpectedOrbaxWarnings())
 
 
 def checkpoint_directory(workdir) -> pathlib.Path:
@@ -60,7 +64,8 @@ def open_manager(workdir, keep: int = 3, *, read_only: bool = False) -> ocp.Chec
     options = ocp.CheckpointManagerOptions(
         best_fn=validation_loss, best_mode="min", preservation_policy=None if read_only else preservation,
         # Synchronous: the next train step donates the state buffers being saved.
-        enable_async_checkpointing=False, create=not read_only, read_only=read_only)
+        enable_async_checkpointing=False, create=not read_only, read_only=read_only,
+        save_interval_steps=0 if read_only else 1)  # what orbax sets itself, with a warning, for read-only
     return ocp.CheckpointManager(checkpoint_directory(workdir), options=options)
 
 

@@ -112,3 +112,14 @@ def test_bad_audio_gives_clear_errors(tmp_path):
     for name, message in expected.items():
         with pytest.raises(DataError, match=f"{name}: .*{message}"):
             music.load_audio(tmp_path / name)
+
+
+def test_a_broken_mp3_is_one_error_without_decoder_notes(tmp_path, capfd):
+    """libmpg123 prints notes about a broken mp3 straight to file descriptor 2; the error is
+    all the user sees."""
+    path = tmp_path / "broken.mp3"
+    path.write_bytes(np.random.default_rng(0).integers(0, 256, 20000, dtype=np.uint8).tobytes())
+    with pytest.raises(DataError, match="broken.mp3: cannot decode audio"):
+        music.load_audio(path)
+    captured = capfd.readouterr()
+    assert captured.err == "" and captured.out == ""

@@ -2,6 +2,8 @@
 seeds, bad inputs (each a clear UserError with nothing written)."""
 import json
 import shutil
+import subprocess
+import sys
 
 import chex
 import imageio_ffmpeg
@@ -101,6 +103,18 @@ def test_samples_from_stored_seeds_differ_and_a_long_dance_loops_the_song(
     assert np.abs(first - second).max() > 1e-3
     stored_seeds, _ = seeds.load_style_seeds(tiny_checkpoint / seeds.STYLE_SEEDS_FILE).for_genre("HO")
     np.testing.assert_allclose(second[:40], stored_seeds[1][:, :motion.POSE_DIM], atol=1e-5)
+
+
+def test_generate_into_a_log_prints_its_summary_line_only(tiny_checkpoint, aist_tree, tmp_path):
+    """Output that is not a terminal (a log file, CI) gets no library log lines (orbax's
+    read-only notes) and no progress-bar drawing, with two songs' nested bars."""
+    songs = [aist_tree.music_dir / "mBR0.wav", aist_tree.music_dir / "mPO1.wav"]
+    result = subprocess.run([sys.executable, "-m", "rd_jax", "generate", "--checkpoint", str(tiny_checkpoint),
+                             "--music", *map(str, songs), "--seconds", str(SECONDS), "--out", str(tmp_path),
+                             "--formats", "npy,mp4"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == ""
+    assert result.stdout == f"2 dance(s) of 2 song(s) -> {tmp_path}\n"
 
 
 @pytest.fixture(scope="module")

@@ -92,6 +92,8 @@ def test_tiny_training_lowers_the_loss_and_checkpoints_with_validation(runs):
     assert json.loads((workdir / "config.json").read_text())["model"]["fusion"] == "cln"
     assert (workdir / "style_seeds.npz").is_file()
     assert "training on 1 cpu device(s)" in logs["reference"]
+    # a log holds no library log lines and no progress-bar drawing (carriage returns, cursor codes)
+    assert "absl" not in logs["reference"] and "\r" not in logs["reference"] and "\x1b[" not in logs["reference"]
 
 
 def test_sigkilled_run_resumes_bit_for_bit(runs, aist_cache):
@@ -111,7 +113,8 @@ def test_sigkilled_run_resumes_bit_for_bit(runs, aist_cache):
     resumed_from = max(int(p.name) for p in checkpoints.iterdir() if p.name.isdigit())
     assert resumed_from < STEPS, "the run finished before it could be killed"
 
-    finish(start(args, environment()))
+    log = finish(start(args, environment()))
+    assert f"resumed from step {resumed_from}" in log
     reference, resumed = training_records(root / "reference"), training_records(workdir)
     assert sorted(resumed) == list(range(1, STEPS + 1)), "each step is logged exactly once"
     after = range(resumed_from + 1, STEPS + 1)

@@ -7,7 +7,10 @@ floor(N / 512) + 1, from which the trailing frame past the end is dropped).
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import pathlib
+import sys
 import warnings
 from typing import NamedTuple
 
@@ -43,11 +46,27 @@ def num_frames(num_samples: int) -> int:
     return -(-int(num_samples) // HOP)
 
 
+@contextlib.contextmanager
+def _native_stderr_silenced():
+    """Point file descriptor 2 at /dev/null for the block: the mp3 decoder inside libsndfile
+    (libmpg123) prints notes about a broken file straight to it, and the caller reports the
+    failure in one line instead."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def _decode(path):
     """librosa.load at the file's own rate and channel count -> (samples (N,) or (C, N), rate)."""
     import librosa
 
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _native_stderr_silenced():
         # librosa announces its audioread fallback; a failure is reported by the caller instead
         warnings.filterwarnings("ignore", message="PySoundFile failed")
         warnings.filterwarnings("ignore", category=FutureWarning)

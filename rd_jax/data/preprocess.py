@@ -14,11 +14,11 @@ import multiprocessing
 import pathlib
 
 import numpy as np
-from tqdm import tqdm
 
 from rd_jax import skeleton
 from rd_jax.data import aist, cache, files, labels, music
 from rd_jax.errors import DataError
+from rd_jax.progress import progress_bar
 
 
 def sequence_settings(contact_threshold_m_s: float) -> dict:
@@ -98,7 +98,7 @@ def preprocess(aist_dir, music_dir, out_dir, *, workers: int = 1, beat_source: s
         if not cache.is_complete(target, cache.MOTION_KEYS, seq_settings):
             jobs.append(("sequence", path, target, contact_threshold_m_s))
 
-    with tqdm(total=len(jobs), desc="preprocess", unit="file", disable=not progress or not jobs) as bar:
+    with progress_bar(total=len(jobs), enabled=progress and bool(jobs), desc="preprocess", unit="file") as bar:
         if workers > 1 and len(jobs) > 1:
             # forkserver: a fresh server imports the heavy modules once and forks the workers
             # from itself, so they start fast, and never from this process, which may have

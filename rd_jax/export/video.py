@@ -15,11 +15,11 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
-from tqdm import tqdm
 
 from rd_jax import skeleton
 from rd_jax.data.files import atomic_path
 from rd_jax.export.files import ExportError
+from rd_jax.progress import progress_bar
 
 WIDTH, HEIGHT = 640, 360  # even sizes: yuv420p needs them
 _DPI = 100
@@ -141,8 +141,8 @@ def write_stick_figure_video(path, joints, fps: float, music_path=None, title: s
         command = _ffmpeg_command(temporary, fps, len(joints) / fps, music)
         encoder = subprocess.Popen(command, stdin=subprocess.PIPE, stderr=log)
         try:
-            for frame in tqdm(range(len(joints)), desc=f"video {path.name}", unit="frame",
-                              disable=not progress, leave=False):
+            for frame in progress_bar(range(len(joints)), enabled=progress, desc=f"video {path.name}",
+                                      unit="frame", leave=False):
                 encoder.stdin.write(canvas.render(frame).tobytes())
         except BrokenPipeError:
             pass  # ffmpeg stopped early; its exit status and log below say why

@@ -20,10 +20,10 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm import tqdm
 
 from rd_jax import motion
 from rd_jax.model import ModelConfig, RobustDancer
+from rd_jax.progress import progress_bar
 
 
 def step_count(num_frames: int, window: int, stride: int) -> int:
@@ -201,14 +201,14 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
         step (the motion exemplar stays deterministic); None = deterministic.
       music_exemplar: (B, 40, 32) fixed music exemplar; None = the window ending at each frame.
       chunk_steps: bucket size (steps) of the compiled program; one progress update per chunk.
-      progress: show a tqdm bar.
+      progress: show a progress bar (on a terminal).
     Returns:
       (B, max(num_frames), 221) float32 frames, seed first; zeros past each dance's length.
     """
     run = prepare_rollout(model, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
                           num_frames, stride=stride, rng=rng, music_exemplar=music_exemplar, chunk_steps=chunk_steps)
     state = run.state
-    with tqdm(total=run.steps, desc="rollout", unit="step", disable=not progress) as bar:
+    with progress_bar(total=run.steps, enabled=progress, desc="rollout", unit="step") as bar:
         for chunk, first_t in enumerate(run.chunk_starts):
             state = jax.block_until_ready(run.run_chunk(params, state, run.inputs, jnp.int32(first_t)))
             bar.update(min(chunk_steps, run.steps - chunk * chunk_steps))

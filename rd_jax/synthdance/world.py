@@ -30,9 +30,9 @@ import tempfile
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from tqdm import tqdm
 
 from rd_jax.data import aist
+from rd_jax.progress import progress_bar
 from rd_jax.synthdance import moves
 from rd_jax.synthdance.music import AUDIO_SR, beat_times, synthesize_piece
 from rd_jax.synthdance.styles import STYLE_ORDER, STYLES, TEST_MUSIC, DanceStyle
@@ -298,7 +298,7 @@ def _write_into(root: pathlib.Path, plan: WorldPlan, progress: bool) -> None:
     manifest = {"seed": plan.seed, "styles": list(plan.styles), "motion_fps": MOTION_FPS,
                 "audio_sr": AUDIO_SR, "pieces": {}, "sequences": {}}
     items = [("piece", p) for p in plan.pieces] + [("dance", d) for d in plan.dances]
-    for kind, item in tqdm(items, desc="synthdance", unit="item", disable=not progress):
+    for kind, item in progress_bar(items, enabled=progress, desc="synthdance", unit="item"):
         if kind == "piece":
             samples, beats = render_piece_plan(item, plan.seed)
             soundfile.write(music / f"{item.music_id}.wav", samples, AUDIO_SR, subtype="PCM_16")

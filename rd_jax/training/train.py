@@ -21,6 +21,7 @@ from rd_jax import workdir as workdir_lib
 from rd_jax.data import files, seeds
 from rd_jax.errors import UserError
 from rd_jax.model.robust_dancer import RobustDancer, init_params as init_model_params
+from rd_jax.progress import progress_bar
 from rd_jax.training import checkpoint, config as config_lib, objective, parallel, state as state_lib
 
 
@@ -91,8 +92,8 @@ def evaluate(eval_step, params, sampler, data_config, mesh) -> dict:
     """Teacher-forced validation metrics, averaged over every sample of the validation split."""
     totals, count = {}, 0
     batches = sampler.validation_batches(data_config.validation_split, data_config.validation_batch_size)
-    for batch in tqdm.tqdm(batches, desc="validation", unit="batch", leave=False,
-                           disable=jax.process_index() != 0):
+    for batch in progress_bar(batches, enabled=jax.process_index() == 0, desc="validation", unit="batch",
+                              leave=False):
         size = len(batch["style"])
         for name, value in jax.device_get(eval_step(params, parallel.place_batch(batch, mesh))).items():
             totals[name] = totals.get(name, 0.0) + float(value) * size
@@ -154,6 +155,8 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
         base_rng = restored.base_rng
         sampler.restore(restored.sampler_state)
     start_step = 0 if restored is None else restored.step
+    if primary and restored is not None:
+        tqdm.tqdm.write(f"resumed from step {start_step}")
     base_rng = jax.device_put(base_rng, replicated)
     if primary:
         _write_atomically(workdir / workdir_lib.CONFIG_FILE, json.dumps(config_dict, indent=2) + "\n")
@@ -165,7 +168,7 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     train_step = state_lib.make_train_step(loss_fn, optimizer, schedule, mesh)
     eval_step = state_lib.make_eval_step(loss_fn)
     validation = {}
-    bar = tqdm.tqdm(total=config.steps, initial=start_step, unit="step", desc="train", disable=not primary)
+    bar = progress_bar(total=config.steps, initial=start_step, enabled=primary, unit="step", desc="train")
     for step in range(start_step, config.steps):
         batch = parallel.place_batch(sampler.next_batch(), mesh)
         train_state, metrics = train_step(train_state, batch, base_rng)
