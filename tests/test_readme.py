@@ -1,5 +1,6 @@
 """The README's commands: the two-command quick start matches .ci/run, and every
-`python -m rd_jax ...` line in its code blocks names a known command with valid arguments."""
+`python -m rd_jax ...` or `rd-jax ...` line in its code blocks names a known command with valid
+arguments."""
 import argparse
 import importlib
 import pathlib
@@ -28,8 +29,13 @@ def section(markdown: str, title: str) -> str:
 
 
 def rd_jax_invocations() -> list[str]:
-    lines = [line for line in code_block_lines(README) if "-m rd_jax" in line]
-    return [line[line.index("-m rd_jax") + len("-m rd_jax"):] for line in lines]
+    """What follows `-m rd_jax` or the `rd-jax` console script in every code line that runs one."""
+    invocations = []
+    for line in code_block_lines(README):
+        for entry in ("-m rd_jax", "bin/rd-jax"):
+            if entry in line:
+                invocations.append(line[line.index(entry) + len(entry):])
+    return invocations
 
 
 def test_quick_start_is_two_commands_and_the_test_one_is_what_ci_runs():
