@@ -5,8 +5,8 @@
 
 Generates `--seconds` of dance (2 s seed included) for each bundled CC0 clip in the style the
 demo uses, and for every `--music FILE:GENRE`, from the first `--samples` stored seeds of that
-style, all in one batched rollout (rd_jax.generate). For every dance it prints, over the
-generated frames:
+style, in one batch per song (rd_jax.generate). For every dance it prints, over the generated
+frames:
 - travel: the largest horizontal distance of the root from where the seed left it (m);
 - root height range (m) and how far the lowest joint sinks below the seed's floor (the
   lowest joint height over the seed; m, 0 when it never does);
@@ -88,7 +88,7 @@ def main(argv=None) -> int:
     styles = [seeds.choose_style(None, style, model.styles) for _, style in songs]
     report = {"model": str(args.model), "step": model.step, "seconds": args.seconds, "songs": []}
     dances = rd_jax.generate(model, [path for path, _ in songs], seconds=args.seconds, style=styles,
-                             samples=args.samples, progress=False)
+                             samples=args.samples, per_song_batches=True, progress=False)
     for index, ((path, _), style) in enumerate(zip(songs, styles)):
         rows = range(index * args.samples, (index + 1) * args.samples)
         health = [dance_health(dances.frames[i, :dances.lengths[i]], config.window) for i in rows]

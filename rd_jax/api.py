@@ -163,7 +163,8 @@ def _song_name(song) -> str:
 
 
 def generate(model: Model, music, *, seconds: float | None = None, style=None, seed_motion=None,
-             samples: int = 1, beats: str = "onset", key=None, progress: bool = True) -> Dances:
+             samples: int = 1, beats: str = "onset", key=None, per_song_batches: bool = False,
+             progress: bool = True) -> Dances:
     """Dances for songs (SPEC §4), all of them from one jitted batched rollout.
 
     Args:
@@ -182,6 +183,10 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
         or with `seed_motion` the i-th of `samples` evenly spaced windows of the clip.
       beats: the music events behind the beat context, "onset" (the paper) or "beat_track".
       key: a jax PRNG key to sample with dropout on at every step; None: deterministic.
+      per_song_batches: one rollout per song (batch = samples) instead of one for all: what
+        the `generate` command does, so that its files repeat earlier runs bit for bit (XLA's
+        float rounding depends on the batch size and on the longest song in it; the dances
+        agree to that rounding, which a long rollout amplifies).
       progress: show progress bars (on a terminal).
     Returns:
       Dances; the first W (= model.config.window) frames of each are its seed.
@@ -229,16 +234,13 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
                       "the others repeat them (the model is deterministic; use a longer --seed-motion)")
 
     lengths = np.repeat([song.num_frames for song in planned], samples)
-    features = np.zeros((len(lengths), lengths.max(), config.music_dim), np.float32)
-    frames_to_next_beat = np.full((len(lengths), lengths.max()), config.beat_cap, np.int32)
-    for index, song in enumerate(planned):
-        rows = slice(index * samples, (index + 1) * samples)
-        features[rows, :song.num_frames] = song.conditioning.features
-        frames_to_next_beat[rows, :song.num_frames] = song.conditioning.frames_to_next_beat
-    generated = rollout.rollout(model.module, {"params": model.params},
-                                np.concatenate([song.seed_frames for song in planned]), features,
-                                frames_to_next_beat, np.concatenate([song.motion_exemplars for song in planned]),
-                                lengths, rng=key, progress=progress)
+    batches = [[song] for song in planned] if per_song_batches else [planned]
+    generated = np.zeros((len(lengths), lengths.max(), config.frame_dim), np.float32)
+    first_row = 0
+    for batch in batches:
+        dances = _roll_out(model, batch, samples, key, progress)
+        generated[first_row:first_row + len(dances), :dances.shape[1]] = dances
+        first_row += len(dances)
     joints = np.zeros(generated.shape[:2] + (24, 3), np.float32)
     for index, length in enumerate(lengths):  # as rd_jax.export.write_outputs computes them
         pose = motion.rigid_frames(generated[index, :length].astype(np.float64))[:, :motion.POSE_DIM]
@@ -249,6 +251,20 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
     return Dances(generated[..., :motion.POSE_DIM], generated[..., motion.POSE_DIM:], joints, lengths,
                   tuple(names), per_dance(lambda song: song.music.name), per_dance(lambda song: song.style),
                   per_dance(lambda song: song.music.path))
+
+
+def _roll_out(model: Model, songs: list[_Song], samples: int, key, progress: bool) -> np.ndarray:
+    """The dances of `songs` (song-major) from one rollout -> (N, max frames, 221), zero-padded."""
+    lengths = np.repeat([song.num_frames for song in songs], samples)
+    features = np.zeros((len(lengths), lengths.max(), model.config.music_dim), np.float32)
+    frames_to_next_beat = np.full((len(lengths), lengths.max()), model.config.beat_cap, np.int32)
+    for index, song in enumerate(songs):
+        rows = slice(index * samples, (index + 1) * samples)
+        features[rows, :song.num_frames] = song.conditioning.features
+        frames_to_next_beat[rows, :song.num_frames] = song.conditioning.frames_to_next_beat
+    return rollout.rollout(model.module, {"params": model.params}, np.concatenate([song.seed_frames for song in songs]),
+                           features, frames_to_next_beat, np.concatenate([song.motion_exemplars for song in songs]),
+                           lengths, rng=key, progress=progress)
 
 
 def check_save(out_dir, formats=FORMATS):

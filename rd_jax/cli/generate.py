@@ -3,8 +3,8 @@
 
 Per song: music features and beats over the whole track (onsets by default, SPEC §1.4 / §4),
 repeated end to end when `--seconds` asks for more than the song; a 40-frame seed; one
-batched rollout for every song and all `--samples`; every requested format via
-rd_jax.export.write_outputs.
+batched rollout for all `--samples` (a song at a time, so the files repeat earlier runs bit for
+bit); every requested format via rd_jax.export.write_outputs.
 
 Seeds and samples: the model runs without dropout, so samples differ by their seed and
 motion style exemplar. Sample i takes
@@ -81,7 +81,7 @@ def run(args):
     if style is None and args.seed_motion is None:
         style = [music_id_style(path) for path in args.music]
     dances = api.generate(model, args.music, seconds=args.seconds, style=style, seed_motion=args.seed_motion,
-                          samples=args.samples, beats=args.beats)
+                          samples=args.samples, beats=args.beats, per_song_batches=True)
     api.save(dances, args.out, formats)
     print(f"{len(dances.names)} dance(s) of {len(args.music)} song(s) -> {args.out}")
     return 0

@@ -1,1 +1,1 @@
-"""Dance generation: the autoregressive rollout, seed motions, stored style seeds, `generate`."""
+"""Dance generation: the jitted autoregressive rollout and what it conditions on (seed clips, looped music)."""
