@@ -106,6 +106,51 @@ def test_unpaired_never_pairs_a_dance_with_its_own_music(dataset):
             assert dataset.music[exemplar].genre == dataset.music[positive].genre == record.genre
 
 
+def test_exemplar_and_history_never_hold_the_target_dances_frames(dataset):
+    """The motion exemplar and the history come from another dance of the style, in training
+    and validation batches, so the history attention cannot copy the frames to predict."""
+    records = {r.name: r for r in dataset.sequences}
+    owner = {}  # bytes of every frame of the cache -> its dance
+    for record in records.values():
+        for frame in record.frames:
+            owner[frame.tobytes()] = record.name
+
+    def check(batch, sources):
+        for b in range(len(batch["motion"])):
+            target, _ = find_window(batch["motion"][b], sources)
+            history = batch["history"][b][batch["history_mask"][b]]
+            for field, frames in (("motion_exemplar", batch["motion_exemplar"][b]), ("history", history)):
+                dances = {owner[frame.tobytes()] for frame in frames}
+                assert len(dances) == 1 and target not in dances, (field, target, dances)
+                assert records[dances.pop()].genre_index == records[target].genre_index
+
+    train = {name: r.frames for name, r in usable_train(dataset).items()}
+    for paired in (False, True):
+        sampler = make(dataset, paired=paired, mirror=False, history_frames=60)
+        for _ in range(4):
+            check(sampler.next_batch(), train)
+        # The fixture's validation split has one dance per style: its exemplars and history
+        # come from the training dances.
+        val = {r.name: r.frames for r in dataset.split("val")}
+        for batch in sampler.validation_batches("val", 8):
+            check(batch, val)
+
+
+def test_a_style_with_a_single_dance_is_refused(dataset):
+    first_br = next(r for r in usable_train(dataset).values() if r.genre == "BR")
+    one_br_dance = dataclasses.replace(dataset, sequences=[
+        r for r in dataset.sequences if not (r.split == "train" and r.genre == "BR" and r is not first_br)])
+    with pytest.raises(DataError, match=f"style BR has only one usable dance in split 'train' \\({first_br.name}\\)"):
+        make(one_br_dance, paired=True)  # paired: one BR music piece is enough
+    # A validation dance whose style has no usable training dance has nowhere to take them from.
+    short_br = dataclasses.replace(dataset, sequences=[
+        dataclasses.replace(r, too_short=True) if r.split == "train" and r.genre == "BR" else r
+        for r in dataset.sequences])
+    sampler = make(short_br, paired=True)
+    with pytest.raises(DataError, match="style BR of .* \\(split 'val'\\) has no usable dance in split 'train'"):
+        list(sampler.validation_batches("val"))
+
+
 def test_paired_mode_uses_the_aligned_own_music(dataset):
     sampler = make(dataset, paired=True, mirror=False)
     train = usable_train(dataset)

@@ -4,13 +4,14 @@ One sample for a dance d of style s (W = window, N = predict, L = W + N, H = his
   motion           L consecutive frames of d: inputs 0..W-1, targets W..L-1
   beats            frames-to-next-beat over those L frames: from d's motion beats
                    (unpaired) or from d's own music at the same time (paired)
-  motion_exemplar  a random W-frame window of a random style-s dance of the split
+  motion_exemplar  a random W-frame window of a random style-s dance of the split other than d
   music_exemplar   unpaired: a random W-frame window of a random style-s piece other than
                    d's own music; paired: d's own music over the input frames 0..W-1
   music_positive   a random W-frame window of a random style-s piece (unpaired: not d's own)
   music_negative   a random W-frame window of a random piece of another style
-  history          up to H frames of a random style-s dance ("noisy training"), zero-padded
-                   at the end when that dance is shorter, with history_mask marking real frames
+  history          up to H frames of a random style-s dance other than d ("noisy training"),
+                   zero-padded at the end when that dance is shorter, with history_mask
+                   marking real frames
   style            the genre index s
 With `mirror`, each sample is mirrored with probability 0.5: its motion, motion exemplar and
 history together (beats and music are unchanged by a reflection).
@@ -18,9 +19,10 @@ history together (beats and music are unchanged by a reflection).
 Exemplar, positive and negative music come from the pieces of the split's dances (paired
 exemplars and beats from the dance's own piece, wherever it is in the cache). Sequences flagged too short in the cache or
 shorter than L frames (or, paired, whose music is shorter) are skipped with a warning
-naming them; construction raises a DataError when nothing usable remains or when unpaired
-sampling is impossible (a style with a single music piece, or fewer than two styles for
-the triplet negative).
+naming them; construction raises a DataError when nothing usable remains, when a style has
+a single usable dance (the exemplar and history would have to come from the target dance,
+whose frames the history attention could then copy), or when unpaired sampling is impossible
+(a style with a single music piece, or fewer than two styles for the triplet negative).
 """
 from __future__ import annotations
 
@@ -61,7 +63,11 @@ class Sampler:
         self._sequences = self._usable_sequences(split)
         self.config["sequences"] = [record.name for record in self._sequences]
         self._motion_beats = {}
+        self._dances_by_style = {}
+        for record in self._sequences:
+            self._dances_by_style.setdefault(record.genre_index, []).append(record)
         self._check_music_coverage(self._sequences)
+        self._check_other_dances(self._sequences, split)
         self._rng = np.random.default_rng(seed)
         self._batches_drawn = 0
 
@@ -130,6 +136,23 @@ class Sampler:
                 raise DataError(f"split {self.config['split']!r} has music of one style only: the "
                                 "triplet loss needs a music piece of another style")
 
+    def _other_dances(self, record):
+        """The split's usable same-style dances other than `record`: where its motion exemplar
+        and history come from, so that neither can hold the frames it must predict."""
+        return [r for r in self._dances_by_style.get(record.genre_index, []) if r.name != record.name]
+
+    def _check_other_dances(self, sequences, split):
+        own = self.config["split"]
+        for record in sequences:
+            if self._other_dances(record):
+                continue
+            if split == own:
+                raise DataError(f"style {record.genre} has only one usable dance in split {own!r} "
+                                f"({record.name}): the motion exemplar and history must come from "
+                                "another dance of the style")
+            raise DataError(f"style {record.genre} of {record.name} (split {split!r}) has no usable "
+                            f"dance in split {own!r}, where its motion exemplar and history come from")
+
     def _positive_candidates(self, record):
         """Music ids that may give `record` its triplet positive (and unpaired exemplar)."""
         return [m for m, (genre, _, _) in self._music.items()
@@ -161,7 +184,7 @@ class Sampler:
             "style": np.empty((size,), np.int32),
         }
 
-    def _fill(self, batch, b, rng, record, start, pool):
+    def _fill(self, batch, b, rng, record, start):
         """Write sample b: dance `record` with its L-frame window starting at `start`."""
         stop = start + self.length
         batch["motion"][b] = record.frames[start:stop]
@@ -180,10 +203,9 @@ class Sampler:
         negative_ids = [m for m, (g, _, _) in self._music.items() if g != record.genre_index]
         batch["music_negative"][b] = self._window(
             rng, self._music[negative_ids[rng.integers(len(negative_ids))]][1], self.window)
-        same_style = pool[record.genre_index]
-        batch["motion_exemplar"][b] = self._window(
-            rng, same_style[rng.integers(len(same_style))].frames, self.window)
-        history_source = same_style[rng.integers(len(same_style))].frames
+        others = self._other_dances(record)
+        batch["motion_exemplar"][b] = self._window(rng, others[rng.integers(len(others))].frames, self.window)
+        history_source = others[rng.integers(len(others))].frames
         valid = min(self.history_frames, len(history_source))
         batch["history"][b, :valid] = self._window(rng, history_source, valid)
         batch["history_mask"][b, :valid] = True
@@ -203,12 +225,6 @@ class Sampler:
                 batch[key][flips] = labels.mirror_frames(batch[key][flips])
         return batch
 
-    def _style_pool(self, sequences):
-        pool = {}
-        for record in sequences:
-            pool.setdefault(record.genre_index, []).append(record)
-        return pool
-
     def _max_start(self, record):
         frames = len(record.frames)
         if self.paired:
@@ -217,12 +233,12 @@ class Sampler:
 
     def next_batch(self) -> dict:
         """The next training batch: a dict of numpy arrays (layout in the module docstring)."""
-        rng, pool = self._rng, self._style_pool(self._sequences)
+        rng = self._rng
         batch = self._empty_batch(self.batch_size)
         for b in range(self.batch_size):
             record = self._sequences[rng.integers(len(self._sequences))]
             start = int(rng.integers(0, self._max_start(record) + 1))
-            self._fill(batch, b, rng, record, start, pool)
+            self._fill(batch, b, rng, record, start)
         flips = rng.random(self.batch_size) < 0.5 if self.mirror else np.zeros(self.batch_size, bool)
         self._batches_drawn += 1
         return self._mirror(batch, flips)
@@ -250,20 +266,22 @@ class Sampler:
         """Deterministic batches (fixed seed, no mirroring) over the dances of `split`.
 
         Every usable dance contributes its non-overlapping L-frame windows from frame 0.
-        Motion exemplars and history come from same-style dances of `split`; music exemplars
-        from this sampler's pool (unpaired: never the dance's own piece) or, paired, from the
-        dance's own music, which need not be in the pool.
+        Motion exemplars and history come from this sampler's split (its same-style dances,
+        never the validated dance itself), so `split` may hold a single dance of a style;
+        music exemplars from this sampler's pool (unpaired: never the dance's own piece) or,
+        paired, from the dance's own music, which need not be in the pool.
         The last batch may be smaller.
         """
         batch_size = batch_size or self.batch_size
         sequences = self._usable_sequences(split)
         self._check_music_coverage(sequences)
-        rng, pool = np.random.default_rng(VALIDATION_SEED), self._style_pool(sequences)
+        self._check_other_dances(sequences, split)
+        rng = np.random.default_rng(VALIDATION_SEED)
         windows = [(r, start) for r in sequences for start in range(0, self._max_start(r) + 1, self.length)]
         for first in range(0, len(windows), batch_size):
             chunk = windows[first:first + batch_size]
             batch = self._empty_batch(len(chunk))
             for b, (record, start) in enumerate(chunk):
-                self._fill(batch, b, rng, record, start, pool)
+                self._fill(batch, b, rng, record, start)
             yield batch
 
