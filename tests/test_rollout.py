@@ -1,7 +1,7 @@
 """The jitted lax.scan rollout equals the model called step by step with a growing history.
 
 The reference below is the plain definition of SPEC §4: at step t, call RobustDancer.__call__
-on frames [t−40, t), beats [t−40, t+7), the music window [t−39, t] and the *whole* history so
+on frames [t−40, t), beats [t−40, t+7), the music window [t−40, t) and the *whole* history so
 far with an all-True mask, keep the first `stride` predicted frames (rotations
 re-orthonormalised), append them. The rollout instead keeps fixed-capacity buffers, adds one
 key per new frame and runs in bucketed jitted chunks; both must agree to float tolerance.
@@ -9,6 +9,9 @@ key per new frame and runs in bucketed jitted chunks; both must agree to float t
 Keys built during the rollout (j ≥ 31) first become usable at t = 48 (their 7 value frames must
 exist), so every comparison runs past that point.
 """
+import functools
+import warnings
+
 import chex
 import jax
 import numpy as np
@@ -16,7 +19,9 @@ import pytest
 
 from model_testing import small_model
 from rd_jax import motion
+from rd_jax.generation import rollout as rollout_module
 from rd_jax.generation.rollout import _chunk_program, feedback_frames, rollout
+from rd_jax.model import RobustDancer
 
 SONG_FRAMES = 49
 BATCH = 2
@@ -45,7 +50,7 @@ def reference_rollout(call, params, inputs, num_frames, stride=1, music_exemplar
     music = inputs["music_features"]
     frames = inputs["seed_frames"]
     for t in range(40, num_frames, stride):
-        music_window = music[:, t - 39:t + 1] if music_exemplar is None else music_exemplar
+        music_window = music[:, t - 40:t] if music_exemplar is None else music_exemplar
         prediction = call(params, frames[:, t - 40:t], beats[:, t - 40:t + 7], music_window, inputs["motion_exemplar"],
                           frames[:, :t], np.ones((1, t), bool))
         frames = np.concatenate([frames, np.asarray(feedback_frames(prediction[:, :stride]))], axis=1)
@@ -91,7 +96,7 @@ def test_unbatched_songs_of_one_bucket_share_one_program(song):
 def test_stride_and_fixed_music_exemplar(song):
     model, params, inputs, call = song
     # Stride 7: steps at t = 40, 47, 54; the last one attends to the 7 keys built at t = 40.
-    # The music exemplar is fixed instead of the window ending at each generated frame.
+    # The music exemplar is fixed instead of the music of each step's input frames.
     exemplar = inputs["music_features"][:1, 3:43] * 0.5
     frames = rollout(model, params, **one(inputs, 0), num_frames=56, stride=7, music_exemplar=exemplar,
                      chunk_steps=CHUNK)
@@ -137,3 +142,52 @@ def test_rollout_of_a_conditioned_model_equals_step_by_step_calls(song):
                    compiler_options={"xla_backend_optimization_level": 0})
     frames = rollout(model, params, **x, num_frames=SONG_FRAMES, chunk_steps=CHUNK)
     np.testing.assert_allclose(frames, reference_rollout(call, params, x, SONG_FRAMES), rtol=1e-4, atol=1e-4)
+
+
+def test_music_window_of_step_t_is_the_paired_exemplar_of_targets_from_t(aist_cache, monkeypatch):
+    """One music window convention in training, validation and generation: a prediction of
+    frames from t on is conditioned on the music of its input frames, [t − 40, t) (as the
+    release). The windows the rollout encodes are recorded and compared with the paired
+    sampler's exemplars of windows of the same piece whose targets start at t."""
+    from rd_jax.data.cache import load_cache
+    from rd_jax.data.sampler import Sampler
+
+    dataset = load_cache(aist_cache)
+    piece = dataset.music["mBR0"]
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="skipping 1 sequence")
+        sampler = Sampler(dataset, batch_size=16, seed=0, paired=True, mirror=False)
+    exemplars = {}  # first target frame t -> music exemplar, for the windows of mBR0's dances
+    for split, batches in (("train", [sampler.next_batch() for _ in range(4)]),
+                           ("val", sampler.validation_batches("val"))):
+        dances = [r for r in dataset.split(split) if r.music_id == "mBR0" and not r.too_short]
+        for batch in batches:
+            for b in range(len(batch["motion"])):
+                for record in dances:
+                    match = np.flatnonzero((record.frames == batch["motion"][b, 0]).all(axis=1))
+                    if len(match):
+                        exemplars[int(match[0]) + 40] = batch["music_exemplar"][b]
+    assert len(exemplars) >= 4 and 87 in exemplars  # training windows and validation's second
+
+    encoded = []  # (1, 40, 32) per step, in step order
+    encode = RobustDancer.music_style_term
+
+    def recording_encode(module, music_window, deterministic=True):
+        jax.debug.callback(lambda window: encoded.append(np.asarray(window)), music_window, ordered=True)
+        return encode(module, music_window, deterministic)
+
+    monkeypatch.setattr(RobustDancer, "music_style_term", recording_encode)
+    # A fresh program cache, so the rollout is traced with the recording encoder.
+    monkeypatch.setattr(rollout_module, "_chunk_program", functools.lru_cache(_chunk_program.__wrapped__))
+    model, params = small_model()
+    last = max(exemplars)
+    rng = np.random.default_rng(0)
+    rollout(model, params, seed_frames=np.asarray(feedback_frames(rng.normal(size=(1, 40, 221)).astype(np.float32))),
+            music_features=piece.features[None], frames_to_next_beat=piece.frames_to_next_beat[None],
+            motion_exemplar=rng.normal(size=(1, 40, 221)).astype(np.float32), num_frames=last + 1,
+            chunk_steps=last - 39)
+    assert len(encoded) == last - 39  # one window per step t = 40 .. last
+    for t in range(40, last + 1):
+        np.testing.assert_array_equal(encoded[t - 40][0], piece.features[t - 40:t])
+    for t, exemplar in exemplars.items():
+        np.testing.assert_array_equal(encoded[t - 40][0], exemplar, err_msg=f"t = {t}")

@@ -1,9 +1,10 @@
 """Autoregressive rollout (SPEC §4) as a jitted `lax.scan` over generated frames.
 
 Step t (t ≥ w = 40) generates frames [t, t + stride) from: the input frames [t − 40, t), the
-beat context [t − 40, t + 7), the music exemplar window [t − 39, t] (the 40 frames ending at
-the frame being generated, re-encoded each step unless a fixed exemplar is given), the motion
-style exemplar (encoded once) and the whole history [0, t).
+beat context [t − 40, t + 7), the music exemplar window [t − 40, t) (the music of the input
+frames, as the paired training exemplar and the authors' release; re-encoded each step unless
+a fixed exemplar is given), the motion style exemplar (encoded once) and the whole history
+[0, t).
 
 The history lives in fixed-capacity buffers (frames, keys, per-frame values) with a validity
 mask, so every step has the same shapes: a step embeds only its new frames and computes only
@@ -63,7 +64,7 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
         if fixed_music:
             music_term = inputs["music_term"]
         else:
-            music_window = jax.lax.dynamic_slice_in_dim(inputs["music"], t - w + 1, w, axis=1)
+            music_window = jax.lax.dynamic_slice_in_dim(inputs["music"], t - w, w, axis=1)
             music_term = apply(params, RobustDancer.music_style_term, music_window, rng=rng)[0]
         style = music_term + inputs["motion_term"]
         context = {"style": style}
@@ -207,7 +208,8 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
       stride: frames kept from each step's 7 predicted frames (1 = SPEC default).
       rng: a jax PRNG key to sample with dropout on in the music encoder and generator at every
         step (the motion exemplar stays deterministic); None = deterministic.
-      music_exemplar: (B, 40, 32) fixed music exemplar; None = the window ending at each frame.
+      music_exemplar: (B, 40, 32) fixed music exemplar; None = the music [t − 40, t) of each
+        step's input frames.
       chunk_steps: bucket size (steps) of the compiled program; one progress update per chunk.
       progress: show a tqdm bar.
     Returns:
