@@ -1,4 +1,6 @@
-"""BVH writer and reader on the SMPL skeleton, checked against the independent `bvh` parser."""
+"""BVH writer and reader on the SMPL skeleton, checked against two independent parsers: `bvh`
+(lenient) and `bvhio` (strict, with its own forward kinematics)."""
+import bvhio
 import chex
 import numpy as np
 import pytest
@@ -102,6 +104,22 @@ def test_independent_parser_reads_hierarchy_and_channels(tmp_path):
         np.testing.assert_allclose(channels_to_matrix(rotation_channels, values), rotations[:, joint], atol=1e-5)
     positions = np.array(mocap.frames_joint_channels("root", ["Xposition", "Yposition", "Zposition"]))
     np.testing.assert_allclose(positions, 100 * root, atol=1e-4)
+
+
+def test_strict_parser_reads_hierarchy_channels_and_frame_time(tmp_path):
+    """bvhio refuses anything between HIERARCHY and ROOT (BVH has no comment syntax)."""
+    frames = random_frames(np.random.default_rng(8), 6)
+    path = bvh.write_bvh(tmp_path / "dance.bvh", frames, fps=20)
+    assert path.read_text().splitlines()[:2] == ["HIERARCHY", "ROOT root"]
+    container = bvhio.readAsBvh(str(path))
+    joints = [joint for joint, _, _ in container.Root.layout()]
+    assert [joint.Name for joint in joints] == [skeleton.SMPL_JOINT_NAMES[j] for j in bvh.depth_first_joints()]
+    assert len(joints) == skeleton.NUM_JOINTS
+    assert container.FrameCount == 6 and container.FrameTime == pytest.approx(0.05)
+    for joint in joints:
+        positions = ["Xposition", "Yposition", "Zposition"] if joint.Name == "root" else []
+        assert joint.Channels == positions + ["Zrotation", "Yrotation", "Xrotation"], joint.Name
+        assert len(joint.Keyframes) == 6
 
 
 def test_forward_kinematics_of_the_parsed_file_matches_frames_to_joints(tmp_path):

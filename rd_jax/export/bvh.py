@@ -98,8 +98,7 @@ def _bvh_text(frames: np.ndarray, fps: float) -> str:
     frames = rigid_frames(frames)
     root, rotations, _ = motion.unpack_frames(frames)
     order = depth_first_joints()
-    lines = ["HIERARCHY",
-             "// SMPL skeleton (rd_jax); lengths in centimetres; local rotation = Rz @ Ry @ Rx, degrees"]
+    lines = ["HIERARCHY"]  # BVH has no comment syntax: strict readers need ROOT right after it
 
     def emit(joint: int, depth: int) -> None:
         pad = "  " * depth
