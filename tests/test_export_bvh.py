@@ -94,7 +94,7 @@ def test_independent_parser_reads_hierarchy_and_channels(tmp_path):
         parent = mocap.joint_parent(name)
         assert (parent.name if parent is not None else None) == (
             skeleton.SMPL_JOINT_NAMES[skeleton.SMPL_PARENTS[joint]] if joint else None)
-        expected_offset = skeleton.SMPL_J0 if joint == 0 else skeleton.SMPL_OFFSETS[joint]
+        expected_offset = np.zeros(3) if joint == 0 else skeleton.SMPL_OFFSETS[joint]
         np.testing.assert_allclose(mocap.joint_offset(name), 100 * expected_offset, atol=1e-5)
         channels = mocap.joint_channels(name)
         rotation_channels = [c for c in channels if c.endswith("rotation")]
@@ -103,7 +103,7 @@ def test_independent_parser_reads_hierarchy_and_channels(tmp_path):
         values = np.array(mocap.frames_joint_channels(name, rotation_channels))
         np.testing.assert_allclose(channels_to_matrix(rotation_channels, values), rotations[:, joint], atol=1e-5)
     positions = np.array(mocap.frames_joint_channels("root", ["Xposition", "Yposition", "Zposition"]))
-    np.testing.assert_allclose(positions, 100 * root, atol=1e-4)
+    np.testing.assert_allclose(positions, 100 * (root + skeleton.SMPL_J0), atol=1e-4)  # the pelvis
 
 
 def test_strict_parser_reads_hierarchy_channels_and_frame_time(tmp_path):
@@ -144,15 +144,30 @@ def test_forward_kinematics_of_the_parsed_file_matches_frames_to_joints(tmp_path
     np.testing.assert_allclose(parsed_joints, motion.frames_to_joints(frames.astype(np.float64)), atol=1e-5)
 
 
+def test_forward_kinematics_of_the_strict_parser_matches_frames_to_joints(tmp_path):
+    """bvhio's own FK (its Euler reading, hierarchy and units; the root's position channels
+    taken as its position): the joints are ours to 1e-5 m."""
+    frames = random_frames(np.random.default_rng(9), 6)
+    hierarchy = bvhio.readAsHierarchy(str(bvh.write_bvh(tmp_path / "dance.bvh", frames)))
+    expected = motion.frames_to_joints(frames.astype(np.float64))
+    for t in range(len(frames)):
+        hierarchy.loadPose(t)
+        world = {joint.Name: np.array(joint.PositionWorld) / 100.0 for joint, _, _ in hierarchy.layout()}
+        np.testing.assert_allclose(np.stack([world[name] for name in skeleton.SMPL_JOINT_NAMES]), expected[t],
+                                   atol=1e-5, err_msg=f"frame {t}")
+
+
 def test_reader_accepts_metres_and_another_rotation_order(tmp_path):
-    """A hand-made variant: lengths in metres, channels Xrotation Yrotation Zrotation."""
+    """A hand-made variant: lengths in metres, channels Xrotation Yrotation Zrotation, and the
+    root OFFSET at the rest pelvis with the translation in its channels (as files were written
+    before the zero root OFFSET): OFFSET + position channels is the pelvis."""
     frames = random_frames(np.random.default_rng(6), 8)
     root, rotations, _ = motion.unpack_frames(frames.astype(np.float64))
     header = bvh.write_bvh(tmp_path / "cm.bvh", frames).read_text().split("MOTION")[0]
     lines = []
     for line in header.splitlines():
         if line.strip().startswith("OFFSET"):
-            values = [float(v) / 100 for v in line.split()[1:]]
+            values = [float(v) / 100 for v in line.split()[1:]] if lines[-2] != "ROOT root" else skeleton.SMPL_J0
             line = line.split("OFFSET")[0] + "OFFSET " + " ".join(f"{v:.8f}" for v in values)
         lines.append(line.replace("Zrotation Yrotation Xrotation", "Xrotation Yrotation Zrotation"))
     order = bvh.depth_first_joints()

@@ -3,8 +3,10 @@
 Conventions of the files written here:
 - Lengths in centimetres (OFFSETs and root positions); SMPL metres x 100.
 - Joint names and hierarchy of SPEC §1.3 (rd_jax.skeleton.SMPL_JOINT_NAMES / SMPL_PARENTS),
-  joints listed depth first. The root OFFSET is the rest pelvis position J0, so the root's
-  position channels hold the SMPL translation and OFFSET + position is the pelvis.
+  joints listed depth first. The root OFFSET is zero and the root's position channels hold the
+  pelvis position (SMPL translation + rest pelvis J0): readers that add the root OFFSET to its
+  position channels and readers that take the channels as the root's position (bvhio)
+  place the pelvis alike.
 - Root: 6 channels `Xposition Yposition Zposition Zrotation Yrotation Xrotation`; every other
   joint: `Zrotation Yrotation Xrotation`. Angles in degrees; the local rotation is
   R = Rz(z) @ Ry(y) @ Rx(x) (column vectors), the usual BVH reading of the channel order.
@@ -103,7 +105,7 @@ def _bvh_text(frames: np.ndarray, fps: float) -> str:
     def emit(joint: int, depth: int) -> None:
         pad = "  " * depth
         name = skeleton.SMPL_JOINT_NAMES[joint]
-        offset = skeleton.SMPL_J0 if joint == 0 else skeleton.SMPL_OFFSETS[joint]
+        offset = np.zeros(3) if joint == 0 else skeleton.SMPL_OFFSETS[joint]
         channels = (POSITION_CHANNELS if joint == 0 else ()) + ROTATION_CHANNELS
         lines.append(f"{pad}{'ROOT' if joint == 0 else 'JOINT'} {name}")
         lines.append(f"{pad}{{")
@@ -120,7 +122,8 @@ def _bvh_text(frames: np.ndarray, fps: float) -> str:
     # unwrapping over time keeps spinning joints continuous (179 -> 181, not -179) for viewers
     # that interpolate channels; a multiple of 360 degrees on z or x leaves the rotation unchanged
     euler_degrees = np.degrees(np.unwrap(matrix_to_euler_zyx(rotations[:, order]), axis=0))  # (T, 24, 3)
-    values = np.concatenate([root * CENTIMETRES_PER_METRE, euler_degrees.reshape(len(frames), -1)], axis=1)
+    pelvis = root + skeleton.SMPL_J0
+    values = np.concatenate([pelvis * CENTIMETRES_PER_METRE, euler_degrees.reshape(len(frames), -1)], axis=1)
     lines += ["MOTION", f"Frames: {len(frames)}", f"Frame Time: {1.0 / fps:.8f}"]
     lines += [" ".join(f"{v:.6f}" for v in row) for row in values]
     return "\n".join(lines) + "\n"
