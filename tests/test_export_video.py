@@ -1,6 +1,11 @@
-"""Stick-figure mp4: length, frame rate, audio stream, picture content, errors."""
+"""Stick-figure mp4: length, frame rate, audio stream, picture content, errors, interruption."""
+import os
+import pathlib
 import re
+import signal
 import subprocess
+import sys
+import time
 
 import chex
 import imageio_ffmpeg
@@ -13,6 +18,7 @@ from rd_jax.export import ExportError, write_stick_figure_video
 from rd_jax.export.video import HEIGHT, WIDTH
 
 FPS = 20
+REPO = pathlib.Path(__file__).resolve().parents[1]
 
 
 def walking_joints(num_frames):
@@ -124,3 +130,27 @@ def test_undecodable_music_fails_cleanly(tmp_path):
     with pytest.raises(ExportError, match="ffmpeg failed.*bogus.wav"):
         write_stick_figure_video(tmp_path / "d.mp4", walking_joints(4), FPS, music_path=bogus, progress=False)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bogus.wav"]
+
+
+def test_what_a_killed_write_leaves_is_removed_by_the_next_write(tmp_path):
+    """SIGKILL (to the writer and its ffmpeg) mid-video leaves the hidden temporary
+    `.dance.mp4.<pid>-<hex>.tmp.mp4`, never a partial dance.mp4; writing dance.mp4 again
+    removes it."""
+    script = ("import sys\n"
+              "from rd_jax.export import write_stick_figure_video\n"
+              "from test_export_video import walking_joints\n"
+              "write_stick_figure_video(sys.argv[1], walking_joints(2000), 20, progress=False)\n")
+    writer = subprocess.Popen([sys.executable, "-c", script, str(tmp_path / "dance.mp4")], cwd=REPO,
+                              env={**os.environ, "PYTHONPATH": f"{REPO}{os.pathsep}{REPO / 'tests'}"},
+                              start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob(".dance.mp4.*.tmp.mp4")):
+        assert writer.poll() is None, "the writer ended before it could be killed"
+        assert time.monotonic() < deadline, "no temporary appeared"
+        time.sleep(0.05)
+    os.killpg(writer.pid, signal.SIGKILL)
+    writer.wait()
+    left = [p.name for p in tmp_path.iterdir()]
+    assert len(left) == 1 and re.fullmatch(rf"\.dance\.mp4\.{writer.pid}-[0-9a-f]{{8}}\.tmp\.mp4", left[0]), left
+    write_stick_figure_video(tmp_path / "dance.mp4", walking_joints(4), FPS, progress=False)
+    assert [p.name for p in tmp_path.iterdir()] == ["dance.mp4"]

@@ -6,9 +6,37 @@ themselves: ffmpeg, matplotlib) or `atomic_open` (for a file handle).
 from __future__ import annotations
 
 import contextlib
+import glob
 import json
+import os
 import pathlib
+import re
 import secrets
+
+
+def _running(pid: int) -> bool:
+    """Whether process `pid` exists (assumed so where that cannot be asked)."""
+    if pid == os.getpid() or os.name != "posix":
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's
+        return True
+    return True
+
+
+def _remove_stale_temporaries(path: pathlib.Path) -> None:
+    """Delete the temporaries of `path` that a killed writer left (SIGKILL, power loss: no
+    cleanup ran): `.<name>.<pid>-<hex>.tmp[<suffix>]` of a process that no longer exists, and
+    the pid-less `.<name>.<hex>.tmp[<suffix>]` of earlier versions. A running writer's
+    temporary and every other file are left alone."""
+    pattern = re.compile(rf"\.{re.escape(path.name)}\.(?:(\d+)-)?[0-9a-f]{{8}}\.tmp(?:{re.escape(path.suffix)})?")
+    for candidate in path.parent.glob(f".{glob.escape(path.name)}.*.tmp*"):
+        match = pattern.fullmatch(candidate.name)
+        if match and candidate.is_file() and not (match.group(1) and _running(int(match.group(1)))):
+            candidate.unlink(missing_ok=True)
 
 
 @contextlib.contextmanager
@@ -16,13 +44,16 @@ def atomic_path(path, keep_suffix: bool = False):
     """Yield a temporary path next to `path`, moved onto `path` only if the block succeeds.
 
     On any error (or interruption) the temporary file is removed and `path` is untouched.
-    Temporary names are `.<name>.<random>.tmp` (plus the final suffix with `keep_suffix`, for
-    tools that infer the format from it), so a crashed run leaves only such files. The file is
+    Temporary names are `.<name>.<pid>-<random>.tmp` (plus the final suffix with
+    `keep_suffix`, for tools that infer the format from it), so a killed run leaves only such
+    files, and the next write of `path` removes those of writers that are gone. The file is
     not created here, so whatever writes it gives it the usual permissions.
     """
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp{path.suffix if keep_suffix else ''}")
+    _remove_stale_temporaries(path)
+    temporary = path.with_name(
+        f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp{path.suffix if keep_suffix else ''}")
     try:
         yield temporary
         temporary.replace(path)
