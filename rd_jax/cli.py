@@ -41,12 +41,15 @@ def main(argv=None) -> int:
         parser.parse_args(argv)  # prints usage / the command list and exits
         return 2
     name, rest = argv[0], argv[1:]
-    module = importlib.import_module(COMMANDS[name][0])
-    command_parser = argparse.ArgumentParser(prog=f"python -m rd_jax {name}", description=COMMANDS[name][1])
-    module.add_arguments(command_parser)
-    args = command_parser.parse_args(rest)
     try:
+        module = importlib.import_module(COMMANDS[name][0])
+        command_parser = argparse.ArgumentParser(prog=f"python -m rd_jax {name}", description=COMMANDS[name][1])
+        module.add_arguments(command_parser)
+        args = command_parser.parse_args(rest)
         return int(module.run(args) or 0)
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: files being written are discarded (rd_jax.data.files)
+        print("interrupted", file=sys.stderr)
+        return 130

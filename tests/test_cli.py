@@ -1,6 +1,9 @@
-"""The single entry point: every command answers --help, unknown commands fail."""
+"""The single entry point: every command answers --help, unknown commands fail, Ctrl-C is
+one line and exit status 130."""
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -40,3 +43,20 @@ def test_unknown_command_fails():
     result = run_cli("dance-please")
     assert result.returncode != 0
     assert "invalid choice" in result.stderr
+
+
+def test_interrupt_is_one_line_and_exit_status_130(tmp_path):
+    """SIGINT in the middle of a command's work: no traceback, nothing half-written left."""
+    command = [sys.executable, "-m", "rd_jax", "synthdance", "--out", str(tmp_path / "world"), "--minutes", "60"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob(".world.*/music/*.wav")):  # the world is being written
+        assert process.poll() is None, process.communicate()
+        assert time.monotonic() < deadline, "synthdance wrote nothing"
+        time.sleep(0.05)
+    process.send_signal(signal.SIGINT)
+    out, err = process.communicate(timeout=60)
+    assert process.returncode == 130, err
+    assert "Traceback" not in err
+    assert [line for line in err.splitlines() if line.strip() and not line.startswith("synthdance:")] == ["interrupted"]
+    assert out == "" and list(tmp_path.iterdir()) == []
