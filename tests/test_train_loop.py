@@ -21,7 +21,7 @@ from rd_jax.training import checkpoint, train
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 STEPS = 40
-FOUR_DEVICE_STEPS = 10
+FOUR_DEVICE_STEPS = 5
 # Validation and checkpoints every 20 steps; the tiny preset logs every step. A learning rate
 # ten times the preset's, so that 40 steps visibly learn: a fresh model already predicts "no
 # change" (zero-initialised head), and improving on that takes real learning.
@@ -126,10 +126,21 @@ def test_four_devices_match_one_device(runs):
     assert sorted(four) == list(range(1, FOUR_DEVICE_STEPS + 1))
     for name in ("loss", "rotation", "root", "contact", "triplet", "grad_norm"):
         ours, theirs = ([run[s][name] for s in sorted(four)] for run in (four, reference))
-        # Same parameters at step 1: only the order of the batch reductions differs. Later
-        # steps drift apart slowly, as rounding differences feed back through Adam.
+        # Step 1 is exact up to float32 rounding: the same parameters and batch, only the order
+        # of the batch reductions differs (measured: at most 2e-7 relative). A summed instead
+        # of averaged gradient (grad_norm 4x) or the gradient of one shard only (grad_norm 2e-2
+        # off) fails here.
         np.testing.assert_allclose(ours[0], theirs[0], rtol=1e-5, atol=1e-7, err_msg=name)
-        np.testing.assert_allclose(ours, theirs, rtol=1e-3, atol=1e-6, err_msg=name)
+        # Later steps drift apart by an amount that depends on the CPU's rounding: Adam moves
+        # every parameter by about the learning rate whatever its gradient's size, so a
+        # gradient within rounding of zero can move a parameter differently, and ReLUs and the
+        # triplet hinge switch. Measured on an AVX-512 Xeon, 1 vs 2 and 4 devices, seeds 0-2,
+        # single- and multi-threaded Eigen: at most 4e-4 relative at steps 2-5 but up to 3e-2
+        # at steps 6-10 (with float64 matmuls: 1e-3 and 9e-2). So 5 steps are compared, with
+        # 25x that margin; a data-parallel bug is far outside it from step 2 on (summed
+        # gradients: grad_norm 4x, loss 0.5 off at step 3; one shard's gradient: loss 6e-2
+        # and root 0.2 off at step 2).
+        np.testing.assert_allclose(ours[1:], theirs[1:], rtol=1e-2, atol=1e-5, err_msg=name)
 
 
 def test_workdir_of_another_config_is_refused(runs, aist_cache, capsys):
