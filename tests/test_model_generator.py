@@ -60,7 +60,8 @@ def test_call_returns_prediction_and_music_style(cln_model):
     assert all(leaf.dtype == jnp.float32 for leaf in jax.tree.leaves(params))
     # The music style vector is the time mean of the music encoder's (B, W, d) output.
     chex.assert_shape(captured["music_encoder"], (2, 40, model.config.model_dim))
-    np.testing.assert_allclose(out["music_style"], np.asarray(captured["music_encoder"]).mean(axis=1), atol=1e-6)
+    # (float32 means over 40 tokens summed in different orders by XLA and numpy)
+    np.testing.assert_allclose(out["music_style"], np.asarray(captured["music_encoder"]).mean(axis=1), atol=1e-5)
 
 
 def test_beat_embedding_changes_the_prediction(cln_model):

@@ -22,8 +22,9 @@ def test_reconstruction_losses_are_per_part_mean_squared_errors():
     losses = reconstruction_losses(jnp.asarray(prediction), jnp.asarray(target))
     assert set(losses) == {"rotation", "root", "contact"}
     chex.assert_shape(list(losses.values()), [()] * 3)
-    np.testing.assert_allclose(losses["root"], 4.0)
-    np.testing.assert_allclose(losses["rotation"], 0.25)
+    # float32 means: a few ulps (1e-7 each) off, by how the backend orders and scales the sum
+    np.testing.assert_allclose(losses["root"], 4.0, rtol=1e-6)
+    np.testing.assert_allclose(losses["rotation"], 0.25, rtol=1e-6)
     np.testing.assert_allclose(losses["contact"], (27 * 1.0 + 9.0) / 28, rtol=1e-6)
     with pytest.raises(ValueError, match="221"):
         reconstruction_losses(jnp.zeros((2, 7, 219)), jnp.zeros((2, 7, 219)))
@@ -40,7 +41,9 @@ def test_triplet_loss_uses_l2_distances_and_a_hinge_at_the_margin():
     grad = jax.grad(lambda a: triplet_loss(a, positive, negative))(anchor)
     chex.assert_tree_all_finite(grad)
     np.testing.assert_allclose(grad[1], 0.0)  # inactive hinge: no gradient
-    np.testing.assert_allclose(grad[0], (-np.array([3.0, 4.0]) / 5 + np.array([0.0, 6.0]) / 6) / 3, rtol=1e-6)
+    # -0.8 + 1.0 cancels: float32 rounding of the unit vectors (the backend's sqrt and division
+    # may be a few ulps off) is amplified about fivefold
+    np.testing.assert_allclose(grad[0], (-np.array([3.0, 4.0]) / 5 + np.array([0.0, 6.0]) / 6) / 3, rtol=1e-5)
 
 
 def test_total_loss_weights_the_terms_as_in_the_paper():

@@ -87,7 +87,9 @@ def test_unbatched_songs_of_one_bucket_share_one_program(song):
     alone = rollout(model, params, **one(inputs, 1), num_frames=45, chunk_steps=CHUNK)  # 5 steps
     longer = rollout(model, params, **one(inputs, 0), num_frames=48, chunk_steps=CHUNK)  # 8 steps, same bucket
     chex.assert_shape([alone, longer], [(1, 45, 221), (1, 48, 221)])
-    np.testing.assert_allclose(alone[0], batched[1, :45], rtol=1e-5, atol=1e-5)
+    # B = 1 and B = 2 programs order their float32 reductions differently, and every step's
+    # frame is fed back: the same float tolerance as against the reference.
+    np.testing.assert_allclose(alone[0], batched[1, :45], rtol=1e-4, atol=1e-4)
     # (Not batched[0, :48]: a 48-frame song has no beats after frame 47, the 49-frame one has.)
     np.testing.assert_allclose(longer, reference_rollout(call, params, one(inputs, 0), 48), rtol=1e-4, atol=1e-4)
     assert program._cache_size() - compiled_before <= 1  # one program for B=1 and both lengths
