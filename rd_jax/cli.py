@@ -22,6 +22,9 @@ COMMANDS = {
 }
 
 
+INTERRUPTED = 130  # exit status after Ctrl-C (128 + SIGINT)
+
+
 class UserError(Exception):
     """Bad input from the user: printed as one clear line, exit status 2, no traceback."""
 
@@ -51,5 +54,6 @@ def main(argv=None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # Ctrl-C: files being written are discarded (rd_jax.data.files)
-        print("interrupted", file=sys.stderr)
-        return 130
+        pass  # reported below, after the interrupted work (and its progress bars) is let go
+    print("interrupted", file=sys.stderr)
+    return INTERRUPTED

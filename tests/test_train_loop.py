@@ -152,6 +152,23 @@ def test_four_devices_match_one_device(runs):
         np.testing.assert_allclose(ours[1:], theirs[1:], rtol=1e-2, atol=1e-5, err_msg=name)
 
 
+def test_interrupted_training_is_one_line_and_exit_status_130(aist_cache, tmp_path):
+    """Ctrl-C while the compiled steps run: one line, exit status 130, no traceback and no
+    crash on the way out (tearing XLA down under a running computation could segfault)."""
+    workdir = tmp_path / "run"
+    process = start(command(aist_cache, workdir, STEPS, *CADENCE), environment())
+    deadline = time.monotonic() + 240
+    while not ((workdir / train.METRICS_FILE).is_file() and (workdir / train.METRICS_FILE).read_text()):
+        assert process.poll() is None, process.communicate()[1][-3000:]
+        assert time.monotonic() < deadline, "training logged nothing"
+        time.sleep(0.02)
+    process.send_signal(signal.SIGINT)
+    out, err = process.communicate(timeout=120)
+    assert process.returncode == 130, err[-3000:]
+    assert "Traceback" not in err and err.count("interrupted") == 1, err[-3000:]
+    assert err.splitlines()[-1].endswith("interrupted"), err[-3000:]  # after the progress bar's last word
+
+
 def test_workdir_of_another_config_is_refused(runs, aist_cache, capsys):
     root, _ = runs
     status = cli.main(["train", "--config", "tiny", "--data", str(aist_cache), "--workdir",
