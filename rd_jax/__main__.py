@@ -1,3 +1,3 @@
-from rd_jax.cli import main
+from rd_jax.cli import run
 
-raise SystemExit(main())
+run()

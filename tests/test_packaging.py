@@ -56,7 +56,7 @@ def test_wheel_declares_the_console_script_and_the_requirements(wheel):
     dist_info = next(name.split("/")[0] for name in wheel.namelist() if name.endswith(".dist-info/METADATA"))
     entry_points = configparser.ConfigParser()
     entry_points.read_string(wheel.read(f"{dist_info}/entry_points.txt").decode())
-    assert dict(entry_points["console_scripts"]) == {"rd-jax": "rd_jax.cli:main"}
+    assert dict(entry_points["console_scripts"]) == {"rd-jax": "rd_jax.cli:run"}
     metadata = wheel.read(f"{dist_info}/METADATA").decode().splitlines()
     runtime = {line.removeprefix("Requires-Dist: ") for line in metadata
                if line.startswith("Requires-Dist: ") and "extra ==" not in line}

@@ -16,12 +16,13 @@ import chex
 import numpy as np
 import pytest
 
-from rd_jax import cli, workdir as workdir_lib
+from rd_jax import cli, motion, workdir as workdir_lib
+from rd_jax.data.cache import load_cache
 from rd_jax.training import train
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 STEPS = 40
-FOUR_DEVICE_STEPS = 10
+FOUR_DEVICE_STEPS = 5
 # Validation and checkpoints every 20 steps; the tiny preset logs every step. A learning rate
 # ten times the preset's, so that 40 steps visibly learn: a fresh model already predicts "no
 # change" (zero-initialised head), and improving on that takes real learning.
@@ -70,7 +71,7 @@ def runs(aist_cache, tmp_path_factory):
     return root, logs
 
 
-def test_tiny_training_lowers_the_loss_and_checkpoints_with_validation(runs):
+def test_tiny_training_lowers_the_loss_and_checkpoints_with_validation(runs, aist_cache):
     root, logs = runs
     workdir = root / "reference"
     records = training_records(workdir)
@@ -85,7 +86,15 @@ def test_tiny_training_lowers_the_loss_and_checkpoints_with_validation(runs):
     assert records[STEPS]["learning_rate"] == pytest.approx(1e-3)
     validation = validation_records(workdir)
     assert sorted(validation) == [20, 40]
-    assert validation[40]["validation_rotation"] < validation[20]["validation_rotation"]
+    # The fixture's 6 validation windows are not learnt from in 40 steps: the scores stay at
+    # the "no change" level (their rotation error against the window's last frame, worked out
+    # here), neither improving nor collapsing.
+    sampler = train.make_sampler(load_cache(aist_cache), train.build_config("tiny", []))
+    rotations = [b["motion"][0, :, motion.ROTATIONS] for b in sampler.validation_batches("val", 1)]
+    no_change = np.mean([np.mean(np.square(r[40:] - r[39])) for r in rotations])
+    for step in (20, 40):
+        assert abs(validation[step]["validation_rotation"] / no_change - 1) < 0.25, (validation[step], no_change)
+    assert validation[40] != validation[20]
     manager = workdir_lib.open_manager(workdir, read_only=True)
     assert sorted(manager.all_steps()) == [20, 40]
     assert manager.best_step() == min(validation, key=lambda s: validation[s]["validation_loss"])
@@ -129,10 +138,38 @@ def test_four_devices_match_one_device(runs):
     assert sorted(four) == list(range(1, FOUR_DEVICE_STEPS + 1))
     for name in ("loss", "rotation", "root", "contact", "triplet", "grad_norm"):
         ours, theirs = ([run[s][name] for s in sorted(four)] for run in (four, reference))
-        # Same parameters at step 1: only the order of the batch reductions differs. Later
-        # steps drift apart slowly, as rounding differences feed back through Adam.
+        # Step 1 is exact up to float32 rounding: the same parameters and batch, only the order
+        # of the batch reductions differs (measured: at most 2e-7 relative). A summed instead
+        # of averaged gradient (grad_norm 4x) or the gradient of one shard only (grad_norm 2e-2
+        # off) fails here.
         np.testing.assert_allclose(ours[0], theirs[0], rtol=1e-5, atol=1e-7, err_msg=name)
-        np.testing.assert_allclose(ours, theirs, rtol=1e-3, atol=1e-6, err_msg=name)
+        # Later steps drift apart by an amount that depends on the CPU's rounding: Adam moves
+        # every parameter by about the learning rate whatever its gradient's size, so a
+        # gradient within rounding of zero can move a parameter differently, and ReLUs and the
+        # triplet hinge switch. Measured on an AVX-512 Xeon, 1 vs 2 and 4 devices, seeds 0-2,
+        # single- and multi-threaded Eigen: at most 4e-4 relative at steps 2-5 but up to 3e-2
+        # at steps 6-10 (with float64 matmuls: 1e-3 and 9e-2). So 5 steps are compared, with
+        # 25x that margin; a data-parallel bug is far outside it from step 2 on (summed
+        # gradients: grad_norm 4x, loss 0.5 off at step 3; one shard's gradient: loss 6e-2
+        # and root 0.2 off at step 2).
+        np.testing.assert_allclose(ours[1:], theirs[1:], rtol=1e-2, atol=1e-5, err_msg=name)
+
+
+def test_interrupted_training_is_one_line_and_exit_status_130(aist_cache, tmp_path):
+    """Ctrl-C while the compiled steps run: one line, exit status 130, no traceback and no
+    crash on the way out (tearing XLA down under a running computation could segfault)."""
+    workdir = tmp_path / "run"
+    process = start(command(aist_cache, workdir, STEPS, *CADENCE), environment())
+    deadline = time.monotonic() + 240
+    while not ((workdir / train.METRICS_FILE).is_file() and (workdir / train.METRICS_FILE).read_text()):
+        assert process.poll() is None, process.communicate()[1][-3000:]
+        assert time.monotonic() < deadline, "training logged nothing"
+        time.sleep(0.02)
+    process.send_signal(signal.SIGINT)
+    out, err = process.communicate(timeout=120)
+    assert process.returncode == 130, err[-3000:]
+    assert "Traceback" not in err and err.count("interrupted") == 1, err[-3000:]
+    assert err.splitlines()[-1].endswith("interrupted"), err[-3000:]  # after the progress bar's last word
 
 
 def test_workdir_of_another_config_is_refused(runs, aist_cache, capsys):

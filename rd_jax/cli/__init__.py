@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pathlib
 import sys
 
@@ -26,6 +27,8 @@ COMMANDS = {
     "synthdance": ("rd_jax.cli.synthdance", "write the procedural SynthDance dataset in AIST++ format"),
     "demo": ("rd_jax.cli.demo", "generate 30 s of dance with the bundled model"),
 }
+
+INTERRUPTED = 130  # exit status after Ctrl-C (128 + SIGINT)
 
 
 def program_name() -> str:
@@ -48,12 +51,29 @@ def main(argv=None) -> int:
         parser.parse_args(argv)  # prints usage / the command list and exits
         return 2
     name, rest = argv[0], argv[1:]
-    module = importlib.import_module(COMMANDS[name][0])
-    command_parser = argparse.ArgumentParser(prog=f"{program_name()} {name}", description=COMMANDS[name][1])
-    module.add_arguments(command_parser)
-    args = command_parser.parse_args(rest)
     try:
+        module = importlib.import_module(COMMANDS[name][0])
+        command_parser = argparse.ArgumentParser(prog=f"{program_name()} {name}", description=COMMANDS[name][1])
+        module.add_arguments(command_parser)
+        args = command_parser.parse_args(rest)
         return int(module.run(args) or 0)
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: files being written are discarded (rd_jax.data.files)
+        pass  # reported below, after the interrupted work (and its progress bars) is let go
+    print("interrupted", file=sys.stderr)
+    return INTERRUPTED
+
+
+def run() -> None:
+    """The process entry point (`python -m rd_jax`, the `rd-jax` script): main(), then exit."""
+    status = main()
+    if status == INTERRUPTED:
+        # The interrupted computation may still run on XLA's threads, and tearing the runtime
+        # down under it can crash the interpreter's exit (SIGSEGV, seen after Ctrl-C in
+        # `train`): leave without the teardown; the atomic writers already discarded their files.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    raise SystemExit(status)
