@@ -161,7 +161,7 @@ def test_interrupted_training_is_one_line_and_exit_status_130(aist_cache, tmp_pa
     workdir = tmp_path / "run"
     process = start(command(aist_cache, workdir, STEPS, *CADENCE), environment())
     deadline = time.monotonic() + 240
-    while not ((workdir / train.METRICS_FILE).is_file() and (workdir / train.METRICS_FILE).read_text()):
+    while not ((workdir / workdir_lib.METRICS_FILE).is_file() and (workdir / workdir_lib.METRICS_FILE).read_text()):
         assert process.poll() is None, process.communicate()[1][-3000:]
         assert time.monotonic() < deadline, "training logged nothing"
         time.sleep(0.02)
