@@ -11,7 +11,10 @@ style, in one batch per song. For every dance it prints, over the generated fram
   lowest joint height over the seed; m, 0 when it never does);
 - body speed: the mean root-relative joint speed (m/s) against the seed's, so a frozen body
   shows as a ratio near 0;
-- torso tilt: the angle of the pelvis-to-neck line from vertical (degrees), median and max.
+- torso tilt: the angle of the pelvis-to-neck line from vertical (degrees), median and max;
+- and every long-dance measure of rd_jax.evaluation.long_dance (per-20-s body speed, travel
+  max/final, pelvis height, BeatAlign against the song's beat_track beats and shifted beats),
+  with its pass/fail against issue 10's targets under "long_dance" / "passes".
 With `--reference-cache CACHE` the same numbers are printed for the first `--seconds` of every
 training dance in that preprocessed cache (its first 2 s in the role of the seed), as the
 data's own range.
@@ -29,6 +32,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # run from
 
 from rd_jax import motion  # noqa: E402
 from rd_jax.data import music  # noqa: E402
+from rd_jax.evaluation import long_dance  # noqa: E402
 from rd_jax.demo import BUNDLED_CLIPS, BUNDLED_MODEL, MUSIC_DIR  # noqa: E402
 from rd_jax.generation import inputs, rollout, seeds  # noqa: E402
 from rd_jax.generation.generate import parse_style  # noqa: E402
@@ -38,8 +42,9 @@ from rd_jax.training import checkpoint  # noqa: E402
 NECK = 12  # SMPL joint index
 
 
-def dance_health(frames: np.ndarray, seed_frames: int) -> dict:
-    """(T, 221 or 219) frames -> the numbers of the module docstring for frames [seed_frames, T)."""
+def dance_health(frames: np.ndarray, seed_frames: int, music_beats=None) -> dict:
+    """(T, 221 or 219) frames [and the song's (M,) beat frames] -> the numbers of the module
+    docstring for frames [seed_frames, T) (the long-dance ones only with `music_beats`)."""
     joints = motion.frames_to_joints(frames[:, :motion.POSE_DIM].astype(np.float64))
     root = frames[:, :3]
     generated = slice(seed_frames, len(frames))
@@ -49,13 +54,17 @@ def dance_health(frames: np.ndarray, seed_frames: int) -> dict:
     speed = np.linalg.norm(np.diff(relative, axis=0), axis=-1).mean(axis=1) * motion.FPS  # (T - 1,)
     torso = joints[generated, NECK] - joints[generated, 0]
     tilt = np.degrees(np.arccos(np.clip(torso[:, 1] / np.linalg.norm(torso, axis=1), -1.0, 1.0)))
-    return {"travel_m": float(np.linalg.norm(root[generated][:, [0, 2]] - start, axis=1).max()),
-            "root_height_min_m": float(root[generated, 1].min()),
-            "root_height_max_m": float(root[generated, 1].max()),
-            "sink_below_floor_m": float(max(0.0, floor - joints[generated, :, 1].min())),
-            "body_speed_m_s": float(speed[seed_frames - 1:].mean()),
-            "seed_body_speed_m_s": float(speed[:seed_frames - 1].mean()),
-            "torso_tilt_median_deg": float(np.median(tilt)), "torso_tilt_max_deg": float(tilt.max())}
+    health = {"travel_m": float(np.linalg.norm(root[generated][:, [0, 2]] - start, axis=1).max()),
+              "root_height_min_m": float(root[generated, 1].min()),
+              "root_height_max_m": float(root[generated, 1].max()),
+              "sink_below_floor_m": float(max(0.0, floor - joints[generated, :, 1].min())),
+              "body_speed_m_s": float(speed[seed_frames - 1:].mean()),
+              "seed_body_speed_m_s": float(speed[:seed_frames - 1].mean()),
+              "torso_tilt_median_deg": float(np.median(tilt)), "torso_tilt_max_deg": float(tilt.max())}
+    if music_beats is not None:
+        health["long_dance"] = long_dance.long_dance_measures(joints, music_beats, seed_frames)
+        health["passes"] = long_dance.passes(health["long_dance"])
+    return health
 
 
 def print_health(name: str, h: dict):
@@ -63,6 +72,8 @@ def print_health(name: str, h: dict):
           f"{h['root_height_max_m']:.2f}] m, sinks {h['sink_below_floor_m']:.2f} m, body speed "
           f"{h['body_speed_m_s']:.2f} m/s (seed {h['seed_body_speed_m_s']:.2f}), torso tilt "
           f"{h['torso_tilt_median_deg']:.0f}/{h['torso_tilt_max_deg']:.0f} deg")
+    if "long_dance" in h:
+        print("  " + long_dance.format_measures("long-dance measures", h["long_dance"]))
 
 
 def parse_song(text: str) -> tuple[pathlib.Path, str]:
@@ -95,12 +106,13 @@ def main(argv=None) -> int:
         style = style if style in stored.genres else stored.genres[0]
         analysis = music.analyze_music(path, beat_cap=config.beat_cap)
         song = inputs.loop_music(analysis, num_frames, "onset", config.beat_cap)
+        beats = np.flatnonzero(inputs.loop_music(analysis, num_frames, "beat_track", 0).frames_to_next_beat == 0)
         seed_frames, exemplars = stored.for_genre(style)
         chosen = np.arange(args.samples) % len(seed_frames)
         repeat = lambda array: np.broadcast_to(array, (args.samples,) + array.shape)
         dances = rollout.rollout(model, {"params": loaded.params}, seed_frames[chosen], repeat(song.features),
                                  repeat(song.frames_to_next_beat), exemplars[chosen])
-        health = [dance_health(dance, config.window) for dance in dances]
+        health = [dance_health(dance, config.window, beats) for dance in dances]
         report["songs"].append({"music": path.name, "style": style, "dances": health})
         for i, h in enumerate(health):
             print_health(f"{path.name} {style} #{i}", h)

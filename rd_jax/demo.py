@@ -142,14 +142,24 @@ def check_arguments(args):
         raise UserError(f"{args.model}: {where}; pass --model with a training workdir")
 
 
-def run(args):
-    started = time.perf_counter()
+class DemoResult(NamedTuple):
+    paths: dict                # format -> written file
+    joints: np.ndarray         # (T, 24, 3) FK joints of the dance, seed first
+    music_beats: np.ndarray    # (T,) bool beat_track beats of the looped music
+    style: str
+    source: pathlib.Path
+    source_seconds: float
+
+
+def make_demo(args, formats=FORMATS) -> DemoResult:
+    """Steps 1-2 of the module docstring with `formats` written; returns what step 3 scores."""
     check_arguments(args)
     source = args.music if args.music is not None else MUSIC_DIR / BUNDLED_CLIPS[args.clip].file
     stored = seeds.load_style_seeds(args.model / seeds.STYLE_SEEDS_FILE)
     preferred = BUNDLED_CLIPS[args.clip].style if args.music is None else generate.song_style(source, None)
     style = choose_style(args.style, preferred, stored.genres)
     stored.for_genre(style)  # UserError when the model has no seed of a requested style
+    formats = tuple(dict.fromkeys(("joints",) + tuple(formats)))
 
     with tempfile.TemporaryDirectory(prefix="rd_jax_demo_") as folder:
         looped, source_seconds = write_demo_music(source, args.seconds, folder)
@@ -157,18 +167,25 @@ def run(args):
         generate.add_arguments(generate_parser)
         generate.run(generate_parser.parse_args([
             "--checkpoint", str(args.model), "--music", str(looped), "--style", style,
-            "--seconds", repr(args.seconds), "--out", str(args.out), "--formats", ",".join(FORMATS)]))
-        paths = output_paths(args.out / looped.stem, FORMATS)
+            "--seconds", repr(args.seconds), "--out", str(args.out), "--formats", ",".join(formats)]))
+        paths = output_paths(args.out / looped.stem, formats)
         joints = np.load(paths["joints"])
         music_beats = music_beat_onehot(looped, len(joints), music.start_bpm_for(source))
+    return DemoResult(paths, joints, music_beats, style, source, source_seconds)
+
+
+def run(args):
+    started = time.perf_counter()
+    demo = make_demo(args)
+    joints, music_beats, paths = demo.joints, demo.music_beats, demo.paths
     score, protocol = generated_beat_align(joints, music_beats)
 
     start, _ = protocol.score_range
     print(f"\ndemo: {len(joints) / motion.FPS:g} s of dance ({len(joints)} frames at {motion.FPS} fps, "
-          f"the first {MIN_SEED_FRAMES} the seed) in style {style} "
-          f"({aist.GENRE_NAMES[aist.genre_index(style)]})")
-    print(f"music: {source} ({source_seconds:.2f} s, "
-          f"{'looped' if source_seconds < args.seconds else 'cut'} to {args.seconds:g} s)")
+          f"the first {MIN_SEED_FRAMES} the seed) in style {demo.style} "
+          f"({aist.GENRE_NAMES[aist.genre_index(demo.style)]})")
+    print(f"music: {demo.source} ({demo.source_seconds:.2f} s, "
+          f"{'looped' if demo.source_seconds < args.seconds else 'cut'} to {args.seconds:g} s)")
     print(f"model: {args.model}")
     print(f"files in {args.out.resolve()}:")
     for name, path in paths.items():

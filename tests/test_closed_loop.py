@@ -69,8 +69,13 @@ def test_script_reports_every_bundled_clip_and_the_reference_dances(tiny_checkpo
                                                             "loop_safari.flac"]
     for song in report["songs"]:
         (dance,) = song["dances"]
-        assert all(np.isfinite(value) for value in dance.values())
+        assert all(np.isfinite(value) for value in dance.values() if isinstance(value, float))
+        # the long-dance measures of the dance against its song's beats, with the targets' verdict
+        assert len(dance["long_dance"]["window_speed_m_s"]) == 1 and dance["long_dance"]["music_beats"] > 0
+        assert dance["long_dance"]["travel_max_m"] == pytest.approx(dance["travel_m"], abs=1e-4)
+        assert set(dance["passes"]) >= {"travel", "beat_align", "all"}
     from rd_jax.data.cache import load_cache
     training = [r.name for r in load_cache(aist_cache).sequences if r.split == "train" and len(r.frames) > 41]
     assert sorted(report["reference"]) == sorted(training) and training
-    assert capsys.readouterr().out.count("travel") == 3 + len(training)
+    printed = capsys.readouterr().out
+    assert printed.count(" travel ") - printed.count(", travel max") == 3 + len(training) and printed.count("long-dance measures") == 3

@@ -86,16 +86,63 @@ def test_no_audio_stream_without_music(tmp_path):
     assert imageio_ffmpeg.count_frames_and_secs(str(path))[0] == 10
 
 
-def test_frames_show_the_moving_figure_in_bone_colours(video_with_music):
-    _, frames = read_rgb_frames(video_with_music)
+def limb_pixels(frames):
     frames = frames.astype(int)
     blue = (frames[..., 2] > 150) & (frames[..., 0] < 100)  # left limbs
     red = (frames[..., 0] > 150) & (frames[..., 2] < 100)  # right limbs
+    return blue, red
+
+
+def test_frames_show_the_moving_figure_in_bone_colours(video_with_music):
+    _, frames = read_rgb_frames(video_with_music)
+    blue, red = limb_pixels(frames)
     assert blue[0].sum() > 100 and red[0].sum() > 100
-    # the figure travels to the right of the front panel's screen (-x) as the root moves to +x
+    # the figure moves to the right of the front panel's screen (-x) as the root moves to +x,
+    # within the camera's dead zone
     front = slice(0, WIDTH // 2)
     first, last = (np.argwhere(blue[i][:, front] | red[i][:, front])[:, 1].mean() for i in (0, -1))
-    assert last < first - 50  # root x goes from -1 to +1 m; front view draws +x to the left
+    assert last < first - 20
+
+
+PANELS = ((10, 310), (330, 630))  # pixel columns of the front and side panels (300 px squares)
+PANEL_ROWS = (HEIGHT - 12 - 300, HEIGHT - 12)
+
+
+def test_a_dance_that_travels_100_m_stays_in_view_at_a_fixed_scale(tmp_path):
+    """Every second of a dance walking 100 m diagonally: in both panels the figure is inside the
+    panel, away from its edges, and as tall as the same figure standing still."""
+    seconds = 30
+    joints = walking_joints(seconds * FPS)
+    travel = np.linspace(0.0, 100.0 / np.sqrt(2.0), len(joints))
+    joints[..., 0] += travel[:, None] - joints[:1, :1, 0]
+    joints[..., 2] += travel[:, None]
+    path = write_stick_figure_video(tmp_path / "far.mp4", joints, FPS, progress=False)
+    _, frames = read_rgb_frames(path)
+    blue, red = limb_pixels(frames[::FPS])
+    heights = []
+    for (left, right) in PANELS:
+        for figure in (blue | red)[:, PANEL_ROWS[0]:PANEL_ROWS[1], left:right]:
+            rows, columns = np.nonzero(figure)
+            assert len(rows) > 100
+            assert columns.min() > 20 and columns.max() < 280  # never at the panel's edges
+            assert rows.min() > 10 and rows.max() < 290
+            heights.append(rows.max() - rows.min())
+    # a fixed scale: the limbs span the same part of the panel in every second, about half of it
+    assert 0.3 * 300 < min(heights) and max(heights) < 0.8 * 300
+    assert max(heights) - min(heights) < 0.15 * 300
+
+
+def test_floor_marks_move_under_a_travelling_dancer(tmp_path):
+    """The camera follows; the grey floor marks below the floor line slide the other way."""
+    joints = walking_joints(4 * FPS)
+    joints[..., 0] += np.linspace(0.0, 8.0, len(joints))[:, None]
+    path = write_stick_figure_video(tmp_path / "marks.mp4", joints, FPS, progress=False)
+    _, frames = read_rgb_frames(path)
+    grey = np.all(np.abs(frames.astype(int) - 187) < 25, axis=-1)
+    floor_row = np.bincount(np.argwhere(grey[0])[:, 0], minlength=HEIGHT).argmax()
+    below = grey[:, floor_row + 3, PANELS[0][0]:PANELS[0][1]]  # the marks, under the front panel's floor
+    assert below[0].any() and below[-1].any()
+    assert not np.array_equal(below[0], below[-1])
 
 
 def test_axes_are_fixed_for_the_whole_dance(video_with_music):

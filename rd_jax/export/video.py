@@ -1,5 +1,12 @@
 """Stick-figure mp4 of a dance: front and side orthographic views, music muxed in.
 
+Each view is a camera at a fixed scale set by the body's size (the rest skeleton's height),
+so a dancer looks the same size whatever the dance does. It follows the pelvis with a dead
+zone: it moves only as far as needed to keep the pelvis within the middle of the panel, so a
+dance in place is shot by a still camera and one that travels 100 m stays in view. Floor
+marks every FLOOR_SPACING metres move under the dancer as the camera follows, and the head
+is drawn as a circle.
+
 Frames are drawn with matplotlib (Agg) by updating one set of bone lines in place (blitting
 over a pre-rendered background) and piped as raw RGB to the ffmpeg binary that ships with
 imageio-ffmpeg, so no image files are written and 600 frames take seconds.
@@ -15,6 +22,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
+from matplotlib.patches import Circle
 from tqdm import tqdm
 
 from rd_jax import skeleton
@@ -40,18 +48,54 @@ def _projections(joints: np.ndarray) -> list[np.ndarray]:
     return [np.stack([sign * joints[..., axis], joints[..., 1]], axis=-1) for _, axis, sign in VIEWS]
 
 
-def _square_limits(views: list[np.ndarray], margin: float = 0.1):
-    """Per view (T, 24, 2) points -> per view ((x0, x1), (y0, y1)).
+HEAD = 15
+HEAD_RADIUS = 0.1  # metres, drawn around the head joint
+FLOOR_SPACING = 0.5  # metres between floor marks
+# Panel half-size as a multiple of the rest skeleton's height (head included), and the part of
+# it around the centre the pelvis may move in before the camera follows.
+VIEW_SCALE = 0.85
+DEAD_ZONE = 0.2
 
-    One square box per view holding every frame, so the axes never move; all views share the
-    size and the vertical range, so the body has the same scale and height in each panel.
-    """
-    low = np.stack([points.reshape(-1, 2).min(axis=0) for points in views])
-    high = np.stack([points.reshape(-1, 2).max(axis=0) for points in views])
-    half = max((high - low).max() / 2.0, 0.5) * (1.0 + margin)
-    centre_x = (low[:, 0] + high[:, 0]) / 2.0
-    centre_y = (low[:, 1].min() + high[:, 1].max()) / 2.0
-    return [((cx - half, cx + half), (centre_y - half, centre_y + half)) for cx in centre_x]
+
+def body_height() -> float:
+    """Height of the rest skeleton from its lowest joint to the top of its head (m)."""
+    rest = skeleton.rest_joint_positions()
+    return float(rest[HEAD, 1] + HEAD_RADIUS - rest[:, 1].min())
+
+
+def follow(positions: np.ndarray, dead_zone: float) -> np.ndarray:
+    """(T,) pelvis coordinate -> (T,) camera centre that starts on it and moves only when the
+    pelvis would be more than `dead_zone` from the centre, just enough to keep it there."""
+    centres = np.empty_like(positions)
+    centre = positions[0]
+    for t, position in enumerate(positions):
+        centre = np.clip(centre, position - dead_zone, position + dead_zone)
+        centres[t] = centre
+    return centres
+
+
+def _camera_limits(views: list[np.ndarray], floor: float):
+    """Per view (T, 24, 2) points -> per view (x0 (T,), y0 (T,)) lower-left panel corners and
+    the panel size (m): one fixed scale for every view and frame."""
+    size = 2.0 * VIEW_SCALE * body_height()
+    dead_zone = DEAD_ZONE * size / 2.0
+    corners = []
+    for points in views:
+        x = follow(points[:, 0, 0], dead_zone) - size / 2.0
+        # the floor sits a fifth up the panel while the pelvis stays in the vertical dead zone
+        resting = floor - 0.2 * size + size / 2.0
+        y = follow(np.concatenate([[resting], points[:, 0, 1]]), dead_zone)[1:] - size / 2.0
+        corners.append((x, y))
+    return corners, size
+
+
+def _floor_marks(x0: float, size: float, floor: float) -> np.ndarray:
+    """(K, 2, 2) short vertical segments below the floor line at every FLOOR_SPACING metres in
+    [x0, x0 + size]: they slide by as the camera follows."""
+    first = np.ceil(x0 / FLOOR_SPACING) * FLOOR_SPACING
+    marks = np.arange(first, x0 + size + 1e-9, FLOOR_SPACING)
+    return np.stack([np.stack([marks, np.full_like(marks, floor)], -1),
+                     np.stack([marks, np.full_like(marks, floor - 0.04 * size)], -1)], axis=1)
 
 
 def _bone_segments(points: np.ndarray) -> np.ndarray:
@@ -61,31 +105,40 @@ def _bone_segments(points: np.ndarray) -> np.ndarray:
 
 
 class _StickFigureCanvas:
-    """One figure whose bone lines are moved for each frame; `render(t)` gives (H, W, 3) uint8."""
+    """One figure whose bone lines, head, floor marks and camera are moved for each frame;
+    `render(t)` gives (H, W, 3) uint8."""
 
     def __init__(self, joints: np.ndarray, fps: float, title: str | None):
         self.fps = fps
         self.views = _projections(joints)
+        # the floor: the lowest joint over the first second (the seed stands on it)
+        self.floor = float(joints[:max(1, int(round(fps))), :, 1].min())
+        self.corners, self.size = _camera_limits(self.views, self.floor)
         # a bare Agg canvas: no pyplot, so no global figure registry or GUI backend involved
         self.figure = Figure(figsize=(WIDTH / _DPI, HEIGHT / _DPI), dpi=_DPI)
         FigureCanvasAgg(self.figure)
         self.figure.patch.set_facecolor("white")
-        self.collections = []
-        floor = joints[..., 1].min()
+        self.panels = []
         box = 300  # pixels per square panel
-        limits = _square_limits(self.views)
-        for index, ((name, _, _), points, (xlim, ylim)) in enumerate(zip(VIEWS, self.views, limits)):
+        for index, ((name, _, _), points) in enumerate(zip(VIEWS, self.views)):
             axes = self.figure.add_axes([(10 + index * (box + 20)) / WIDTH, 12 / HEIGHT, box / WIDTH, box / HEIGHT])
-            axes.set_xlim(*xlim)
-            axes.set_ylim(*ylim)
             axes.set_xticks([])
             axes.set_yticks([])
             axes.set_title(name, fontsize=9)
-            axes.axhline(floor, color="#bbbbbb", linewidth=1)
-            collection = LineCollection(_bone_segments(points[0]), colors=_bone_colours(), linewidths=3,
-                                        capstyle="round", animated=True)
-            axes.add_collection(collection)
-            self.collections.append(collection)
+            axes.set_xlim(0.0, self.size)
+            axes.set_ylim(0.0, self.size)
+            # drawn in panel coordinates (metres from the lower-left corner), so the axes never
+            # change and only the animated artists move
+            floor_line = axes.axhline(0.0, color="#bbbbbb", linewidth=1, animated=True)
+            marks = LineCollection([], colors="#bbbbbb", linewidths=1, animated=True)
+            bones = LineCollection(_bone_segments(points[0]), colors=_bone_colours(), linewidths=3,
+                                   capstyle="round", animated=True)
+            head = Circle((0.0, 0.0), HEAD_RADIUS, facecolor="none", edgecolor=_CENTRE, linewidth=2,
+                          animated=True)
+            for artist in (marks, bones):
+                axes.add_collection(artist)
+            axes.add_patch(head)
+            self.panels.append((axes, floor_line, marks, bones, head))
         if title:
             self.figure.text(0.5, 1 - 12 / HEIGHT, title, ha="center", va="center", fontsize=10)
         self.clock = self.figure.text(1 - 10 / WIDTH, 1 - 12 / HEIGHT, "", ha="right", va="center",
@@ -96,9 +149,15 @@ class _StickFigureCanvas:
     def render(self, frame: int) -> np.ndarray:
         canvas = self.figure.canvas
         canvas.restore_region(self.background)
-        for collection, points in zip(self.collections, self.views):
-            collection.set_segments(_bone_segments(points[frame]))
-            collection.axes.draw_artist(collection)
+        for (axes, floor_line, marks, bones, head), points, (x0, y0) in zip(self.panels, self.views, self.corners):
+            corner = np.array([x0[frame], y0[frame]])
+            floor = self.floor - corner[1]
+            floor_line.set_ydata([floor, floor])
+            marks.set_segments(_floor_marks(x0[frame], self.size, self.floor) - corner)
+            bones.set_segments(_bone_segments(points[frame] - corner))
+            head.center = tuple(points[frame, HEAD] - corner)
+            for artist in (floor_line, marks, bones, head):
+                axes.draw_artist(artist)
         self.clock.set_text(f"{frame / self.fps:6.2f} s")
         self.figure.draw_artist(self.clock)
         return np.asarray(canvas.buffer_rgba())[..., :3]

@@ -59,6 +59,9 @@ class TrainConfig:
     # Frames the model generates itself before each training prediction (see
     # rd_jax.training.objective.make_loss_fn); 0 = teacher forcing, as the paper trains.
     self_fed_steps: int = 0
+    # Frames kept from each self-fed model call (1..predict, dividing self_fed_steps): a longer
+    # self-fed horizon at the same cost (see rd_jax.training.objective.self_fed_window).
+    self_fed_stride: int = 1
     log_every: int = 50
     eval_every: int = 1000
     checkpoint_every: int = 1000
@@ -71,6 +74,9 @@ class TrainConfig:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.self_fed_steps < 0:
             raise ValueError(f"self_fed_steps must be at least 0, got {self.self_fed_steps}")
+        if not 1 <= self.self_fed_stride <= self.model.predict or self.self_fed_steps % self.self_fed_stride:
+            raise ValueError(f"self_fed_stride must be in 1..{self.model.predict} and divide self_fed_steps "
+                             f"({self.self_fed_steps}), got {self.self_fed_stride}")
         if list(self.lr_boundaries) != sorted(self.lr_boundaries):
             raise ValueError(f"lr_boundaries must be increasing, got {self.lr_boundaries}")
 
