@@ -3,11 +3,13 @@ long-dance measure (rd_jax.evaluation.long_dance) with its pass/fail against iss
 
     .venv/bin/python experiments/long_dance.py --music SONG[:GENRE] [--music ...] [--seconds 288]
         [--model WORKDIR] [--out runs/long_dance] [--video] [--json OUT.json]
+        [--beats onset|beat_track] [--[no-]ground] [--[no-]plant-feet] [--[no-]dropout-sampling]
 
 For each song the demo's own code (rd_jax.demo.make_demo) loops or cuts it to --seconds,
 generates with the model (default: the bundled one) in the demo's style choice (GENRE, else
 the music id's genre, else the model's first style) and computes the beat_track beats of the
-looped audio; `--video` also writes the mp4 (slower), otherwise only the joints file. Prints
+looped audio (the rollout flags are the demo's, default the model's rollout config);
+`--video` also writes the mp4 (slower), otherwise only the joints file. Prints
 one line per song and writes all numbers to --json.
 
 Real songs used for issue 10 (not shipped with the project; fetch them with Debian's own
@@ -61,10 +63,11 @@ def parse_song(text: str):
 
 
 def measure_song(model: pathlib.Path, path: pathlib.Path, genre, seconds: float, out: pathlib.Path,
-                 video: bool) -> dict:
+                 video: bool, rollout_flags=()) -> dict:
     parser = argparse.ArgumentParser()
     demo.add_arguments(parser)
-    arguments = ["--music", str(path), "--seconds", repr(seconds), "--out", str(out), "--model", str(model)]
+    arguments = ["--music", str(path), "--seconds", repr(seconds), "--out", str(out), "--model", str(model),
+                 *rollout_flags]
     if genre:
         arguments += ["--style", genre]
     result = demo.make_demo(parser.parse_args(arguments), formats=("joints", "mp4") if video else ("joints",))
@@ -81,6 +84,9 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/long_dance"))
     parser.add_argument("--video", action="store_true", help="also write the mp4")
     parser.add_argument("--json", type=pathlib.Path)
+    parser.add_argument("--beats", choices=("onset", "beat_track"), help="as the demo's (default: the model's)")
+    from rd_jax.generation.generate import add_rollout_arguments
+    add_rollout_arguments(parser)
     parser.add_argument("--mix", nargs="+", type=pathlib.Path, metavar=("OUT", "IN"),
                         help="only write OUT.wav as the sum of the IN tracks and exit")
     args = parser.parse_args(argv)
@@ -89,10 +95,11 @@ def main(argv=None) -> int:
         return 0
     if not args.music:
         parser.error("--music is required")
-    report = {"model": str(args.model), "seconds": args.seconds, "targets": long_dance.TARGETS, "songs": []}
+    report = {"model": str(args.model), "seconds": args.seconds, "rollout_flags": demo.rollout_flags(args),
+              "targets": long_dance.TARGETS, "songs": []}
     for text in args.music:
         path, genre = parse_song(text)
-        song = measure_song(args.model, path, genre, args.seconds, args.out, args.video)
+        song = measure_song(args.model, path, genre, args.seconds, args.out, args.video, demo.rollout_flags(args))
         report["songs"].append(song)
         print(long_dance.format_measures(f"{path.name} ({song['style']})", song["measures"]), flush=True)
     if args.json is not None:

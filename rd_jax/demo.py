@@ -73,6 +73,9 @@ def add_arguments(parser):
                         help=f"output directory (default: {DEFAULT_OUT})")
     parser.add_argument("--model", type=pathlib.Path, default=BUNDLED_MODEL,
                         help="training workdir of the model (default: the bundled model)")
+    parser.add_argument("--beats", choices=music.BEAT_SOURCES,
+                        help="music events driving the beat context (default: the model's rollout config)")
+    generate.add_rollout_arguments(parser)
 
 
 def choose_style(requested: str | None, preferred: str | None, available: list[str]) -> str:
@@ -142,6 +145,16 @@ def check_arguments(args):
         raise UserError(f"{args.model}: {where}; pass --model with a training workdir")
 
 
+def rollout_flags(args) -> list[str]:
+    """The demo's --beats / --[no-]ground / ... flags as generate arguments (only those given)."""
+    flags = [] if args.beats is None else ["--beats", args.beats]
+    for name in ("ground", "plant_feet", "dropout_sampling"):
+        value = getattr(args, name)
+        if value is not None:
+            flags.append(f"--{'' if value else 'no-'}{name.replace('_', '-')}")
+    return flags
+
+
 class DemoResult(NamedTuple):
     paths: dict                # format -> written file
     joints: np.ndarray         # (T, 24, 3) FK joints of the dance, seed first
@@ -167,7 +180,8 @@ def make_demo(args, formats=FORMATS) -> DemoResult:
         generate.add_arguments(generate_parser)
         generate.run(generate_parser.parse_args([
             "--checkpoint", str(args.model), "--music", str(looped), "--style", style,
-            "--seconds", repr(args.seconds), "--out", str(args.out), "--formats", ",".join(formats)]))
+            "--seconds", repr(args.seconds), "--out", str(args.out), "--formats", ",".join(formats),
+            *rollout_flags(args)]))
         paths = output_paths(args.out / looped.stem, formats)
         joints = np.load(paths["joints"])
         music_beats = music_beat_onehot(looped, len(joints), music.start_bpm_for(source))

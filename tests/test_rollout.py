@@ -16,7 +16,7 @@ import pytest
 
 from model_testing import small_model
 from rd_jax import motion
-from rd_jax.generation.rollout import _chunk_program, feedback_frames, rollout
+from rd_jax.generation.rollout import _chunk_program, constrain_frames, feedback_frames, rollout
 
 SONG_FRAMES = 49
 BATCH = 2
@@ -39,8 +39,10 @@ def song():
     return model, params, inputs, call
 
 
-def reference_rollout(call, params, inputs, num_frames, stride=1, music_exemplar=None, beat_cap=40):
-    """One song (batch axis of 1): one model call per step with the whole history so far."""
+def reference_rollout(call, params, inputs, num_frames, stride=1, music_exemplar=None, beat_cap=40,
+                      constrain=None):
+    """One song (batch axis of 1): one model call per step with the whole history so far;
+    `constrain(new_frames, previous_frame)` corrects each step's frames before they are kept."""
     beats = np.concatenate([inputs["frames_to_next_beat"][:, :num_frames], np.full((1, 14), beat_cap, np.int32)], 1)
     music = inputs["music_features"]
     frames = inputs["seed_frames"]
@@ -48,7 +50,10 @@ def reference_rollout(call, params, inputs, num_frames, stride=1, music_exemplar
         music_window = music[:, t - 39:t + 1] if music_exemplar is None else music_exemplar
         prediction = call(params, frames[:, t - 40:t], beats[:, t - 40:t + 7], music_window, inputs["motion_exemplar"],
                           frames[:, :t], np.ones((1, t), bool))
-        frames = np.concatenate([frames, np.asarray(feedback_frames(prediction[:, :stride]))], axis=1)
+        new = feedback_frames(prediction[:, :stride])
+        if constrain is not None:
+            new = constrain(new, frames[:, -1])
+        frames = np.concatenate([frames, np.asarray(new)], axis=1)
     return frames[:, :num_frames]
 
 
@@ -137,3 +142,25 @@ def test_rollout_of_a_conditioned_model_equals_step_by_step_calls(song):
                    compiler_options={"xla_backend_optimization_level": 0})
     frames = rollout(model, params, **x, num_frames=SONG_FRAMES, chunk_steps=CHUNK)
     np.testing.assert_allclose(frames, reference_rollout(call, params, x, SONG_FRAMES), rtol=1e-4, atol=1e-4)
+
+
+def test_physically_constrained_rollout_equals_step_by_step_calls_with_the_same_corrections(song):
+    """ground + plant_feet: the scan feeds back the corrected frames, exactly like a loop that
+    corrects each step's frame against the previous one; every generated frame stands on the
+    seed's floor."""
+    model, params, inputs, call = song
+    inputs = dict(inputs)
+    seed = inputs["seed_frames"].copy()
+    seed[..., motion.CONTACTS] = 1.0  # both feet planted in the seed, so planting acts from the start
+    inputs["seed_frames"] = seed
+    frames = rollout(model, params, **inputs, num_frames=SONG_FRAMES, chunk_steps=CHUNK, ground=True, plant_feet=True)
+    for b in range(BATCH):
+        floor = motion.frames_to_joints(seed[b].astype(np.float64))[..., 1].min()
+        constrain = lambda new, previous: constrain_frames(new, previous, np.float32([floor]), ground=True,
+                                                           plant_feet=True)
+        expected = reference_rollout(call, params, one(inputs, b), SONG_FRAMES, constrain=constrain)
+        np.testing.assert_allclose(frames[b:b + 1], expected, rtol=1e-4, atol=1e-4)
+        lowest = motion.frames_to_joints(frames[b, 40:].astype(np.float64))[..., 1].min(axis=-1)
+        np.testing.assert_allclose(lowest, floor, atol=1e-4)
+    unconstrained = rollout(model, params, **inputs, num_frames=SONG_FRAMES, chunk_steps=CHUNK)
+    assert np.abs(unconstrained[:, 40:, :3] - frames[:, 40:, :3]).max() > 1e-3  # the corrections act

@@ -9,9 +9,7 @@ import numpy as np
 
 from rd_jax import motion
 from rd_jax.export.files import ExportError, check_frames
-
-ANKLES = (7, 8)  # left, right: the joints whose contacts are channels 219 and 220 (SPEC §1.2)
-HORIZONTAL = (0, 2)  # x and z; y is up
+from rd_jax.plausibility import ANKLES, HORIZONTAL, planted_shift
 
 
 def foot_lock(frames, threshold: float = 0.5) -> np.ndarray:
@@ -36,12 +34,9 @@ def foot_lock(frames, threshold: float = 0.5) -> np.ndarray:
     if checked.shape[-1] != motion.FRAME_DIM:
         raise ExportError(f"foot lock needs ({len(checked)}, {motion.FRAME_DIM}) frames with contact "
                           f"channels, got {checked.shape}")
-    ankles = motion.frames_to_joints(checked)[:, list(ANKLES)][..., list(HORIZONTAL)]  # (T, 2, 2)
-    contact = checked[:, motion.CONTACTS] > threshold  # (T, 2)
-    planted = contact[1:] & contact[:-1]  # (T-1, 2)
-    step = ankles[1:] - ankles[:-1]  # (T-1, 2 feet, 2 axes)
-    planted_count = np.maximum(planted.sum(axis=-1, keepdims=True), 1)
-    correction = -(step * planted[..., None]).sum(axis=1) / planted_count  # (T-1, 2 axes)
+    ankles = motion.frames_to_joints(checked)[:, list(ANKLES)]  # (T, 2, 3)
+    contact = checked[:, motion.CONTACTS]  # (T, 2)
+    correction = planted_shift(ankles[:-1], ankles[1:], contact[:-1], contact[1:], threshold)  # (T-1, 2)
     shift = np.concatenate([np.zeros((1, 2)), np.cumsum(correction, axis=0)])  # (T, 2 axes)
     locked = checked.copy()
     locked[:, list(HORIZONTAL)] += shift

@@ -14,15 +14,21 @@ motion style exemplar. Sample i takes
 Output files: `<out>/<song>.<ext>`, or `<out>/<song>_sample<i>.<ext>` for several samples;
 frames 0..39 are the seed, frame t is aligned with music time t / 20 s.
 
+Rollout settings (beat source, the physical constraints, dropout sampling) default to the
+checkpoint's `rollout` config (RolloutConfig, SPEC §4 unless its preset says otherwise); the
+flags override them.
+
 Every input (checkpoint, style, seed, each song) is checked before anything is generated.
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import os
 import pathlib
 import warnings
 
+import jax
 import numpy as np
 import tqdm
 
@@ -32,6 +38,7 @@ from rd_jax.data import aist, labels, music
 from rd_jax.export import FORMATS, output_paths, write_outputs
 from rd_jax.generation import inputs, rollout, seeds
 from rd_jax.model import RobustDancer
+from rd_jax.model.config import RolloutConfig
 from rd_jax.training import checkpoint
 
 
@@ -55,8 +62,28 @@ def add_arguments(parser):
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("generated"), help="output directory")
     parser.add_argument("--formats", default=",".join(FORMATS),
                         help=f"comma-separated subset of {','.join(FORMATS)} (default: all)")
-    parser.add_argument("--beats", choices=music.BEAT_SOURCES, default="onset",
-                        help="music events driving the beat context (default: onset, as the paper)")
+    parser.add_argument("--beats", choices=music.BEAT_SOURCES,
+                        help="music events driving the beat context (default: the checkpoint's rollout "
+                             "config; onset, as the paper, unless its preset says otherwise)")
+    add_rollout_arguments(parser)
+
+
+def add_rollout_arguments(parser):
+    """--ground / --plant-feet / --dropout-sampling (each with a --no- form): RolloutConfig
+    fields, default the checkpoint's."""
+    for name, text in (("ground", "keep the lowest joint on the seed's floor at every step"),
+                       ("plant-feet", "stop a foot with predicted contact from sliding at every step"),
+                       ("dropout-sampling", "sample with dropout on (a stochastic rollout)")):
+        parser.add_argument(f"--{name}", action=argparse.BooleanOptionalAction, default=None,
+                            help=f"{text} (default: the checkpoint's rollout config)")
+
+
+def rollout_settings(args, saved_config: dict) -> RolloutConfig:
+    """The checkpoint's RolloutConfig with the flags that were given applied."""
+    settings = RolloutConfig(**saved_config.get("rollout", {}))
+    given = {"beat_source": args.beats, "ground": args.ground, "plant_feet": args.plant_feet,
+             "dropout_sampling": args.dropout_sampling}
+    return dataclasses.replace(settings, **{k: v for k, v in given.items() if v is not None})
 
 
 def parse_style(text: str) -> str:
@@ -170,13 +197,14 @@ def load_inputs(args, style):
     return loaded, stored, seed_clip
 
 
-def generate_song(model, params, job: SongJob) -> np.ndarray:
+def generate_song(model, params, job: SongJob, settings: RolloutConfig = RolloutConfig()) -> np.ndarray:
     """One song's N dances in one batched rollout -> (N, T, 221) float32, seed first."""
     samples = len(job.seed_frames)
     repeat = lambda array: np.broadcast_to(array, (samples,) + array.shape)
+    rng = jax.random.key(0) if settings.dropout_sampling else None
     return rollout.rollout(model, {"params": params}, job.seed_frames, repeat(job.conditioning.features),
-                           repeat(job.conditioning.frames_to_next_beat), job.motion_exemplars,
-                           progress=True)
+                           repeat(job.conditioning.frames_to_next_beat), job.motion_exemplars, rng=rng,
+                           ground=settings.ground, plant_feet=settings.plant_feet, progress=True)
 
 
 def run(args):
@@ -188,11 +216,13 @@ def run(args):
     formats = parse_formats(args.formats)
     check_output_directory(args.out)
     loaded, stored, seed_clip = load_inputs(args, style)
+    settings = rollout_settings(args, loaded.config)
+    args.beats = settings.beat_source
     jobs = prepare_jobs(args, style, loaded.model_config, stored, seed_clip)
     model = RobustDancer(loaded.model_config)
     written = 0
     for job in tqdm.tqdm(jobs, desc="songs", unit="song"):
-        dances = generate_song(model, loaded.params, job)
+        dances = generate_song(model, loaded.params, job, settings)
         for dance, stem in zip(dances, job.out_stems):
             write_outputs(dance, stem, formats, fps=motion.FPS, music_path=job.music_path,
                           title=f"{job.music_path.stem} ({job.style or 'seed style'})")

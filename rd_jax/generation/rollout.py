@@ -11,6 +11,10 @@ the keys whose 10-frame window ends in them, instead of re-running CNN_k over th
 Capacities are rounded up to buckets of `chunk_steps` steps, so songs of similar length share
 one compiled program; the scan runs in chunks of `chunk_steps` steps between which a progress
 bar advances.
+
+Optional physical constraints (RolloutConfig.ground / plant_feet) correct each new frame
+before it is stored and fed back: a planted foot does not slide (rd_jax.plausibility.planted_shift
+against the previous frame) and the lowest joint is on the seed's floor (its lowest joint).
 """
 from __future__ import annotations
 
@@ -22,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from rd_jax import motion, skeleton
+from rd_jax import motion, plausibility, skeleton
 from rd_jax.model import ModelConfig, RobustDancer
 from rd_jax.model.history import history_key_mask
 
@@ -31,6 +35,29 @@ def feedback_frames(predicted):
     """(..., 221) predicted frames -> the same with each rotation re-orthonormalised."""
     root, rotations, contacts = motion.unpack_frames(predicted)
     return motion.pack_frames(root, skeleton.orthonormalize(rotations), contacts)
+
+
+def constrain_frames(new_frames, previous_frame, floor, *, ground: bool, plant_feet: bool):
+    """(B, S, 221) new frames after (B, 221) the previous one -> the frames with their roots
+    shifted: horizontally so that planted feet stay put (frame by frame), vertically so that
+    the lowest joint is at (B,) `floor`. Poses and contacts are unchanged."""
+    if not (ground or plant_feet):
+        return new_frames
+    corrected = []
+    for s in range(new_frames.shape[1]):
+        frame = new_frames[:, s]
+        joints = motion.frames_to_joints(frame)
+        if plant_feet:
+            before = motion.frames_to_joints(previous_frame)[:, list(plausibility.ANKLES)]
+            shift = plausibility.planted_shift(before, joints[:, list(plausibility.ANKLES)],
+                                               previous_frame[:, motion.CONTACTS], frame[:, motion.CONTACTS])
+            frame = frame.at[:, list(plausibility.HORIZONTAL)].add(shift)
+            joints = joints.at[..., list(plausibility.HORIZONTAL)].add(shift[:, None])
+        if ground:
+            frame = frame.at[:, 1].add(plausibility.floor_shift(joints, floor))
+        corrected.append(frame)
+        previous_frame = frame
+    return jnp.stack(corrected, axis=1)
 
 
 def step_count(num_frames: int, window: int, stride: int) -> int:
@@ -44,7 +71,8 @@ def buffer_capacity(steps: int, window: int, stride: int) -> int:
 
 
 @functools.lru_cache(maxsize=32)
-def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochastic: bool, fixed_music: bool):
+def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochastic: bool, fixed_music: bool,
+                   ground: bool = False, plant_feet: bool = False):
     """jit of one chunk of `chunk_steps` steps: (params, state, inputs, first_t) -> state."""
     model = RobustDancer(config)
     w, m, n = config.window, config.key_window, config.predict
@@ -72,6 +100,8 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
             context.update(keys=keys, values=values, key_mask=history_key_mask(frame_mask, m, n))
         predicted = apply(params, RobustDancer.predict, window, beats, context, rng=rng)
         new_frames = feedback_frames(predicted[:, :stride]).astype(frames.dtype)
+        previous = jax.lax.dynamic_index_in_dim(frames, t - 1, axis=1, keepdims=False)
+        new_frames = constrain_frames(new_frames, previous, inputs["floor"], ground=ground, plant_feet=plant_feet)
         frames = jax.lax.dynamic_update_slice_in_dim(frames, new_frames, t, axis=1)
         if config.use_long_history:
             # The keys whose window [j, j + m) ends in a new frame: j = t − m + 1 … t + stride − m.
@@ -147,7 +177,7 @@ class RolloutRun(NamedTuple):
 
 def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat,
                     motion_exemplar, num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None,
-                    chunk_steps: int = 100) -> RolloutRun:
+                    chunk_steps: int = 100, ground: bool = False, plant_feet: bool = False) -> RolloutRun:
     """Validate the inputs, pad them to the bucketed capacity and build the initial state.
 
     Arguments as for `rollout`.
@@ -185,16 +215,18 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
     if not fixed_music:
         music_exemplar = np.zeros((batch, w, config.music_dim), np.float32)  # unused placeholder
     state, terms = _start_program(config, capacity, fixed_music)(params, seed_frames, motion_exemplar, music_exemplar)
+    floor = motion.frames_to_joints(seed_frames.astype(np.float64))[..., 1].min(axis=(1, 2))  # (B,)
     inputs = {"beats": jnp.asarray(beats_padded), "music": jnp.asarray(music_padded),
-              "rng": jax.random.key(0) if rng is None else rng, **terms}
+              "floor": jnp.asarray(floor, jnp.float32), "rng": jax.random.key(0) if rng is None else rng, **terms}
     chunk_starts = tuple(w + chunk * chunk_steps * stride for chunk in range(bucket_steps // chunk_steps))
-    return RolloutRun(_chunk_program(config, stride, chunk_steps, rng is not None, fixed_music), state, inputs,
+    program = _chunk_program(config, stride, chunk_steps, rng is not None, fixed_music, ground, plant_feet)
+    return RolloutRun(program, state, inputs,
                       chunk_starts, steps, lengths)
 
 
 def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
             num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None, chunk_steps: int = 100,
-            progress: bool = False) -> np.ndarray:
+            ground: bool = False, plant_feet: bool = False, progress: bool = False) -> np.ndarray:
     """Generate B dances (B songs, or B samples of one song with its inputs repeated) at once.
 
     Args:
@@ -209,12 +241,14 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
         step (the motion exemplar stays deterministic); None = deterministic.
       music_exemplar: (B, 40, 32) fixed music exemplar; None = the window ending at each frame.
       chunk_steps: bucket size (steps) of the compiled program; one progress update per chunk.
+      ground, plant_feet: the physical constraints of the module docstring (RolloutConfig).
       progress: show a tqdm bar.
     Returns:
       (B, max(num_frames), 221) float32 frames, seed first; zeros past each dance's length.
     """
     run = prepare_rollout(model, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
-                          num_frames, stride=stride, rng=rng, music_exemplar=music_exemplar, chunk_steps=chunk_steps)
+                          num_frames, stride=stride, rng=rng, music_exemplar=music_exemplar, chunk_steps=chunk_steps,
+                          ground=ground, plant_feet=plant_feet)
     state = run.state
     with tqdm(total=run.steps, desc="rollout", unit="step", disable=not progress) as bar:
         for chunk, first_t in enumerate(run.chunk_starts):

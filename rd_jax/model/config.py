@@ -113,6 +113,34 @@ class ModelConfig:
         return cls(**d)  # __post_init__ turns the lists into tuples
 
 
+BEAT_SOURCES = ("onset", "beat_track")
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutConfig:
+    """How a trained model is rolled out by default (`generate` and `demo` read it from the
+    checkpoint; their flags override it). All off / "onset" = SPEC §4 as the paper.
+
+    beat_source: the music events of the beat context ("onset" as the paper, or "beat_track",
+      which matches the unpaired training's motion beats better: about one event per beat).
+    ground: after each step shift the new frame's root height so its lowest joint is on the
+      seed's floor (no sinking, no floating); the model sees the corrected frame next.
+    plant_feet: shift the new frame's root horizontally so a foot whose predicted contact holds
+      over the step does not slide (rd_jax.plausibility.planted_shift): no gliding on a
+      planted foot.
+    dropout_sampling: sample with dropout on at every step (a stochastic rollout) instead of
+      the deterministic mean prediction.
+    """
+    beat_source: str = "onset"
+    ground: bool = False
+    plant_feet: bool = False
+    dropout_sampling: bool = False
+
+    def __post_init__(self):
+        if self.beat_source not in BEAT_SOURCES:
+            raise ValueError(f"beat_source must be one of {BEAT_SOURCES}, got {self.beat_source!r}")
+
+
 PRESETS = {
     "paper": {},
     "tiny": dict(model_dim=64, num_heads=4, ffn_dim=128, generator_layers=4, motion_encoder_layers=1,

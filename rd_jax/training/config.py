@@ -11,13 +11,13 @@ import json
 import pkgutil
 from typing import Sequence
 
-from rd_jax.model.config import ModelConfig
+from rd_jax.model.config import ModelConfig, RolloutConfig
 from rd_jax.model.losses import LossWeights
 
 # Fields that may differ between a run and its resumption because they do not change its
-# trajectory: the length (the learning-rate boundaries are absolute steps) and the cadence of
-# logging, validation and checkpoints.
-RESUMABLE_FIELDS = ("steps", "log_every", "eval_every", "checkpoint_every", "keep_checkpoints")
+# trajectory: the length (the learning-rate boundaries are absolute steps), the cadence of
+# logging, validation and checkpoints, and the default rollout settings.
+RESUMABLE_FIELDS = ("steps", "log_every", "eval_every", "checkpoint_every", "keep_checkpoints", "rollout")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +41,8 @@ class TrainConfig:
     data: DataConfig = DataConfig()
     # The loss terms' weights and triplet margin (SPEC §3 values by default).
     loss: LossWeights = LossWeights()
+    # How generation rolls the trained model out by default (stored with the checkpoint).
+    rollout: RolloutConfig = RolloutConfig()
     batch_size: int = 128
     steps: int = 100_000
     seed: int = 0
@@ -92,9 +94,11 @@ class TrainConfig:
         _reject_unknown(cls, d, "training")
         _reject_unknown(DataConfig, d.get("data", {}), "data")
         _reject_unknown(LossWeights, d.get("loss", {}), "loss")
+        _reject_unknown(RolloutConfig, d.get("rollout", {}), "rollout")
         d["model"] = ModelConfig.from_dict(d["model"])
         d["data"] = DataConfig(**d.get("data", {}))
         d["loss"] = LossWeights(**d.get("loss", {}))
+        d["rollout"] = RolloutConfig(**d.get("rollout", {}))
         if "lr_boundaries" in d:
             d["lr_boundaries"] = tuple(d["lr_boundaries"])
         return cls(**d)

@@ -1,0 +1,53 @@
+"""rd_jax.plausibility and the rollout's per-step constraints, on frames with known answers."""
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rd_jax import motion, plausibility, skeleton
+from rd_jax.generation.rollout import constrain_frames
+
+
+def rest_frame(root=(0.0, 1.0, 0.0), contacts=(1.0, 1.0)) -> np.ndarray:
+    """A float32 rest-pose frame."""
+    rotations = np.broadcast_to(np.eye(3), (24, 3, 3))
+    return motion.pack_frames(np.asarray(root, np.float64), rotations, np.asarray(contacts, np.float64)).astype(np.float32)
+
+
+def ankles(frame):
+    return motion.frames_to_joints(frame)[list(plausibility.ANKLES)]
+
+
+def test_planted_shift_undoes_the_slide_of_planted_feet_only():
+    before, after = rest_frame(), rest_frame(root=(0.3, 1.0, -0.2))
+    both = plausibility.planted_shift(ankles(before), ankles(after), before[219:], after[219:])
+    np.testing.assert_allclose(both, [-0.3, 0.2], atol=1e-12)
+    none = plausibility.planted_shift(ankles(before), ankles(after), before[219:], np.zeros(2))
+    np.testing.assert_array_equal(none, [0.0, 0.0])
+    # one planted foot: its own displacement is undone, whatever the other foot does
+    bent = after.copy()
+    bent[3 + 9 * 2:3 + 9 * 3] = skeleton.axis_angle_to_matrix(np.array([0.8, 0.0, 0.0])).ravel()  # right hip
+    left = plausibility.planted_shift(ankles(before), ankles(bent), before[219:], np.array([1.0, 0.0]))
+    np.testing.assert_allclose(left, -(ankles(bent)[0] - ankles(before)[0])[[0, 2]], atol=1e-12)
+
+
+def test_floor_shift_puts_the_lowest_joint_on_the_floor():
+    joints = motion.frames_to_joints(rest_frame(root=(0.0, 0.3, 0.0)))
+    assert plausibility.floor_shift(joints, 0.1) == pytest.approx(0.1 - joints[:, 1].min())
+
+
+def test_constrain_frames_grounds_and_plants_each_new_frame():
+    previous = rest_frame()
+    floor = motion.frames_to_joints(previous)[:, 1].min()
+    # two new frames that slide 0.1 m along x each and sink by 0.2 m, feet planted throughout
+    new = np.stack([rest_frame(root=(0.1, 0.8, 0.0)), rest_frame(root=(0.2, 0.6, 0.0))])
+    out = np.asarray(constrain_frames(jnp.asarray(new[None]), jnp.asarray(previous[None]), jnp.asarray([floor]),
+                                      ground=True, plant_feet=True))[0]
+    np.testing.assert_allclose(out[:, :3], np.broadcast_to(previous[:3], (2, 3)), atol=1e-6)
+    np.testing.assert_array_equal(out[:, 3:], new[:, 3:])  # poses and contacts untouched
+    lifted = np.asarray(constrain_frames(jnp.asarray(new[None]), jnp.asarray(previous[None]), jnp.asarray([floor]),
+                                         ground=True, plant_feet=False))[0]
+    np.testing.assert_allclose(lifted[:, [0, 2]], new[:, [0, 2]], atol=1e-6)  # only the height changes
+    np.testing.assert_allclose(lifted[:, 1], previous[1], atol=1e-6)
+    unchanged = constrain_frames(jnp.asarray(new[None]), jnp.asarray(previous[None]), jnp.asarray([floor]),
+                                 ground=False, plant_feet=False)
+    np.testing.assert_array_equal(np.asarray(unchanged)[0], new)
