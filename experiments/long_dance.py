@@ -63,11 +63,11 @@ def parse_song(text: str):
 
 
 def measure_song(model: pathlib.Path, path: pathlib.Path, genre, seconds: float, out: pathlib.Path,
-                 video: bool, rollout_flags=()) -> dict:
+                 video: bool, rollout_flags=(), step: str = "latest") -> dict:
     parser = argparse.ArgumentParser()
     demo.add_arguments(parser)
     arguments = ["--music", str(path), "--seconds", repr(seconds), "--out", str(out), "--model", str(model),
-                 *rollout_flags]
+                 "--step", step, *rollout_flags]
     if genre:
         arguments += ["--style", genre]
     result = demo.make_demo(parser.parse_args(arguments), formats=("joints", "mp4") if video else ("joints",))
@@ -81,6 +81,8 @@ def main(argv=None) -> int:
     parser.add_argument("--music", action="append", default=[], metavar="SONG[:GENRE]")
     parser.add_argument("--seconds", type=float, default=288.0)
     parser.add_argument("--model", type=pathlib.Path, default=demo.BUNDLED_MODEL)
+    parser.add_argument("--step", default="latest",
+                        help="checkpoint of --model (default latest: the one a bundle is made of)")
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/long_dance"))
     parser.add_argument("--video", action="store_true", help="also write the mp4")
     parser.add_argument("--json", type=pathlib.Path)
@@ -95,11 +97,12 @@ def main(argv=None) -> int:
         return 0
     if not args.music:
         parser.error("--music is required")
-    report = {"model": str(args.model), "seconds": args.seconds, "rollout_flags": demo.rollout_flags(args),
+    report = {"model": str(args.model), "step": args.step, "seconds": args.seconds, "rollout_flags": demo.rollout_flags(args),
               "targets": long_dance.TARGETS, "songs": []}
     for text in args.music:
         path, genre = parse_song(text)
-        song = measure_song(args.model, path, genre, args.seconds, args.out, args.video, demo.rollout_flags(args))
+        song = measure_song(args.model, path, genre, args.seconds, args.out, args.video, demo.rollout_flags(args),
+                            args.step)
         report["songs"].append(song)
         print(long_dance.format_measures(f"{path.name} ({song['style']})", song["measures"]), flush=True)
     if args.json is not None:

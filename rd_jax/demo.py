@@ -73,6 +73,8 @@ def add_arguments(parser):
                         help=f"output directory (default: {DEFAULT_OUT})")
     parser.add_argument("--model", type=pathlib.Path, default=BUNDLED_MODEL,
                         help="training workdir of the model (default: the bundled model)")
+    parser.add_argument("--step", default="best",
+                        help="checkpoint of --model: best (lowest validation loss), latest or a step number")
     parser.add_argument("--beats", choices=music.BEAT_SOURCES,
                         help="music events driving the beat context (default: the model's rollout config)")
     generate.add_rollout_arguments(parser)
@@ -146,8 +148,11 @@ def check_arguments(args):
 
 
 def rollout_flags(args) -> list[str]:
-    """The demo's --beats / --[no-]ground / ... flags as generate arguments (only those given)."""
+    """The demo's --beats / --upright / --[no-]ground / ... flags as generate arguments (only
+    those given)."""
     flags = [] if args.beats is None else ["--beats", args.beats]
+    if args.upright is not None:
+        flags += ["--upright", repr(args.upright)]
     for name in ("ground", "plant_feet", "dropout_sampling"):
         value = getattr(args, name)
         if value is not None:
@@ -179,7 +184,7 @@ def make_demo(args, formats=FORMATS) -> DemoResult:
         generate_parser = argparse.ArgumentParser()
         generate.add_arguments(generate_parser)
         generate.run(generate_parser.parse_args([
-            "--checkpoint", str(args.model), "--music", str(looped), "--style", style,
+            "--checkpoint", str(args.model), "--step", str(args.step), "--music", str(looped), "--style", style,
             "--seconds", repr(args.seconds), "--out", str(args.out), "--formats", ",".join(formats),
             *rollout_flags(args)]))
         paths = output_paths(args.out / looped.stem, formats)

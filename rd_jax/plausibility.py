@@ -1,6 +1,8 @@
-"""Physical plausibility of generated frames: planted feet do not slide, the body stands on the floor.
+"""Physical plausibility of generated frames: planted feet do not slide, the body stands on the
+floor, the torso does not lean further than a dancer keeps balance.
 
-Both are rigid root shifts, so poses and contacts are untouched. They serve the post-hoc foot
+The first two are rigid root shifts, the third a rotation of the global orientation about the
+pelvis, so the body's own joint angles and contacts are untouched. They serve the post-hoc foot
 lock of exported dances (rd_jax.export.footlock) and the rollout's optional constraints
 (rd_jax.generation.rollout), where a corrected frame is what the model sees next. numpy or
 jax arrays alike.
@@ -9,6 +11,7 @@ from __future__ import annotations
 
 from rd_jax import skeleton
 
+PELVIS, NECK = 0, 12
 ANKLES = (7, 8)  # left, right: the joints whose contacts are channels 219 and 220 (SPEC §1.2)
 HORIZONTAL = (0, 2)  # x and z; y is up
 CONTACT_THRESHOLD = 0.5
@@ -36,3 +39,18 @@ def floor_shift(joints, floor):
     """(..., 24, 3) joints, floor height (broadcastable to ...) -> (...) vertical root shift that
     puts the lowest joint on the floor (up for a sunken body, down for a floating one)."""
     return floor - joints[..., 1].min(axis=-1)
+
+
+def upright_rotation(joints, max_tilt_deg: float):
+    """(..., 24, 3) joints -> (..., 3, 3) world rotation about the pelvis that brings the
+    pelvis-to-neck line back to `max_tilt_deg` from vertical where it leans further (the
+    smallest such rotation, about the horizontal axis across the lean), identity elsewhere."""
+    xp = skeleton._xp(joints)
+    torso = joints[..., NECK, :] - joints[..., PELVIS, :]
+    torso = torso / xp.maximum(xp.linalg.norm(torso, axis=-1, keepdims=True), 1e-9)
+    tilt = xp.arccos(xp.clip(torso[..., 1], -1.0, 1.0))
+    excess = xp.maximum(tilt - xp.radians(max_tilt_deg), 0.0)
+    # axis torso x up, normalised; the rotation about it by -excess turns the torso towards up
+    axis = xp.stack([torso[..., 2], xp.zeros_like(torso[..., 0]), -torso[..., 0]], axis=-1)
+    axis = axis / xp.maximum(xp.linalg.norm(axis, axis=-1, keepdims=True), 1e-9)
+    return skeleton.axis_angle_to_matrix(-axis * excess[..., None])

@@ -51,3 +51,24 @@ def test_constrain_frames_grounds_and_plants_each_new_frame():
     unchanged = constrain_frames(jnp.asarray(new[None]), jnp.asarray(previous[None]), jnp.asarray([floor]),
                                  ground=False, plant_feet=False)
     np.testing.assert_array_equal(np.asarray(unchanged)[0], new)
+
+
+def test_upright_rotation_brings_a_lean_back_to_the_limit_about_the_pelvis():
+    lean = rest_frame()
+    lean[3:12] = skeleton.axis_angle_to_matrix(np.array([0.0, 0.0, np.radians(60.0)])).ravel()
+    joints = motion.frames_to_joints(lean.astype(np.float64))
+    torso = joints[plausibility.NECK] - joints[plausibility.PELVIS]
+    before = np.degrees(np.arccos(torso[1] / np.linalg.norm(torso)))
+    assert before > 55
+    rotation = plausibility.upright_rotation(joints, 20.0)
+    upright = (joints - joints[0]) @ rotation.T + joints[0]
+    torso = upright[plausibility.NECK] - upright[plausibility.PELVIS]
+    assert np.degrees(np.arccos(torso[1] / np.linalg.norm(torso))) == pytest.approx(20.0, abs=1e-6)
+    np.testing.assert_allclose(plausibility.upright_rotation(motion.frames_to_joints(rest_frame()), 20.0),
+                               np.eye(3), atol=1e-6)  # the rest pose leans less: untouched
+    # in the rollout's correction: the orientation turns, the pelvis and the joint angles stay
+    out = np.asarray(constrain_frames(jnp.asarray(lean[None, None]), jnp.asarray(rest_frame()[None]),
+                                      jnp.zeros(1), ground=False, plant_feet=False, upright_deg=20.0))[0, 0]
+    corrected = motion.frames_to_joints(out.astype(np.float64))
+    np.testing.assert_allclose(corrected, upright, atol=1e-5)
+    np.testing.assert_array_equal(out[12:], lean[12:])

@@ -42,13 +42,14 @@ class Settings:
     seconds: float = 22.0             # 2 s seed + the 20 s scored by the protocol ([40:440])
     long_samples: int = 3
     long_seconds: float = 75.0        # past 60 s, music looped
+    long_dance_seconds: float = 600.0  # the long-dance measures: 10 minutes per test song
     parallel_trainings: int = 2
     extra_overrides: tuple = ()
 
     @classmethod
     def quick(cls) -> "Settings":
         return cls(minutes_per_style=2.5, styles=2, steps=4, samples=2, seconds=4.0, long_samples=2,
-                   long_seconds=9.0, parallel_trainings=1,
+                   long_seconds=9.0, long_dance_seconds=6.0, parallel_trainings=1,
                    extra_overrides=("eval_every=2", "checkpoint_every=2", "log_every=1",
                                     "data.validation_batch_size=8"))
 
@@ -381,6 +382,39 @@ def write_result(name: str, payload: dict, results_dir: pathlib.Path = RESULTS):
         temporary = results_dir / f".{name}.md.tmp"
         temporary.write_text(markdown_table(payload["rows"]))
         os.replace(temporary, results_dir / f"{name}.md")
+
+
+def long_dance(paths: Paths, settings: Settings, model: str) -> list[dict]:
+    """The long-dance measures (rd_jax.evaluation.long_dance) of `model` on each test song looped
+    to settings.long_dance_seconds, through the demo's code (experiments/long_dance.py), one
+    dance per song from the demo's stored seed of the song's style; cached in eval/."""
+    result = paths.eval / f"long_dance_{model}.json"
+    if not result.is_file():
+        sys.path.insert(0, str(REPO / "experiments"))
+        import long_dance as script
+        script.main(["--model", str(paths.train(model)), "--seconds", str(settings.long_dance_seconds),
+                     "--out", str(paths.work / "generated_long_dance" / model), "--json", str(result),
+                     *[arg for song in test_songs(paths) for arg in ("--music", str(song))]])
+    return json.loads(result.read_text())["songs"]
+
+
+LONG_DANCE_COLUMNS = (("window_speed_min_m_s", "slowest 20 s (m/s)", 2), ("window_speed_min_ratio", "slowest / first", 2),
+                      ("travel_max_m", "travel max (m)", 1), ("torso_tilt_median_deg", "tilt median (°)", 0),
+                      ("pelvis_height_p5_m", "pelvis p5 (m)", 2), ("sink_below_floor_m", "sink (m)", 2),
+                      ("beat_align", "BeatAlign", 3), ("beat_align_shifted", "shifted", 3))
+
+
+def long_dance_table(songs: list[dict]) -> str:
+    """Markdown: one row per song of the long-dance measures and whether every target holds."""
+    lines = ["| song | " + " | ".join(header for _, header, _ in LONG_DANCE_COLUMNS) + " | targets |",
+             "|---|" + "---|" * (len(LONG_DANCE_COLUMNS) + 1)]
+    for song in songs:
+        m = song["measures"]
+        cells = [f"{m[key]:.{decimals}f}" for key, _, decimals in LONG_DANCE_COLUMNS]
+        failed = [key for key, ok in song["passes"].items() if not ok and key != "all"]
+        lines.append(f"| {pathlib.Path(song['music']).stem} | " + " | ".join(cells) + " | "
+                     + ("all met" if not failed else "fails " + ", ".join(failed)) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def plot_longterm(curves: dict, path: pathlib.Path):

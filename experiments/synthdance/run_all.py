@@ -15,8 +15,10 @@ Stages (each skipped when its output exists, so rerunning resumes an interrupted
 4. `evaluate` against the held-out (test split) dances, Acc_S by a linear SVC trained on the
    train split's dances; GT and random-pairing rows from the held-out dances themselves;
    `evaluate-longterm` per long-term model.
+5. The long-dance measures (rd_jax.evaluation.long_dance, issue 10's targets) of the
+   unpaired model through the demo's code on each test song looped to 10 minutes.
 Results go to experiments/synthdance/results/ (table1.json/.md, table2.json/.md,
-longterm.json/.png). --quick runs everything at smoke-test sizes (2 styles, 4 training steps)
+longterm.json/.png, long_dance.json/.md). --quick runs everything at smoke-test sizes (2 styles, 4 training steps)
 in runs/synthdance_quick/ to check the pipeline, not to produce numbers (about 10 minutes).
 """
 from __future__ import annotations
@@ -106,6 +108,18 @@ def longterm(paths, settings, results_dir):
     return curves
 
 
+def long_dance(paths, settings, results_dir):
+    songs = common.long_dance(paths, settings, "unpaired")
+    payload = {"model": common.MODELS["unpaired"].label, "seconds": settings.long_dance_seconds,
+               "songs": songs, **settings_record(paths, settings)}
+    common.write_result("long_dance", payload, results_dir)
+    table = common.long_dance_table(songs)
+    temporary = results_dir / ".long_dance.md.tmp"
+    temporary.write_text(table)
+    temporary.replace(results_dir / "long_dance.md")
+    return table
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--work", type=pathlib.Path,
@@ -128,6 +142,7 @@ def main(argv=None):
     for rows in (table1(paths, settings, args.results_dir), table2(paths, settings, args.results_dir)):
         print(common.markdown_table(rows))
     longterm(paths, settings, args.results_dir)
+    print(long_dance(paths, settings, args.results_dir))
     print(f"results in {args.results_dir}")
 
 

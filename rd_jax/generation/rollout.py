@@ -12,9 +12,10 @@ Capacities are rounded up to buckets of `chunk_steps` steps, so songs of similar
 one compiled program; the scan runs in chunks of `chunk_steps` steps between which a progress
 bar advances.
 
-Optional physical constraints (RolloutConfig.ground / plant_feet) correct each new frame
-before it is stored and fed back: a planted foot does not slide (rd_jax.plausibility.planted_shift
-against the previous frame) and the lowest joint is on the seed's floor (its lowest joint).
+Optional physical constraints (RolloutConfig.upright_deg / plant_feet / ground) correct each
+new frame before it is stored and fed back: the torso leans at most upright_deg, a planted
+foot does not slide (rd_jax.plausibility.planted_shift against the previous frame) and the
+lowest joint is on the seed's floor (its lowest joint).
 """
 from __future__ import annotations
 
@@ -37,16 +38,23 @@ def feedback_frames(predicted):
     return motion.pack_frames(root, skeleton.orthonormalize(rotations), contacts)
 
 
-def constrain_frames(new_frames, previous_frame, floor, *, ground: bool, plant_feet: bool):
-    """(B, S, 221) new frames after (B, 221) the previous one -> the frames with their roots
-    shifted: horizontally so that planted feet stay put (frame by frame), vertically so that
-    the lowest joint is at (B,) `floor`. Poses and contacts are unchanged."""
-    if not (ground or plant_feet):
+def constrain_frames(new_frames, previous_frame, floor, *, ground: bool, plant_feet: bool,
+                     upright_deg: float = 0.0):
+    """(B, S, 221) new frames after (B, 221) the previous one -> the frames corrected one by one
+    (rd_jax.plausibility): with `upright_deg` > 0 the global orientation turned about the pelvis
+    so the torso leans at most that far from vertical; with `plant_feet` the root shifted
+    horizontally so planted feet stay put; with `ground` shifted vertically so the lowest joint
+    is at (B,) `floor`. The body's joint angles and contacts are unchanged."""
+    if not (ground or plant_feet or upright_deg > 0):
         return new_frames
     corrected = []
     for s in range(new_frames.shape[1]):
         frame = new_frames[:, s]
         joints = motion.frames_to_joints(frame)
+        if upright_deg > 0:
+            orientation = plausibility.upright_rotation(joints, upright_deg) @ frame[:, 3:12].reshape(-1, 3, 3)
+            frame = frame.at[:, 3:12].set(orientation.reshape(-1, 9))
+            joints = motion.frames_to_joints(frame)
         if plant_feet:
             before = motion.frames_to_joints(previous_frame)[:, list(plausibility.ANKLES)]
             shift = plausibility.planted_shift(before, joints[:, list(plausibility.ANKLES)],
@@ -72,7 +80,7 @@ def buffer_capacity(steps: int, window: int, stride: int) -> int:
 
 @functools.lru_cache(maxsize=32)
 def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochastic: bool, fixed_music: bool,
-                   ground: bool = False, plant_feet: bool = False):
+                   ground: bool = False, plant_feet: bool = False, upright_deg: float = 0.0):
     """jit of one chunk of `chunk_steps` steps: (params, state, inputs, first_t) -> state."""
     model = RobustDancer(config)
     w, m, n = config.window, config.key_window, config.predict
@@ -101,7 +109,8 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
         predicted = apply(params, RobustDancer.predict, window, beats, context, rng=rng)
         new_frames = feedback_frames(predicted[:, :stride]).astype(frames.dtype)
         previous = jax.lax.dynamic_index_in_dim(frames, t - 1, axis=1, keepdims=False)
-        new_frames = constrain_frames(new_frames, previous, inputs["floor"], ground=ground, plant_feet=plant_feet)
+        new_frames = constrain_frames(new_frames, previous, inputs["floor"], ground=ground, plant_feet=plant_feet,
+                                      upright_deg=upright_deg)
         frames = jax.lax.dynamic_update_slice_in_dim(frames, new_frames, t, axis=1)
         if config.use_long_history:
             # The keys whose window [j, j + m) ends in a new frame: j = t − m + 1 … t + stride − m.
@@ -177,7 +186,8 @@ class RolloutRun(NamedTuple):
 
 def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat,
                     motion_exemplar, num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None,
-                    chunk_steps: int = 100, ground: bool = False, plant_feet: bool = False) -> RolloutRun:
+                    chunk_steps: int = 100, ground: bool = False, plant_feet: bool = False,
+                    upright_deg: float = 0.0) -> RolloutRun:
     """Validate the inputs, pad them to the bucketed capacity and build the initial state.
 
     Arguments as for `rollout`.
@@ -219,14 +229,16 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
     inputs = {"beats": jnp.asarray(beats_padded), "music": jnp.asarray(music_padded),
               "floor": jnp.asarray(floor, jnp.float32), "rng": jax.random.key(0) if rng is None else rng, **terms}
     chunk_starts = tuple(w + chunk * chunk_steps * stride for chunk in range(bucket_steps // chunk_steps))
-    program = _chunk_program(config, stride, chunk_steps, rng is not None, fixed_music, ground, plant_feet)
+    program = _chunk_program(config, stride, chunk_steps, rng is not None, fixed_music, ground, plant_feet,
+                             float(upright_deg))
     return RolloutRun(program, state, inputs,
                       chunk_starts, steps, lengths)
 
 
 def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
             num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None, chunk_steps: int = 100,
-            ground: bool = False, plant_feet: bool = False, progress: bool = False) -> np.ndarray:
+            ground: bool = False, plant_feet: bool = False, upright_deg: float = 0.0,
+            progress: bool = False) -> np.ndarray:
     """Generate B dances (B songs, or B samples of one song with its inputs repeated) at once.
 
     Args:
@@ -241,14 +253,14 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
         step (the motion exemplar stays deterministic); None = deterministic.
       music_exemplar: (B, 40, 32) fixed music exemplar; None = the window ending at each frame.
       chunk_steps: bucket size (steps) of the compiled program; one progress update per chunk.
-      ground, plant_feet: the physical constraints of the module docstring (RolloutConfig).
+      ground, plant_feet, upright_deg: the physical constraints of the module docstring (RolloutConfig).
       progress: show a tqdm bar.
     Returns:
       (B, max(num_frames), 221) float32 frames, seed first; zeros past each dance's length.
     """
     run = prepare_rollout(model, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
                           num_frames, stride=stride, rng=rng, music_exemplar=music_exemplar, chunk_steps=chunk_steps,
-                          ground=ground, plant_feet=plant_feet)
+                          ground=ground, plant_feet=plant_feet, upright_deg=upright_deg)
     state = run.state
     with tqdm(total=run.steps, desc="rollout", unit="step", disable=not progress) as bar:
         for chunk, first_t in enumerate(run.chunk_starts):

@@ -128,17 +128,23 @@ class RolloutConfig:
     plant_feet: shift the new frame's root horizontally so a foot whose predicted contact holds
       over the step does not slide (rd_jax.plausibility.planted_shift): no gliding on a
       planted foot.
+    upright_deg: where the pelvis-to-neck line of a new frame leans more than this from
+      vertical, turn its global orientation about the pelvis back to this lean (a dancer keeps
+      balance; 0 = off).
     dropout_sampling: sample with dropout on at every step (a stochastic rollout) instead of
-      the deterministic mean prediction.
+      the deterministic mean prediction, which regresses to a standstill over minutes.
     """
     beat_source: str = "onset"
     ground: bool = False
     plant_feet: bool = False
+    upright_deg: float = 0.0
     dropout_sampling: bool = False
 
     def __post_init__(self):
         if self.beat_source not in BEAT_SOURCES:
             raise ValueError(f"beat_source must be one of {BEAT_SOURCES}, got {self.beat_source!r}")
+        if not 0.0 <= self.upright_deg < 180.0:
+            raise ValueError(f"upright_deg must be in [0, 180), got {self.upright_deg}")
 
 
 PRESETS = {

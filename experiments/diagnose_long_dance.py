@@ -1,0 +1,140 @@
+"""Why long dances fail: three measurements on a trained model, its training cache and songs.
+
+    .venv/bin/python experiments/diagnose_long_dance.py --model WORKDIR --cache CACHE
+        --music SONG [--music ...] [--seconds 120] [--json OUT.json]
+
+1. Music domain gap: each song's music features standardised with the model's training
+   statistics (mean |z| and the share of |z| > 3; the training music's own values beside), and
+   the beat context's event rate: onsets and beat_track beats per second of each song against
+   the training dances' motion beats per second (what the unpaired model was trained on).
+2. Input drift in closed loop (exposure bias): a dance of --seconds to each song from the
+   stored seed of the model's first style; per 10 s, the mean |z| of the generator's
+   standardised window inputs (root height, rotations, velocities) against the same number
+   over the training dances. Inputs that leave the training range show as a growing value.
+3. Is the long history used? On every validation dance, the history attention of the model's
+   query at each frame t >= 160 over the keys of the dance's own past [0, t): its entropy
+   relative to uniform attention (1 = uniform, i.e. unused), and the attention mass on the 5 %
+   of keys whose 10-frame window is closest (L2, standardised) to the query's window, against
+   the 5 % a uniform attention puts there: repeated phrases are where it should look.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # run from anywhere
+
+from rd_jax import motion  # noqa: E402
+from rd_jax.data import music  # noqa: E402
+from rd_jax.data.cache import load_cache  # noqa: E402
+from rd_jax.generation import inputs, rollout, seeds  # noqa: E402
+from rd_jax.model import RobustDancer, conditioning  # noqa: E402
+from rd_jax.model.attention import masked_softmax  # noqa: E402
+from rd_jax.training import checkpoint  # noqa: E402
+
+DRIFT_WINDOW_S = 10
+
+
+def standardised_music(config, features) -> np.ndarray:
+    return np.asarray(conditioning.music_input(config, jnp.asarray(features[None], jnp.float32)))[0]
+
+
+def music_gap(config, dataset, songs) -> dict:
+    train = [m for m in dataset.music.values()]
+    train_z = np.abs(np.concatenate([standardised_music(config, m.features) for m in train]))
+    seconds = sum(len(r.frames) for r in dataset.split("train")) / motion.FPS
+    beats = sum(int(r.motion_beats.sum()) for r in dataset.split("train"))
+    report = {"training_music": {"mean_abs_z": float(train_z.mean()), "share_abs_z_over_3": float((train_z > 3).mean()),
+                                 "onsets_per_s": float(sum(len(m.onset_frames) for m in train) / sum(m.duration_s for m in train)),
+                                 "beat_track_per_s": float(sum(len(m.beat_frames) for m in train) / sum(m.duration_s for m in train))},
+              "training_motion_beats_per_s": beats / seconds, "songs": {}}
+    for path in songs:
+        analysis = music.analyze_music(path)
+        z = np.abs(standardised_music(config, analysis.features))
+        report["songs"][path.name] = {"mean_abs_z": float(z.mean()), "share_abs_z_over_3": float((z > 3).mean()),
+                                      "worst_channel_mean_abs_z": float(z.mean(axis=0).max()),
+                                      "onsets_per_s": len(analysis.onset_frames) / analysis.duration_s,
+                                      "beat_track_per_s": len(analysis.beat_frames) / analysis.duration_s}
+    return report
+
+
+def conditioned_windows(config, frames, every: int) -> np.ndarray:
+    """(T, 221) frames -> (N, 40, C) the generator's conditioned input of every `every`-th
+    40-frame window (window i ends at frame 39 + i * every)."""
+    windows = np.lib.stride_tricks.sliding_window_view(frames, config.window, axis=0).transpose(0, 2, 1)[::every]
+    return np.asarray(conditioning.window_input(config, jnp.asarray(windows, jnp.float32)))
+
+
+def input_drift(config, params, model, dataset, stored, songs, seconds) -> dict:
+    train = [r.frames for r in dataset.split("train")]
+    reference = np.concatenate([conditioned_windows(config, f, 20) for f in train])
+    # every channel (velocities included) to the training windows' own centre and spread
+    scale = reference.reshape(-1, reference.shape[-1]).std(axis=0) + 1e-3
+    centre = reference.reshape(-1, reference.shape[-1]).mean(axis=0)
+    reference_z = float(np.abs((reference - centre) / scale).mean())
+    report = {"training_windows_mean_abs_z": reference_z, "songs": {}}
+    style = stored.genres[0]
+    seed, exemplar = stored.for_genre(style)
+    frames_total = int(seconds * motion.FPS)
+    for path in songs:
+        song = inputs.loop_music(music.analyze_music(path), frames_total, "onset", config.beat_cap)
+        dance = rollout.rollout(model, {"params": params}, seed[:1], song.features[None],
+                                song.frames_to_next_beat[None], exemplar[:1])[0]
+        every = DRIFT_WINDOW_S * motion.FPS // 10
+        z = np.abs((conditioned_windows(config, dance, every) - centre) / scale).mean(axis=(1, 2))
+        report["songs"][path.name] = [float(z[i:i + 10].mean()) for i in range(0, len(z), 10)]  # per 10 s
+    return report
+
+
+def history_use(config, params, model, dataset, start: int = 160, every: int = 20) -> dict:
+    entropies, masses = [], []
+    for record in dataset.split("val"):
+        frames = jnp.asarray(record.frames[None])
+        keys = model.apply({"params": params}, frames, method=RobustDancer.history_keys)[0]
+        standardised = np.asarray(conditioning.history_input(config, frames))[0]
+        for t in range(start, len(record.frames) - config.predict, every):
+            window = frames[:, t - config.window:t]
+            query = model.apply({"params": params}, window, method=RobustDancer.history_query)[0]
+            usable = t - config.key_window - config.predict + 1  # keys whose values lie in [0, t)
+            weights = np.asarray(masked_softmax(keys[:usable] @ query, jnp.ones(usable, bool)))
+            entropies.append(float(-(weights * np.log(weights + 1e-30)).sum() / np.log(usable)))
+            query_window = standardised[t - config.key_window:t].ravel()
+            distance = [np.linalg.norm(standardised[j:j + config.key_window].ravel() - query_window)
+                        for j in range(usable)]
+            nearest = np.argsort(distance)[:max(1, usable // 20)]
+            masses.append(float(weights[nearest].sum()))
+    return {"queries": len(entropies), "entropy_over_uniform_mean": float(np.mean(entropies)),
+            "mass_on_nearest_5pct_mean": float(np.mean(masses)), "uniform_mass_on_nearest_5pct": 0.05}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--model", type=pathlib.Path, required=True)
+    parser.add_argument("--cache", type=pathlib.Path, required=True)
+    parser.add_argument("--music", type=pathlib.Path, action="append", default=[])
+    parser.add_argument("--seconds", type=float, default=120.0)
+    parser.add_argument("--json", type=pathlib.Path)
+    args = parser.parse_args(argv)
+    loaded = checkpoint.load_checkpoint_for_inference(args.model, "latest")
+    config, model = loaded.model_config, RobustDancer(loaded.model_config)
+    dataset = load_cache(args.cache, beat_cap=config.beat_cap)
+    stored = seeds.load_style_seeds(args.model / seeds.STYLE_SEEDS_FILE)
+    report = {"model": str(args.model), "step": loaded.step,
+              "music_gap": music_gap(config, dataset, args.music),
+              "input_drift": input_drift(config, loaded.params, model, dataset, stored, args.music, args.seconds),
+              "history_use": history_use(config, loaded.params, model, dataset) if config.use_long_history else None}
+    print(json.dumps(report, indent=1))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
