@@ -151,8 +151,9 @@ def rollout_flags(args) -> list[str]:
     """The demo's --beats / --upright / --[no-]ground / ... flags as generate arguments (only
     those given)."""
     flags = [] if args.beats is None else ["--beats", args.beats]
-    if args.upright is not None:
-        flags += ["--upright", repr(args.upright)]
+    for name, value in (("--upright", args.upright), ("--joint-limits", args.joint_limits)):
+        if value is not None:
+            flags += [name, repr(value)]
     for name in ("ground", "plant_feet", "dropout_sampling"):
         value = getattr(args, name)
         if value is not None:

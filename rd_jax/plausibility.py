@@ -54,3 +54,33 @@ def upright_rotation(joints, max_tilt_deg: float):
     axis = xp.stack([torso[..., 2], xp.zeros_like(torso[..., 0]), -torso[..., 0]], axis=-1)
     axis = axis / xp.maximum(xp.linalg.norm(axis, axis=-1, keepdims=True), 1e-9)
     return skeleton.axis_angle_to_matrix(-axis * excess[..., None])
+
+
+def joint_limits(motion_mean, motion_std, sigmas: float, floor_rad: float = 0.25):
+    """Per-joint rotation limits from a training set's per-channel moments (SPEC §1.2 frame
+    layout, (221,) each) -> (mean rotations (24, 3, 3), largest angles (24,) in radians).
+
+    Joint j's mean rotation is its mean matrix projected onto a rotation; its spread is
+    sqrt(sum of its 9 entries' variances / 2), about the rms angle of small rotations around
+    the mean (|R - M|_F ~ sqrt(2) angle); the limit is `sigmas` spreads, at least `floor_rad`.
+    The global orientation (joint 0) gets no limit (pi): heading is free and its lean is the
+    upright constraint's business.
+    """
+    import numpy as np
+
+    mean = np.asarray(motion_mean, np.float64)[3:219].reshape(24, 3, 3)
+    var = (np.asarray(motion_std, np.float64)[3:219] ** 2).reshape(24, 9)
+    limits = np.maximum(sigmas * np.sqrt(var.sum(axis=1) / 2.0), floor_rad)
+    limits[0] = np.pi
+    return skeleton.orthonormalize(mean), np.minimum(limits, np.pi)
+
+
+def limit_joint_rotations(rotations, mean_rotations, max_angles):
+    """(..., 24, 3, 3) local rotations -> the same with every joint turned no further than its
+    max angle from its mean rotation (the part beyond is removed along the same axis)."""
+    xp = skeleton._xp(rotations, mean_rotations)
+    mean = xp.asarray(mean_rotations, dtype=rotations.dtype)
+    relative = skeleton.matrix_to_axis_angle(xp.swapaxes(mean, -1, -2) @ rotations)  # (..., 24, 3)
+    angle = xp.linalg.norm(relative, axis=-1, keepdims=True)
+    scale = xp.minimum(1.0, xp.asarray(max_angles, dtype=rotations.dtype)[:, None] / xp.maximum(angle, 1e-9))
+    return mean @ skeleton.axis_angle_to_matrix(relative * scale)

@@ -72,3 +72,23 @@ def test_upright_rotation_brings_a_lean_back_to_the_limit_about_the_pelvis():
     corrected = motion.frames_to_joints(out.astype(np.float64))
     np.testing.assert_allclose(corrected, upright, atol=1e-5)
     np.testing.assert_array_equal(out[12:], lean[12:])
+
+
+def test_joint_limits_from_moments_and_rotations_turned_back_within_them():
+    mean_frame = rest_frame().astype(np.float64)
+    std = np.zeros(221)
+    std[3 + 9 * 4:3 + 9 * 5] = 0.1  # the left knee varies: its spread is sqrt(9 * 0.01 / 2)
+    means, limits = plausibility.joint_limits(mean_frame, std, sigmas=3.0, floor_rad=0.25)
+    np.testing.assert_allclose(means, np.broadcast_to(np.eye(3), (24, 3, 3)), atol=1e-12)
+    assert limits[0] == pytest.approx(np.pi)  # the global orientation is free
+    assert limits[4] == pytest.approx(3.0 * np.sqrt(0.09 / 2.0))
+    assert limits[5] == pytest.approx(0.25)  # a joint that never moves: the floor
+    rotations = np.broadcast_to(np.eye(3), (24, 3, 3)).copy()
+    axis = np.array([0.6, 0.0, 0.8])
+    rotations[4] = skeleton.axis_angle_to_matrix(axis * 1.0)    # 1 rad: beyond the knee's 0.64 rad
+    rotations[5] = skeleton.axis_angle_to_matrix(axis * 0.2)    # within the floor of 0.25 rad
+    rotations[0] = skeleton.axis_angle_to_matrix(axis * 2.5)    # free
+    limited = plausibility.limit_joint_rotations(rotations, means, limits)
+    np.testing.assert_allclose(skeleton.matrix_to_axis_angle(limited[4]), axis * limits[4], atol=1e-9)
+    np.testing.assert_allclose(limited[[0, 5]], rotations[[0, 5]], atol=1e-9)
+    np.testing.assert_allclose(limited[6:], rotations[6:], atol=1e-9)

@@ -125,3 +125,32 @@ def test_self_fed_loss_predicts_the_data_from_the_models_own_recent_frames():
                                                                beats=batch["beats"][:, steps:]),
                                                    jax.random.key(0), True)[0]
     assert abs(float(teacher_forced) - float(loss)) > 1e-4
+
+
+def test_self_fed_stride_keeps_several_predicted_frames_per_call_and_dropout_is_keyed():
+    """stride s: K / s model calls, each appending its first s predicted frames (a Python loop
+    reference); with an rng the calls sample with dropout, reproducibly per key."""
+    from rd_jax.generation.rollout import feedback_frames
+
+    steps, stride = 6, 3
+    model, params, batch = one_layer_model_and_batch(np.random.default_rng(6), batch_size=2, self_fed_steps=steps)
+    call = jax.jit(lambda p, window, beats: model.apply(
+        {"params": p}, window, beats, batch["music_exemplar"], batch["motion_exemplar"], batch["history"],
+        batch["history_mask"])["prediction"])
+    window = batch["motion"][:, :40]
+    for k in range(steps // stride):
+        predicted = call(params, window, batch["beats"][:, k * stride:k * stride + 47])
+        window = np.concatenate([window[:, stride:], np.asarray(feedback_frames(predicted[:, :stride]))], axis=1)
+    variables = {"params": params}
+    np.testing.assert_allclose(objective.self_fed_window(model, variables, batch, steps, stride), window,
+                               rtol=1e-5, atol=1e-5)
+    sampled = [np.asarray(objective.self_fed_window(model, variables, batch, steps, stride, jax.random.key(k)))
+               for k in (0, 0, 1)]
+    np.testing.assert_array_equal(sampled[0], sampled[1])
+    assert np.abs(sampled[0] - window).max() > 1e-4 and np.abs(sampled[0] - sampled[2]).max() > 1e-4
+    np.testing.assert_array_equal(sampled[0][:, :40 - steps], batch["motion"][:, steps:40])  # only the new frames
+    import pytest
+    with pytest.raises(ValueError, match="divide"):
+        objective.self_fed_window(model, variables, batch, steps, 4)
+    with pytest.raises(ValueError, match="self_fed_stride"):
+        config_lib.apply_overrides(config_lib.get_preset("tiny"), ["self_fed_steps=6", "self_fed_stride=4"])

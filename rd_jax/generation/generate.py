@@ -69,13 +69,17 @@ def add_arguments(parser):
 
 
 def add_rollout_arguments(parser):
-    """--ground / --plant-feet / --dropout-sampling (each with a --no- form) and --upright DEG:
+    """--ground / --plant-feet / --dropout-sampling (each with a --no- form), --upright DEG and
+    --joint-limits SIGMAS:
     RolloutConfig fields, default the checkpoint's."""
     for name, text in (("ground", "keep the lowest joint on the seed's floor at every step"),
                        ("plant-feet", "stop a foot with predicted contact from sliding at every step"),
                        ("dropout-sampling", "sample with dropout on (a stochastic rollout)")):
         parser.add_argument(f"--{name}", action=argparse.BooleanOptionalAction, default=None,
                             help=f"{text} (default: the checkpoint's rollout config)")
+    parser.add_argument("--joint-limits", type=float, metavar="SIGMAS",
+                        help="keep every joint within SIGMAS spreads of its training mean rotation at every "
+                             "step, 0 = off (default: the checkpoint's rollout config)")
     parser.add_argument("--upright", type=float, metavar="DEG",
                         help="turn a torso leaning more than DEG from vertical back to DEG at every step, "
                              "0 = off (default: the checkpoint's rollout config)")
@@ -85,7 +89,8 @@ def rollout_settings(args, saved_config: dict) -> RolloutConfig:
     """The checkpoint's RolloutConfig with the flags that were given applied."""
     settings = RolloutConfig(**saved_config.get("rollout", {}))
     given = {"beat_source": args.beats, "ground": args.ground, "plant_feet": args.plant_feet,
-             "dropout_sampling": args.dropout_sampling, "upright_deg": args.upright}
+             "dropout_sampling": args.dropout_sampling, "upright_deg": args.upright,
+             "joint_limit_sigmas": args.joint_limits}
     return dataclasses.replace(settings, **{k: v for k, v in given.items() if v is not None})
 
 
@@ -208,7 +213,8 @@ def generate_song(model, params, job: SongJob, settings: RolloutConfig = Rollout
     return rollout.rollout(model, {"params": params}, job.seed_frames, repeat(job.conditioning.features),
                            repeat(job.conditioning.frames_to_next_beat), job.motion_exemplars, rng=rng,
                            ground=settings.ground, plant_feet=settings.plant_feet,
-                           upright_deg=settings.upright_deg, progress=True)
+                           upright_deg=settings.upright_deg, joint_limit_sigmas=settings.joint_limit_sigmas,
+                           progress=True)
 
 
 def run(args):

@@ -12,8 +12,9 @@ Capacities are rounded up to buckets of `chunk_steps` steps, so songs of similar
 one compiled program; the scan runs in chunks of `chunk_steps` steps between which a progress
 bar advances.
 
-Optional physical constraints (RolloutConfig.upright_deg / plant_feet / ground) correct each
-new frame before it is stored and fed back: the torso leans at most upright_deg, a planted
+Optional physical constraints (RolloutConfig.joint_limit_sigmas / upright_deg / plant_feet /
+ground) correct each new frame before it is stored and fed back: every joint stays within the
+training data's range of its rotation, the torso leans at most upright_deg, a planted
 foot does not slide (rd_jax.plausibility.planted_shift against the previous frame) and the
 lowest joint is on the seed's floor (its lowest joint).
 """
@@ -39,17 +40,21 @@ def feedback_frames(predicted):
 
 
 def constrain_frames(new_frames, previous_frame, floor, *, ground: bool, plant_feet: bool,
-                     upright_deg: float = 0.0):
+                     upright_deg: float = 0.0, limits=None):
     """(B, S, 221) new frames after (B, 221) the previous one -> the frames corrected one by one
-    (rd_jax.plausibility): with `upright_deg` > 0 the global orientation turned about the pelvis
+    (rd_jax.plausibility): with `limits` ((24, 3, 3) mean rotations, (24,) max angles) every
+    joint turned back within its limit; with `upright_deg` > 0 the global orientation turned about the pelvis
     so the torso leans at most that far from vertical; with `plant_feet` the root shifted
     horizontally so planted feet stay put; with `ground` shifted vertically so the lowest joint
-    is at (B,) `floor`. The body's joint angles and contacts are unchanged."""
-    if not (ground or plant_feet or upright_deg > 0):
+    is at (B,) `floor`. Contacts are unchanged, and the body's joint angles too except for limits."""
+    if not (ground or plant_feet or upright_deg > 0 or limits is not None):
         return new_frames
     corrected = []
     for s in range(new_frames.shape[1]):
         frame = new_frames[:, s]
+        if limits is not None:
+            limited = plausibility.limit_joint_rotations(frame[:, 3:219].reshape(-1, 24, 3, 3), *limits)
+            frame = frame.at[:, 3:219].set(limited.reshape(-1, 216))
         joints = motion.frames_to_joints(frame)
         if upright_deg > 0:
             orientation = plausibility.upright_rotation(joints, upright_deg) @ frame[:, 3:12].reshape(-1, 3, 3)
@@ -80,9 +85,16 @@ def buffer_capacity(steps: int, window: int, stride: int) -> int:
 
 @functools.lru_cache(maxsize=32)
 def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochastic: bool, fixed_music: bool,
-                   ground: bool = False, plant_feet: bool = False, upright_deg: float = 0.0):
+                   ground: bool = False, plant_feet: bool = False, upright_deg: float = 0.0,
+                   joint_limit_sigmas: float = 0.0):
     """jit of one chunk of `chunk_steps` steps: (params, state, inputs, first_t) -> state."""
     model = RobustDancer(config)
+    limits = None
+    if joint_limit_sigmas > 0:
+        if not config.motion_std:
+            raise ValueError("joint limits need the model's motion statistics (data.normalize_motion)")
+        limits = tuple(jnp.asarray(a, jnp.float32) for a in
+                       plausibility.joint_limits(config.motion_mean, config.motion_std, joint_limit_sigmas))
     w, m, n = config.window, config.key_window, config.predict
 
     def apply(params, method, *args, rng=None):
@@ -110,7 +122,7 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
         new_frames = feedback_frames(predicted[:, :stride]).astype(frames.dtype)
         previous = jax.lax.dynamic_index_in_dim(frames, t - 1, axis=1, keepdims=False)
         new_frames = constrain_frames(new_frames, previous, inputs["floor"], ground=ground, plant_feet=plant_feet,
-                                      upright_deg=upright_deg)
+                                      upright_deg=upright_deg, limits=limits)
         frames = jax.lax.dynamic_update_slice_in_dim(frames, new_frames, t, axis=1)
         if config.use_long_history:
             # The keys whose window [j, j + m) ends in a new frame: j = t − m + 1 … t + stride − m.
@@ -187,7 +199,7 @@ class RolloutRun(NamedTuple):
 def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat,
                     motion_exemplar, num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None,
                     chunk_steps: int = 100, ground: bool = False, plant_feet: bool = False,
-                    upright_deg: float = 0.0) -> RolloutRun:
+                    upright_deg: float = 0.0, joint_limit_sigmas: float = 0.0) -> RolloutRun:
     """Validate the inputs, pad them to the bucketed capacity and build the initial state.
 
     Arguments as for `rollout`.
@@ -230,7 +242,7 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
               "floor": jnp.asarray(floor, jnp.float32), "rng": jax.random.key(0) if rng is None else rng, **terms}
     chunk_starts = tuple(w + chunk * chunk_steps * stride for chunk in range(bucket_steps // chunk_steps))
     program = _chunk_program(config, stride, chunk_steps, rng is not None, fixed_music, ground, plant_feet,
-                             float(upright_deg))
+                             float(upright_deg), float(joint_limit_sigmas))
     return RolloutRun(program, state, inputs,
                       chunk_starts, steps, lengths)
 
@@ -238,7 +250,7 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
 def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
             num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None, chunk_steps: int = 100,
             ground: bool = False, plant_feet: bool = False, upright_deg: float = 0.0,
-            progress: bool = False) -> np.ndarray:
+            joint_limit_sigmas: float = 0.0, progress: bool = False) -> np.ndarray:
     """Generate B dances (B songs, or B samples of one song with its inputs repeated) at once.
 
     Args:
@@ -253,14 +265,16 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
         step (the motion exemplar stays deterministic); None = deterministic.
       music_exemplar: (B, 40, 32) fixed music exemplar; None = the window ending at each frame.
       chunk_steps: bucket size (steps) of the compiled program; one progress update per chunk.
-      ground, plant_feet, upright_deg: the physical constraints of the module docstring (RolloutConfig).
+      ground, plant_feet, upright_deg, joint_limit_sigmas: the physical constraints of the module
+        docstring (RolloutConfig).
       progress: show a tqdm bar.
     Returns:
       (B, max(num_frames), 221) float32 frames, seed first; zeros past each dance's length.
     """
     run = prepare_rollout(model, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
                           num_frames, stride=stride, rng=rng, music_exemplar=music_exemplar, chunk_steps=chunk_steps,
-                          ground=ground, plant_feet=plant_feet, upright_deg=upright_deg)
+                          ground=ground, plant_feet=plant_feet, upright_deg=upright_deg,
+                          joint_limit_sigmas=joint_limit_sigmas)
     state = run.state
     with tqdm(total=run.steps, desc="rollout", unit="step", disable=not progress) as bar:
         for chunk, first_t in enumerate(run.chunk_starts):

@@ -131,6 +131,10 @@ class RolloutConfig:
     upright_deg: where the pelvis-to-neck line of a new frame leans more than this from
       vertical, turn its global orientation about the pelvis back to this lean (a dancer keeps
       balance; 0 = off).
+    joint_limit_sigmas: turn every joint of a new frame (but the global orientation) back to
+      within this many spreads of its training-set mean rotation (rd_jax.plausibility
+      .joint_limits, from the model's motion statistics; 0 = off): no joint angle the data
+      never had.
     dropout_sampling: sample with dropout on at every step (a stochastic rollout) instead of
       the deterministic mean prediction, which regresses to a standstill over minutes.
     """
@@ -138,11 +142,14 @@ class RolloutConfig:
     ground: bool = False
     plant_feet: bool = False
     upright_deg: float = 0.0
+    joint_limit_sigmas: float = 0.0
     dropout_sampling: bool = False
 
     def __post_init__(self):
         if self.beat_source not in BEAT_SOURCES:
             raise ValueError(f"beat_source must be one of {BEAT_SOURCES}, got {self.beat_source!r}")
+        if self.joint_limit_sigmas < 0:
+            raise ValueError(f"joint_limit_sigmas must be at least 0, got {self.joint_limit_sigmas}")
         if not 0.0 <= self.upright_deg < 180.0:
             raise ValueError(f"upright_deg must be in [0, 180), got {self.upright_deg}")
 

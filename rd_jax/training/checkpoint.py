@@ -179,11 +179,15 @@ def load_checkpoint_for_inference(workdir, which: str = "best") -> InferenceChec
     run_config = pathlib.Path(workdir) / "config.json"
     if run_config.is_file():
         try:
-            differences = config_differences(json.loads(run_config.read_text()), saved)
+            run = json.loads(run_config.read_text())
         except json.JSONDecodeError as error:
             raise CheckpointError(f"{run_config} is not valid JSON ({error})") from None
+        differences = config_differences(run, saved)
         if differences:
             raise CheckpointError(f"checkpoint {where} does not match {run_config} ({'; '.join(differences)})")
+        if "rollout" in run:  # a resumable field: the run's latest word on how to roll it out
+            saved = {**saved, "rollout": run["rollout"]}
+            train_config = TrainConfig.from_dict(saved)
     model = RobustDancer(train_config.model)
     expected = jax.eval_shape(lambda rng: objective.init_params(model, rng, train_config.data.history_frames),
                               jax.random.key(0))

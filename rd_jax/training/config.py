@@ -64,6 +64,8 @@ class TrainConfig:
     # Frames kept from each self-fed model call (1..predict, dividing self_fed_steps): a longer
     # self-fed horizon at the same cost (see rd_jax.training.objective.self_fed_window).
     self_fed_stride: int = 1
+    # Generate the self-fed frames with dropout on, as a rollout with dropout sampling does.
+    self_fed_dropout: bool = False
     log_every: int = 50
     eval_every: int = 1000
     checkpoint_every: int = 1000

@@ -68,14 +68,16 @@ def height_shifted_window(motion_window, rng, std: float):
     return jnp.asarray(motion_window).at[..., 1].add(shift[:, None])
 
 
-def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, stride: int = 1):
+def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, stride: int = 1, rng=None):
     """The input window after the model has generated `steps` frames itself (no dropout), as
     the rollout would: starting from the batch's first W frames, each model call appends the
     first `stride` predicted frames (rotations re-orthonormalised) and drops as many of the
     oldest, so `steps / stride` calls generate the `steps` frames (stride 1 is the rollout's
     own step; a larger stride buys a longer self-fed horizon for the same cost, with frames
     predicted up to `stride` frames ahead). Call k reads beats [k stride, k stride + W + n);
-    the exemplars and history stay the batch's. -> (B, W, 221), no gradient.
+    the exemplars and history stay the batch's. With `rng` the calls run with dropout on, as a
+    rollout with dropout sampling does (RolloutConfig.dropout_sampling); None: deterministic.
+    -> (B, W, 221), no gradient.
     """
     window, predict = model.config.window, model.config.predict
     if not 1 <= stride <= predict or steps % stride:
@@ -86,7 +88,11 @@ def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, str
 
     def step(frames, k):
         beats = jax.lax.dynamic_slice_in_dim(batch["beats"], k * stride, window + predict, axis=1)
-        prediction = model.apply(variables, frames, beats, context, method=RobustDancer.predict)
+        if rng is None:
+            prediction = model.apply(variables, frames, beats, context, method=RobustDancer.predict)
+        else:
+            prediction = model.apply(variables, frames, beats, context, False, method=RobustDancer.predict,
+                                     rngs={"dropout": jax.random.fold_in(rng, k)})
         return jnp.concatenate([frames[:, stride:], feedback_frames(prediction[:, :stride])], axis=1), None
 
     frames, _ = jax.lax.scan(step, batch["motion"][:, :window], jnp.arange(steps // stride))
@@ -95,7 +101,7 @@ def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, str
 
 def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossWeights(),
                  input_noise: float = 0.0, self_fed_steps: int = 0, height_noise: float = 0.0,
-                 self_fed_stride: int = 1):
+                 self_fed_stride: int = 1, self_fed_dropout: bool = False):
     """loss_fn(params, batch, rng, deterministic) -> (total loss, {"rotation", "root",
     "contact", "triplet"}): prediction of frames W+K..W+K+n-1 from the window of frames
     K..W+K-1, plus the triplet loss on the music style of the exemplar vs. the
@@ -105,8 +111,8 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
     trains). With K > 0 its last K frames are the model's own (self_fed_window) while the
     targets stay the data's, so the model learns to steer its own slightly wrong frames back
     to the dance instead of compounding them, which is what the autoregressive rollout needs
-    (scheduled sampling / auto-conditioning); `self_fed_stride` frames per model call (see
-    self_fed_window). When not deterministic, the input frames also
+    (scheduled sampling / auto-conditioning); `self_fed_stride` frames per model call, with
+    dropout on when `self_fed_dropout` and not deterministic (see self_fed_window). When not deterministic, the input frames also
     get `input_noise` (see noisy_window) and `height_noise` (see height_shifted_window).
     """
     window, predict = model.config.window, model.config.predict
@@ -117,8 +123,9 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
         height_rng = jax.random.fold_in(noise_rng, 1)
         inputs = _model_inputs(batch, window)
         if self_fed_steps:
+            sampling_rng = jax.random.fold_in(noise_rng, 2) if self_fed_dropout and not deterministic else None
             inputs["motion_window"] = self_fed_window(model, variables, batch, self_fed_steps,
-                                                       self_fed_stride)
+                                                       self_fed_stride, sampling_rng)
             inputs["beats"] = batch["beats"][:, self_fed_steps:self_fed_steps + window + predict]
         if not deterministic:
             inputs["motion_window"] = height_shifted_window(

@@ -145,7 +145,8 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     model = RobustDancer(config.model)
     loss_fn = objective.make_loss_fn(model, config.loss, input_noise=config.input_noise,
                                      self_fed_steps=config.self_fed_steps, height_noise=config.height_noise,
-                                     self_fed_stride=config.self_fed_stride)
+                                     self_fed_stride=config.self_fed_stride,
+                                     self_fed_dropout=config.self_fed_dropout)
     optimizer = state_lib.make_optimizer(config)
     schedule = state_lib.learning_rate_schedule(config)
     sampler = make_sampler(dataset, config)
