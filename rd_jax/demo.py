@@ -151,7 +151,8 @@ def rollout_flags(args) -> list[str]:
     """The demo's --beats / --upright / --[no-]ground / ... flags as generate arguments (only
     those given)."""
     flags = [] if args.beats is None else ["--beats", args.beats]
-    for name, value in (("--upright", args.upright), ("--joint-limits", args.joint_limits)):
+    for name, value in (("--upright", args.upright), ("--joint-limits", args.joint_limits),
+                        ("--sampling-dropout", args.sampling_dropout)):
         if value is not None:
             flags += [name, repr(value)]
     for name in ("ground", "plant_feet", "dropout_sampling"):

@@ -81,3 +81,15 @@ def test_config_differences_ignore_length_and_cadence_and_name_nested_fields():
     changed = config_lib.apply_overrides(base, ["model.fusion=mt", "seed=3"])
     assert config_lib.config_differences(base.to_dict(), changed.to_dict()) == [
         "model.fusion: 'cln' -> 'mt'", "seed: 0 -> 3"]
+
+
+def test_config_differences_read_a_field_missing_from_an_older_config_as_its_default():
+    base = config_lib.get_preset("tiny")
+    older = base.to_dict()
+    del older["self_fed_stride"], older["model"]["velocity_input"]  # both at their defaults in `base`
+    assert config_lib.config_differences(older, base.to_dict()) == []
+    strided = config_lib.apply_overrides(base, ["self_fed_steps=4", "self_fed_stride=2"]).to_dict()
+    assert config_lib.config_differences(older, strided) == ["self_fed_steps: 0 -> 4", "self_fed_stride: None -> 2"]
+    # the rollout defaults may change on resume
+    assert config_lib.config_differences(base.to_dict(), config_lib.apply_overrides(
+        base, ["rollout.ground=true"]).to_dict()) == []

@@ -69,14 +69,17 @@ def add_arguments(parser):
 
 
 def add_rollout_arguments(parser):
-    """--ground / --plant-feet / --dropout-sampling (each with a --no- form), --upright DEG and
-    --joint-limits SIGMAS:
+    """--ground / --plant-feet / --dropout-sampling (each with a --no- form), --sampling-dropout
+    RATE, --upright DEG and --joint-limits SIGMAS:
     RolloutConfig fields, default the checkpoint's."""
     for name, text in (("ground", "keep the lowest joint on the seed's floor at every step"),
                        ("plant-feet", "stop a foot with predicted contact from sliding at every step"),
                        ("dropout-sampling", "sample with dropout on (a stochastic rollout)")):
         parser.add_argument(f"--{name}", action=argparse.BooleanOptionalAction, default=None,
                             help=f"{text} (default: the checkpoint's rollout config)")
+    parser.add_argument("--sampling-dropout", type=float, metavar="RATE",
+                        help="dropout rate of --dropout-sampling, 0 = the model's training rate "
+                             "(default: the checkpoint's rollout config)")
     parser.add_argument("--joint-limits", type=float, metavar="SIGMAS",
                         help="keep every joint within SIGMAS spreads of its training mean rotation at every "
                              "step, 0 = off (default: the checkpoint's rollout config)")
@@ -90,7 +93,7 @@ def rollout_settings(args, saved_config: dict) -> RolloutConfig:
     settings = RolloutConfig(**saved_config.get("rollout", {}))
     given = {"beat_source": args.beats, "ground": args.ground, "plant_feet": args.plant_feet,
              "dropout_sampling": args.dropout_sampling, "upright_deg": args.upright,
-             "joint_limit_sigmas": args.joint_limits}
+             "joint_limit_sigmas": args.joint_limits, "sampling_dropout": args.sampling_dropout}
     return dataclasses.replace(settings, **{k: v for k, v in given.items() if v is not None})
 
 
@@ -214,7 +217,7 @@ def generate_song(model, params, job: SongJob, settings: RolloutConfig = Rollout
                            repeat(job.conditioning.frames_to_next_beat), job.motion_exemplars, rng=rng,
                            ground=settings.ground, plant_feet=settings.plant_feet,
                            upright_deg=settings.upright_deg, joint_limit_sigmas=settings.joint_limit_sigmas,
-                           progress=True)
+                           sampling_dropout=settings.sampling_dropout or None, progress=True)
 
 
 def run(args):

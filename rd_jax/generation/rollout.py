@@ -20,6 +20,7 @@ lowest joint is on the seed's floor (its lowest joint).
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Callable, NamedTuple
 
@@ -86,9 +87,10 @@ def buffer_capacity(steps: int, window: int, stride: int) -> int:
 @functools.lru_cache(maxsize=32)
 def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochastic: bool, fixed_music: bool,
                    ground: bool = False, plant_feet: bool = False, upright_deg: float = 0.0,
-                   joint_limit_sigmas: float = 0.0):
+                   joint_limit_sigmas: float = 0.0, sampling_dropout: float | None = None):
     """jit of one chunk of `chunk_steps` steps: (params, state, inputs, first_t) -> state."""
-    model = RobustDancer(config)
+    # the dropout rate is no parameter: sampling may use another rate than training did
+    model = RobustDancer(config if sampling_dropout is None else dataclasses.replace(config, dropout=sampling_dropout))
     limits = None
     if joint_limit_sigmas > 0:
         if not config.motion_std:
@@ -199,7 +201,8 @@ class RolloutRun(NamedTuple):
 def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat,
                     motion_exemplar, num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None,
                     chunk_steps: int = 100, ground: bool = False, plant_feet: bool = False,
-                    upright_deg: float = 0.0, joint_limit_sigmas: float = 0.0) -> RolloutRun:
+                    upright_deg: float = 0.0, joint_limit_sigmas: float = 0.0,
+                    sampling_dropout: float | None = None) -> RolloutRun:
     """Validate the inputs, pad them to the bucketed capacity and build the initial state.
 
     Arguments as for `rollout`.
@@ -242,7 +245,7 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
               "floor": jnp.asarray(floor, jnp.float32), "rng": jax.random.key(0) if rng is None else rng, **terms}
     chunk_starts = tuple(w + chunk * chunk_steps * stride for chunk in range(bucket_steps // chunk_steps))
     program = _chunk_program(config, stride, chunk_steps, rng is not None, fixed_music, ground, plant_feet,
-                             float(upright_deg), float(joint_limit_sigmas))
+                             float(upright_deg), float(joint_limit_sigmas), sampling_dropout)
     return RolloutRun(program, state, inputs,
                       chunk_starts, steps, lengths)
 
@@ -250,7 +253,8 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
 def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
             num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None, chunk_steps: int = 100,
             ground: bool = False, plant_feet: bool = False, upright_deg: float = 0.0,
-            joint_limit_sigmas: float = 0.0, progress: bool = False) -> np.ndarray:
+            joint_limit_sigmas: float = 0.0, sampling_dropout: float | None = None,
+            progress: bool = False) -> np.ndarray:
     """Generate B dances (B songs, or B samples of one song with its inputs repeated) at once.
 
     Args:
@@ -267,6 +271,7 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
       chunk_steps: bucket size (steps) of the compiled program; one progress update per chunk.
       ground, plant_feet, upright_deg, joint_limit_sigmas: the physical constraints of the module
         docstring (RolloutConfig).
+      sampling_dropout: the dropout rate when sampling with `rng` (None: the model's own).
       progress: show a tqdm bar.
     Returns:
       (B, max(num_frames), 221) float32 frames, seed first; zeros past each dance's length.
@@ -274,7 +279,7 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
     run = prepare_rollout(model, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
                           num_frames, stride=stride, rng=rng, music_exemplar=music_exemplar, chunk_steps=chunk_steps,
                           ground=ground, plant_feet=plant_feet, upright_deg=upright_deg,
-                          joint_limit_sigmas=joint_limit_sigmas)
+                          joint_limit_sigmas=joint_limit_sigmas, sampling_dropout=sampling_dropout)
     state = run.state
     with tqdm(total=run.steps, desc="rollout", unit="step", disable=not progress) as bar:
         for chunk, first_t in enumerate(run.chunk_starts):

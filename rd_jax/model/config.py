@@ -137,6 +137,7 @@ class RolloutConfig:
       never had.
     dropout_sampling: sample with dropout on at every step (a stochastic rollout) instead of
       the deterministic mean prediction, which regresses to a standstill over minutes.
+    sampling_dropout: the dropout rate of that sampling (0 = the model's training rate).
     """
     beat_source: str = "onset"
     ground: bool = False
@@ -144,10 +145,13 @@ class RolloutConfig:
     upright_deg: float = 0.0
     joint_limit_sigmas: float = 0.0
     dropout_sampling: bool = False
+    sampling_dropout: float = 0.0
 
     def __post_init__(self):
         if self.beat_source not in BEAT_SOURCES:
             raise ValueError(f"beat_source must be one of {BEAT_SOURCES}, got {self.beat_source!r}")
+        if not 0.0 <= self.sampling_dropout < 1.0:
+            raise ValueError(f"sampling_dropout must be in [0, 1), got {self.sampling_dropout}")
         if self.joint_limit_sigmas < 0:
             raise ValueError(f"joint_limit_sigmas must be at least 0, got {self.joint_limit_sigmas}")
         if not 0.0 <= self.upright_deg < 180.0:

@@ -183,16 +183,26 @@ def apply_overrides(config: TrainConfig, overrides: Sequence[str]) -> TrainConfi
     return config
 
 
-def config_differences(saved: dict, current: dict, prefix: str = "") -> list[str]:
+def config_differences(saved: dict, current: dict, prefix: str = "", defaults: dict | None = None) -> list[str]:
     """Dotted names of fields whose values differ between two `to_dict()` trees, except
-    RESUMABLE_FIELDS at the top level."""
+    RESUMABLE_FIELDS at the top level. A field missing from one tree (written before the field
+    existed) counts as its default value."""
+    if defaults is None and not prefix:
+        defaults = TrainConfig(model=ModelConfig()).to_dict()
+    defaults = defaults or {}
+    missing = object()
     differences = []
     for name in sorted(set(saved) | set(current)):
         if not prefix and name in RESUMABLE_FIELDS:
             continue
-        a, b = saved.get(name), current.get(name)
+        a, b = saved.get(name, missing), current.get(name, missing)
+        if a is missing or b is missing:
+            present = b if a is missing else a
+            if name in defaults and present == defaults[name]:
+                continue
+            a, b = (None if a is missing else a), (None if b is missing else b)
         if isinstance(a, dict) and isinstance(b, dict):
-            differences += config_differences(a, b, f"{prefix}{name}.")
+            differences += config_differences(a, b, f"{prefix}{name}.", defaults.get(name) or {})
         elif a != b:
             differences.append(f"{prefix}{name}: {_short(a)} -> {_short(b)}")
     return differences
