@@ -1,7 +1,7 @@
 """Wall time of `python -m rd_jax demo` from a cold process: imports, music analysis, model
 loading, compilation, the rollout and every output file, as a newcomer runs it.
 
-Target (issue 6): under 3 minutes for the default 30 s dance on this project's 2-core CPU
+Target (issue 10): under 1 minute for the default 30 s dance on this project's 2-core CPU
 machine. Each run is a fresh interpreter (no compiled program survives between runs); prints
 every run's seconds and the demo's own summary of the first.
 
@@ -17,7 +17,7 @@ import sys
 import tempfile
 import time
 
-TARGET_S = 180.0
+TARGET_S = 60.0
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
