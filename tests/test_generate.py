@@ -208,3 +208,23 @@ def test_sample_seeds_and_exemplars_follow_the_documented_choice(tiny_checkpoint
     seed, exemplar = seeds_and_exemplars("HO", 6, None, stored, 40, tmp_path / "song.wav")
     np.testing.assert_array_equal(seed, stored_seeds[[0, 1, 2, 3, 0, 1]])
     np.testing.assert_array_equal(exemplar, stored_exemplars[[0, 1, 2, 3, 0, 1]])
+
+
+def test_rollout_settings_are_the_checkpoints_with_the_given_flags_applied():
+    import argparse
+
+    from rd_jax.generation import generate
+    from rd_jax.model.config import RolloutConfig
+
+    parser = argparse.ArgumentParser()
+    generate.add_arguments(parser)
+    base = ["--checkpoint", "x", "--music", "y.wav"]
+    saved = {"rollout": {"beat_source": "beat_track", "ground": True, "upright_deg": 12.0}}
+    assert generate.rollout_settings(parser.parse_args(base), saved) == RolloutConfig(
+        beat_source="beat_track", ground=True, upright_deg=12.0)
+    flags = parser.parse_args(base + ["--beats", "onset", "--no-ground", "--plant-feet", "--upright", "0",
+                                      "--joint-limits", "2.5", "--dropout-sampling", "--sampling-dropout", "0.05"])
+    assert generate.rollout_settings(flags, saved) == RolloutConfig(
+        beat_source="onset", ground=False, plant_feet=True, upright_deg=0.0, joint_limit_sigmas=2.5,
+        dropout_sampling=True, sampling_dropout=0.05)
+    assert generate.rollout_settings(parser.parse_args(base), {}) == RolloutConfig()  # older checkpoints: SPEC §4
