@@ -69,8 +69,8 @@ def height_shifted_window(motion_window, rng, std: float):
 
 
 def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, stride: int = 1, rng=None):
-    """The input window after the model has generated `steps` frames itself (no dropout), as
-    the rollout would: starting from the batch's first W frames, each model call appends the
+    """The input window after the model has generated `steps` frames itself, as the rollout
+    would: starting from the batch's first W frames, each model call appends the
     first `stride` predicted frames (rotations re-orthonormalised) and drops as many of the
     oldest, so `steps / stride` calls generate the `steps` frames (stride 1 is the rollout's
     own step; a larger stride buys a longer self-fed horizon for the same cost, with frames
@@ -112,8 +112,9 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
     targets stay the data's, so the model learns to steer its own slightly wrong frames back
     to the dance instead of compounding them, which is what the autoregressive rollout needs
     (scheduled sampling / auto-conditioning); `self_fed_stride` frames per model call, with
-    dropout on when `self_fed_dropout` and not deterministic (see self_fed_window). When not deterministic, the input frames also
-    get `input_noise` (see noisy_window) and `height_noise` (see height_shifted_window).
+    dropout on when `self_fed_dropout` and not deterministic (see self_fed_window). When not
+    deterministic, the input frames also get `input_noise` (see noisy_window) and
+    `height_noise` (see height_shifted_window).
     """
     window, predict = model.config.window, model.config.predict
 
