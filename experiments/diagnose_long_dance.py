@@ -33,10 +33,11 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # run from
 from rd_jax import motion  # noqa: E402
 from rd_jax.data import music  # noqa: E402
 from rd_jax.data.cache import load_cache  # noqa: E402
-from rd_jax.generation import inputs, rollout, seeds  # noqa: E402
+from rd_jax.data import seeds  # noqa: E402
+from rd_jax.generation import inputs, rollout  # noqa: E402
 from rd_jax.model import RobustDancer, conditioning  # noqa: E402
 from rd_jax.model.attention import masked_softmax  # noqa: E402
-from rd_jax.training import checkpoint  # noqa: E402
+from rd_jax.workdir import load_checkpoint_for_inference  # noqa: E402
 
 DRIFT_WINDOW_S = 10
 
@@ -121,7 +122,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seconds", type=float, default=120.0)
     parser.add_argument("--json", type=pathlib.Path)
     args = parser.parse_args(argv)
-    loaded = checkpoint.load_checkpoint_for_inference(args.model, "latest")
+    loaded = load_checkpoint_for_inference(args.model, "latest")
     config, model = loaded.model_config, RobustDancer(loaded.model_config)
     dataset = load_cache(args.cache, beat_cap=config.beat_cap)
     stored = seeds.load_style_seeds(args.model / seeds.STYLE_SEEDS_FILE)

@@ -2,6 +2,8 @@
 seeds, bad inputs (each a clear UserError with nothing written)."""
 import json
 import shutil
+import subprocess
+import sys
 
 import chex
 import imageio_ffmpeg
@@ -10,11 +12,10 @@ import numpy as np
 import pytest
 import soundfile
 
-from rd_jax import cli, motion
-from rd_jax.data import aist
+from rd_jax import cli, motion, workdir as workdir_lib
+from rd_jax.data import aist, seeds
 from rd_jax.data.cache import load_cache
 from rd_jax.export import FORMATS, output_paths, read_bvh, write_bvh
-from rd_jax.generation import seeds
 from rd_jax.training import checkpoint, config as config_lib, state as state_lib
 
 SECONDS = 3.0
@@ -85,7 +86,7 @@ def test_generate_writes_every_format_at_the_requested_length(
     if seed_kind == "stored":
         expected_seed = seeds.load_style_seeds(tiny_checkpoint / seeds.STYLE_SEEDS_FILE).for_genre("PO")[0][0]
     else:
-        from rd_jax.generation.inputs import load_seed_motion
+        from rd_jax.api import load_seed_motion
         expected_seed = load_seed_motion(seed_files[seed_kind])[:40]
     np.testing.assert_allclose(frames[:40], expected_seed[:, :motion.POSE_DIM], atol=1e-5)
     assert np.abs(np.diff(frames[40:], axis=0)).max() > 0  # it moves after the seed
@@ -102,6 +103,18 @@ def test_samples_from_stored_seeds_differ_and_a_long_dance_loops_the_song(
     assert np.abs(first - second).max() > 1e-3
     stored_seeds, _ = seeds.load_style_seeds(tiny_checkpoint / seeds.STYLE_SEEDS_FILE).for_genre("HO")
     np.testing.assert_allclose(second[:40], stored_seeds[1][:, :motion.POSE_DIM], atol=1e-5)
+
+
+def test_generate_into_a_log_prints_its_summary_line_only(tiny_checkpoint, aist_tree, tmp_path):
+    """Output that is not a terminal (a log file, CI) gets no library log lines (orbax's
+    read-only notes) and no progress-bar drawing, with two songs' nested bars."""
+    songs = [aist_tree.music_dir / "mBR0.wav", aist_tree.music_dir / "mPO1.wav"]
+    result = subprocess.run([sys.executable, "-m", "rd_jax", "generate", "--checkpoint", str(tiny_checkpoint),
+                             "--music", *map(str, songs), "--seconds", str(SECONDS), "--out", str(tmp_path),
+                             "--formats", "npy,mp4"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == ""
+    assert result.stdout == f"2 dance(s) of 2 song(s) -> {tmp_path}\n"
 
 
 @pytest.fixture(scope="module")
@@ -121,10 +134,10 @@ def mismatched_config_workdir(tiny_checkpoint, tmp_path, where):
         shutil.copytree(tiny_checkpoint, workdir)
         (workdir / "config.json").write_text(json.dumps(saved))
         return workdir
-    params, _, _ = checkpoint.load_params(tiny_checkpoint)
+    params, _, _ = workdir_lib.load_params(tiny_checkpoint)
     train_config = config_lib.TrainConfig.from_dict(saved)
     train_state = state_lib.create_train_state(params, state_lib.make_optimizer(train_config))
-    manager = checkpoint.open_manager(workdir)
+    manager = workdir_lib.open_manager(workdir)
     checkpoint.save(manager, train_state, jax.random.key(0), {}, saved)
     manager.close()
     shutil.copy(tiny_checkpoint / seeds.STYLE_SEEDS_FILE, workdir)
@@ -192,39 +205,41 @@ def test_bad_input_is_one_clear_error_and_writes_nothing(
 
 
 def test_sample_seeds_and_exemplars_follow_the_documented_choice(tiny_checkpoint, tmp_path):
-    from rd_jax.generation.generate import seeds_and_exemplars
+    from rd_jax.generation.inputs import seeds_and_exemplars
     stored = seeds.load_style_seeds(tiny_checkpoint / seeds.STYLE_SEEDS_FILE)
     stored_seeds, stored_exemplars = stored.for_genre("HO")
     clip = np.random.default_rng(0).normal(size=(100, motion.FRAME_DIM)).astype(np.float32)
     # a seed file: evenly spaced windows; exemplars stored for --style, else the windows themselves
-    seed, exemplar = seeds_and_exemplars("HO", 5, clip, stored, 40, tmp_path / "song.wav")
+    seed, exemplar = seeds_and_exemplars("HO", 5, clip, stored, 40)
     chex.assert_shape([seed, exemplar], (5, 40, motion.FRAME_DIM))
     np.testing.assert_array_equal(seed[1], clip[15:55])
     np.testing.assert_array_equal(exemplar, stored_exemplars[[0, 1, 2, 3, 0]])
-    seed, exemplar = seeds_and_exemplars(None, 2, clip, None, 40, tmp_path / "song.wav")
+    seed, exemplar = seeds_and_exemplars(None, 2, clip, None, 40)
     np.testing.assert_array_equal(seed, exemplar)
     np.testing.assert_array_equal(seed[1], clip[60:])
     # stored seeds: seed i and exemplar i, cycling
-    seed, exemplar = seeds_and_exemplars("HO", 6, None, stored, 40, tmp_path / "song.wav")
+    seed, exemplar = seeds_and_exemplars("HO", 6, None, stored, 40)
     np.testing.assert_array_equal(seed, stored_seeds[[0, 1, 2, 3, 0, 1]])
     np.testing.assert_array_equal(exemplar, stored_exemplars[[0, 1, 2, 3, 0, 1]])
 
 
 def test_rollout_settings_are_the_checkpoints_with_the_given_flags_applied():
     import argparse
+    import types
 
-    from rd_jax.generation import generate
+    from rd_jax.cli import generate
     from rd_jax.model.config import RolloutConfig
 
     parser = argparse.ArgumentParser()
     generate.add_arguments(parser)
     base = ["--checkpoint", "x", "--music", "y.wav"]
-    saved = {"rollout": {"beat_source": "beat_track", "ground": True, "upright_deg": 12.0}}
-    assert generate.rollout_settings(parser.parse_args(base), saved) == RolloutConfig(
-        beat_source="beat_track", ground=True, upright_deg=12.0)
+    model = types.SimpleNamespace(rollout=RolloutConfig(beat_source="beat_track", ground=True, upright_deg=12.0))
+    assert generate.rollout_settings(parser.parse_args(base), model) == model.rollout
     flags = parser.parse_args(base + ["--beats", "onset", "--no-ground", "--plant-feet", "--upright", "0",
                                       "--joint-limits", "2.5", "--dropout-sampling", "--sampling-dropout", "0.05"])
-    assert generate.rollout_settings(flags, saved) == RolloutConfig(
+    assert generate.rollout_settings(flags, model) == RolloutConfig(
         beat_source="onset", ground=False, plant_feet=True, upright_deg=0.0, joint_limit_sigmas=2.5,
         dropout_sampling=True, sampling_dropout=0.05)
-    assert generate.rollout_settings(parser.parse_args(base), {}) == RolloutConfig()  # older checkpoints: SPEC §4
+    from rd_jax.errors import UserError
+    with pytest.raises(UserError, match="upright_deg"):
+        generate.rollout_settings(parser.parse_args(base + ["--upright", "200"]), model)

@@ -134,7 +134,7 @@ def test_script_runs_the_demo_and_reports_the_measures(tiny_checkpoint, tmp_path
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
     import long_dance as script
 
-    from rd_jax.demo import MUSIC_DIR
+    from rd_jax.bundled import MUSIC_DIR
     out = tmp_path / "report.json"
     assert script.main(["--model", str(tiny_checkpoint), "--music", str(MUSIC_DIR / "loop_tabla.flac"),
                         "--seconds", "4", "--out", str(tmp_path / "dances"), "--json", str(out)]) == 0

@@ -16,8 +16,8 @@ import chex
 import numpy as np
 import pytest
 
-from rd_jax import cli
-from rd_jax.training import checkpoint, train
+from rd_jax import cli, workdir as workdir_lib
+from rd_jax.training import train
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 STEPS = 40
@@ -86,12 +86,14 @@ def test_tiny_training_lowers_the_loss_and_checkpoints_with_validation(runs):
     validation = validation_records(workdir)
     assert sorted(validation) == [20, 40]
     assert validation[40]["validation_rotation"] < validation[20]["validation_rotation"]
-    manager = checkpoint.open_manager(workdir, read_only=True)
+    manager = workdir_lib.open_manager(workdir, read_only=True)
     assert sorted(manager.all_steps()) == [20, 40]
     assert manager.best_step() == min(validation, key=lambda s: validation[s]["validation_loss"])
     assert json.loads((workdir / "config.json").read_text())["model"]["fusion"] == "cln"
     assert (workdir / "style_seeds.npz").is_file()
     assert "training on 1 cpu device(s)" in logs["reference"]
+    # a log holds no library log lines and no progress-bar drawing (carriage returns, cursor codes)
+    assert "absl" not in logs["reference"] and "\r" not in logs["reference"] and "\x1b[" not in logs["reference"]
 
 
 def test_sigkilled_run_resumes_bit_for_bit(runs, aist_cache):
@@ -99,7 +101,7 @@ def test_sigkilled_run_resumes_bit_for_bit(runs, aist_cache):
     workdir = root / "killed"
     args = command(aist_cache, workdir, STEPS, *CADENCE)
     process = start(args, environment())
-    checkpoints = workdir / checkpoint.CHECKPOINT_DIR
+    checkpoints = workdir / workdir_lib.CHECKPOINT_DIR
     deadline = time.monotonic() + 240
     while not (checkpoints.is_dir() and any(p.name.isdigit() for p in checkpoints.iterdir())):
         assert process.poll() is None, process.communicate()[1][-3000:]
@@ -111,7 +113,8 @@ def test_sigkilled_run_resumes_bit_for_bit(runs, aist_cache):
     resumed_from = max(int(p.name) for p in checkpoints.iterdir() if p.name.isdigit())
     assert resumed_from < STEPS, "the run finished before it could be killed"
 
-    finish(start(args, environment()))
+    log = finish(start(args, environment()))
+    assert f"resumed from step {resumed_from}" in log
     reference, resumed = training_records(root / "reference"), training_records(workdir)
     assert sorted(resumed) == list(range(1, STEPS + 1)), "each step is logged exactly once"
     after = range(resumed_from + 1, STEPS + 1)
@@ -195,7 +198,7 @@ def test_normalisation_and_self_feeding_reach_the_checkpoint(aist_cache, tmp_pat
     chex.assert_shape([batch["motion"], batch["beats"]], [(2, 49, 221), (2, 49)])
     validation = train.train_and_evaluate(config, tmp_path / "run", dataset)
     assert np.isfinite(validation["loss"])
-    loaded = checkpoint.load_checkpoint_for_inference(tmp_path / "run", "latest")
+    loaded = workdir_lib.load_checkpoint_for_inference(tmp_path / "run", "latest")
     for name in ("motion_mean", "motion_std", "music_mean", "music_std"):
         np.testing.assert_array_equal(np.asarray(getattr(loaded.model_config, name), np.float32),
                                       dataset.stats[name])

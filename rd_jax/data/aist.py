@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from rd_jax import motion, skeleton
-from rd_jax.cli import UserError
+from rd_jax.errors import DataError
 from rd_jax.data import files
 
 GENRES = ("BR", "PO", "LO", "MH", "LH", "HO", "WA", "KR", "JS", "JB")
@@ -27,10 +27,6 @@ GENRE_NAMES = ("Break", "Pop", "Lock", "Middle Hip-hop", "LA-style Hip-hop", "Ho
 SOURCE_FPS = 60
 SPLITS = ("train", "val", "test")
 AUDIO_EXTENSIONS = (".wav", ".flac", ".ogg", ".mp3")
-
-
-class DataError(UserError, ValueError):
-    """A data file is missing, unreadable or malformed; the message names the file."""
 
 
 class SequenceName(NamedTuple):
@@ -74,6 +70,24 @@ def music_genre(music_id: str) -> str:
         raise DataError(f"{music_id!r} is not an AIST++ music id like mBR0")
     genre_index(match.group(1))
     return match.group(1)
+
+
+def music_file_genre(path) -> str | None:
+    """The genre of a music file named after an AIST++ music id (mBR0.wav -> "BR"), else None."""
+    try:
+        return music_genre(pathlib.Path(path).stem)
+    except DataError:
+        return None
+
+
+def parse_style(text: str) -> str:
+    """A genre code or name (case-insensitive) -> the code; DataError for anything else."""
+    wanted = text.strip().lower()
+    for code, name in zip(GENRES, GENRE_NAMES):
+        if wanted in (code.lower(), name.lower()):
+            return code
+    raise DataError(f"unknown style {text!r}; known: "
+                    + ", ".join(f"{code} ({name})" for code, name in zip(GENRES, GENRE_NAMES)))
 
 
 def music_tempo(music_id: str) -> float:
@@ -198,10 +212,11 @@ def read_smpl_motion(path_or_dict, source: str | None = None) -> SmplMotion:
                       (trans.astype(np.float64) / scaling[0]).astype(np.float32), fps)
 
 
-def smpl_to_frames(poses, translation) -> np.ndarray:
-    """(N, 72) axis-angle + (N, 3) translation -> (N, 219) float32 frame vectors (no resampling)."""
-    rotations = skeleton.axis_angle_to_matrix(np.asarray(poses, np.float32).reshape(-1, 24, 3))
-    return motion.pack_frames(np.asarray(translation, np.float32), rotations).astype(np.float32)
+def smpl_to_frames(poses, translation, dtype=np.float32) -> np.ndarray:
+    """(N, 72) axis-angle + (N, 3) translation -> (N, 219) frame vectors computed in `dtype`
+    (no resampling): the training cache is float32, the motion-file reader float64."""
+    rotations = skeleton.axis_angle_to_matrix(np.asarray(poses, dtype).reshape(-1, 24, 3))
+    return motion.pack_frames(np.asarray(translation, dtype), rotations).astype(dtype)
 
 
 def motion_pkl_to_frames(path_or_dict) -> np.ndarray:

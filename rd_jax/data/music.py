@@ -7,14 +7,18 @@ floor(N / 512) + 1, from which the trailing frame past the end is dropped).
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import pathlib
+import sys
 import warnings
 from typing import NamedTuple
 
 import numpy as np
 
+from rd_jax import motion
 from rd_jax.data import aist
-from rd_jax.data.aist import DataError
+from rd_jax.errors import DataError
 
 MUSIC_SR = 10240
 HOP = 512
@@ -42,6 +46,33 @@ def num_frames(num_samples: int) -> int:
     return -(-int(num_samples) // HOP)
 
 
+@contextlib.contextmanager
+def _native_stderr_silenced():
+    """Point file descriptor 2 at /dev/null for the block: the mp3 decoder inside libsndfile
+    (libmpg123) prints notes about a broken file straight to it, and the caller reports the
+    failure in one line instead."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+def _decode(path):
+    """librosa.load at the file's own rate and channel count -> (samples (N,) or (C, N), rate)."""
+    import librosa
+
+    with warnings.catch_warnings(), _native_stderr_silenced():
+        # librosa announces its audioread fallback; a failure is reported by the caller instead
+        warnings.filterwarnings("ignore", message="PySoundFile failed")
+        warnings.filterwarnings("ignore", category=FutureWarning)
+        return librosa.load(path, sr=None, mono=False)
+
+
 def load_audio(path, min_duration_s: float = MIN_DURATION_S):
     """Read any file librosa/soundfile can decode (wav, flac, ogg, mp3; any rate, mono or
     stereo) as mono float32 at MUSIC_SR. Returns (samples (N,), MUSIC_SR).
@@ -55,11 +86,7 @@ def load_audio(path, min_duration_s: float = MIN_DURATION_S):
     if not path.is_file():
         raise DataError(f"{path}: audio file not found")
     try:
-        with warnings.catch_warnings():
-            # librosa announces its audioread fallback; a failure is reported below instead
-            warnings.filterwarnings("ignore", message="PySoundFile failed")
-            warnings.filterwarnings("ignore", category=FutureWarning)
-            samples, native_sr = librosa.load(path, sr=None, mono=False)
+        samples, native_sr = _decode(path)
     except Exception as error:  # soundfile / audioread raise assorted types
         raise DataError(f"{path}: cannot decode audio ({type(error).__name__}: {error})") from None
     if samples.size == 0:
@@ -76,6 +103,31 @@ def load_audio(path, min_duration_s: float = MIN_DURATION_S):
     if duration < min_duration_s:
         raise DataError(f"{path}: audio is too short ({duration:.2f} s < {min_duration_s:g} s)")
     return samples.astype(np.float32), sr
+
+
+def loop_to_length(samples: np.ndarray, num_samples: int) -> np.ndarray:
+    """(C, N) audio repeated end to end and cut to (C, num_samples)."""
+    repeats = -(-num_samples // samples.shape[1])
+    return np.tile(samples, (1, repeats))[:, :num_samples]
+
+
+def write_looped_audio(source, seconds: float, folder) -> tuple[pathlib.Path, float]:
+    """Loop or cut `source` to `seconds` and write it as `<folder>/<source name>.wav` (float WAV
+    at the source's rate and channels) -> (that path, the source's duration in seconds).
+
+    Raises DataError naming `source` when it is missing, undecodable, empty, silent or too
+    short (load_audio's checks).
+    """
+    import soundfile
+
+    source = pathlib.Path(source)
+    load_audio(source)  # every check, with errors that name the user's file
+    samples, rate = _decode(source)
+    samples, rate = np.atleast_2d(samples).astype(np.float32), int(rate)
+    looped = loop_to_length(samples, int(np.ceil(seconds * rate)))
+    path = pathlib.Path(folder) / f"{source.stem}.wav"
+    soundfile.write(path, looped.T, rate, subtype="FLOAT")
+    return path, samples.shape[1] / rate
 
 
 def music_features(samples) -> np.ndarray:
@@ -124,7 +176,7 @@ def beat_track_frames(samples, start_bpm=None, envelope=None) -> np.ndarray:
     return np.asarray(frames, dtype=np.int64)
 
 
-def frames_to_next_beat(beat_frames, num_frames: int, cap: int = 40) -> np.ndarray:
+def frames_to_next_beat(beat_frames, num_frames: int, cap: int = motion.BEAT_CAP) -> np.ndarray:
     """(num_frames,) int32: b_t = (first beat >= t) - t, capped at `cap` (also where no beat follows)."""
     beats = np.unique(np.asarray(beat_frames, dtype=np.int64))
     t = np.arange(num_frames)
@@ -141,7 +193,13 @@ def start_bpm_for(path) -> float | None:
         return None
 
 
-def analyze_music(path, beat_source: str = "onset", beat_cap: int = 40,
+def check_beat_source(beat_source: str):
+    """DataError unless `beat_source` is one of BEAT_SOURCES."""
+    if beat_source not in BEAT_SOURCES:
+        raise DataError(f"unknown beat source {beat_source!r} (choose from {', '.join(BEAT_SOURCES)})")
+
+
+def analyze_music(path, beat_source: str = "onset", beat_cap: int = motion.BEAT_CAP,
                   start_bpm=None) -> MusicAnalysis:
     """Load a music file and compute everything the model and the cache need.
 
@@ -149,8 +207,7 @@ def analyze_music(path, beat_source: str = "onset", beat_cap: int = 40,
     "beat_track" (the release). Both event lists are returned. start_bpm for beat_track
     defaults to the AIST++ tempo of the file's music id when its name is one.
     """
-    if beat_source not in BEAT_SOURCES:
-        raise DataError(f"unknown beat source {beat_source!r} (choose from {', '.join(BEAT_SOURCES)})")
+    check_beat_source(beat_source)
     samples, sr = load_audio(path)
     features = music_features(samples)
     envelope = onset_envelope(samples)

@@ -1,6 +1,7 @@
 """Reading what the evaluation scores: motion files as joints, music as beat one-hots.
 
-Motion files (one sequence each), matched to music by the AIST++ music id in their names:
+Motion files (one sequence each, read by rd_jax.export.motion_files), matched to music by the
+AIST++ music id in their names:
 - `.npy` (T, 24, 3): FK joints, y up, metres, already at the protocol's fps;
 - `.npy` (T, 219) or (T, 221): our frame vectors at 20 fps (FK via rd_jax.motion);
 - `.pkl`: an AIST++ motion (60 fps unless it has an "fps" entry), FK of its SMPL poses.
@@ -14,20 +15,33 @@ import json
 import os
 import pathlib
 import re
+from typing import NamedTuple
 
 import numpy as np
 
-from rd_jax import motion, skeleton
-from rd_jax.cli import UserError
+from rd_jax import motion
 from rd_jax.data import aist, music
 from rd_jax.data.files import atomic_open
+from rd_jax.errors import UserError
 from rd_jax.evaluation import features, protocols
+from rd_jax.export.motion_files import read_motion
 
 MOTION_EXTENSIONS = (".npy", ".pkl")
 # bump when feature code changes, so cached GT features are recomputed
 FEATURE_CACHE_VERSION = 1
 
 _MUSIC_ID_RE = re.compile(r"(?:^|_)(m[A-Z]{2}\d+)(?:_|$)")
+
+
+class GeneratedMotion(NamedTuple):
+    """A dance held in memory instead of a file: its name (in messages, and its music id) and
+    (T, 24, 3) joints at `fps`."""
+    name: str
+    joints: np.ndarray
+    fps: float
+
+    def __str__(self):
+        return self.name
 
 
 def list_motion_files(directory) -> list[pathlib.Path]:
@@ -43,7 +57,7 @@ def list_motion_files(directory) -> list[pathlib.Path]:
 
 def music_id_of(path) -> str:
     """The AIST++ music id in a file name ("gBR_sFM_cAll_d04_mBR0_ch01.pkl" -> "mBR0")."""
-    match = _MUSIC_ID_RE.search(pathlib.Path(path).stem)
+    match = _MUSIC_ID_RE.search(pathlib.Path(str(path)).stem)
     if match is None:
         raise UserError(f"{path}: no AIST++ music id (like mBR0) in the file name")
     music_id = match.group(1)
@@ -56,61 +70,29 @@ def genre_of(path) -> int:
     return aist.genre_index(aist.music_genre(music_id_of(path)))
 
 
-def resample_joints(joints, source_fps, target_fps) -> np.ndarray:
-    """(T, J, 3) at source_fps -> (T', J, 3) at target_fps.
-
-    Integer ratios take every k-th frame (how AIST++ 60 fps becomes 20 fps); otherwise joint
-    positions are interpolated linearly at t / target_fps within the source duration.
-    """
-    joints = np.asarray(joints)
-    if source_fps == target_fps:
-        return joints
-    if source_fps % target_fps == 0:
-        return joints[::source_fps // target_fps]
-    count = int(np.floor((len(joints) - 1) * target_fps / source_fps + 1e-9)) + 1
-    position = np.arange(count) * (source_fps / target_fps)
-    lower = np.minimum(np.floor(position).astype(int), len(joints) - 1)
-    upper = np.minimum(lower + 1, len(joints) - 1)
-    weight = (position - lower)[:, None, None]
-    return (1.0 - weight) * joints[lower] + weight * joints[upper]
-
-
 def load_joints(path, fps, joints_fps=None) -> np.ndarray:
-    """One motion file as (T, 24, 3) float32 joints at `fps`; UserError naming the file if bad.
+    """One motion file (rd_jax.export.motion_files) or GeneratedMotion as (T, 24, 3) float32
+    joints at `fps`; UserError naming the file if bad.
 
     joints_fps: the rate of (T, 24, 3) .npy joint files (default `fps`); frame vectors are
     always 20 fps and .pkl files carry theirs.
     """
-    path = pathlib.Path(path)
-    if path.suffix == ".pkl":
-        smpl = aist.read_smpl_motion(path)
-        joints = skeleton.smpl_poses_to_joints(smpl.poses.astype(np.float64),
-                                               smpl.translation.astype(np.float64))
-        source_fps = smpl.fps
-    elif path.suffix == ".npy":
-        try:
-            array = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as error:
-            raise UserError(f"{path}: cannot read .npy ({error})") from None
-        if array.ndim == 3 and array.shape[1:] == (skeleton.NUM_JOINTS, 3):
-            joints, source_fps = array, joints_fps or fps
-        elif array.ndim == 2 and array.shape[1] in (motion.POSE_DIM, motion.FRAME_DIM):
-            if not np.all(np.isfinite(array)):
-                raise UserError(f"{path}: frame vectors contain NaN or infinite values")
-            joints, source_fps = motion.frames_to_joints(array.astype(np.float64)), motion.FPS
-        else:
-            raise UserError(f"{path}: expected joints (T, 24, 3) or frame vectors (T, 219|221), "
-                            f"got shape {array.shape}")
+    if isinstance(path, GeneratedMotion):
+        joints = motion.resample(path.joints, path.fps, fps)
     else:
-        raise UserError(f"{path}: unsupported motion file (use .npy or .pkl)")
-    if not np.issubdtype(np.asarray(joints).dtype, np.number):
-        raise UserError(f"{path}: joints are not numeric")
-    if not np.all(np.isfinite(joints)):
-        raise UserError(f"{path}: joints contain NaN or infinite values")
-    joints = resample_joints(joints, source_fps, fps)
+        joints = _file_joints(path, fps, joints_fps)
     if len(joints) < 3:
         raise UserError(f"{path}: only {len(joints)} frames at {fps} fps; need at least 3")
     return np.asarray(joints, dtype=np.float32)
+
+
+def _file_joints(path, fps, joints_fps) -> np.ndarray:
+    source = read_motion(path, extensions=MOTION_EXTENSIONS)
+    if source.joints is not None:
+        joints, source_fps = source.joints, joints_fps or fps
+    else:
+        joints, source_fps = motion.frames_to_joints(source.pose), source.fps
+    return motion.resample(joints, source_fps, fps)
 
 
 def crop_for_scoring(path, joints, frame_range, zero_start) -> np.ndarray:
@@ -199,8 +181,14 @@ def load_music_beats(music_dir, music_id, fps) -> np.ndarray:
             raise UserError(f"{precomputed}: expected a 1-D 0/1 beat one-hot at {fps} fps, "
                             f"got shape {beats.shape}")
         return beats.astype(bool)
-    audio_path = aist.find_music_file(music_dir, music_id)
-    samples, _ = music.load_audio(audio_path)
-    beat_frames = music.beat_track_frames(samples, start_bpm=aist.music_tempo(music_id))
+    return audio_beats(aist.find_music_file(music_dir, music_id), fps, aist.music_tempo(music_id))
+
+
+def audio_beats(path, fps, start_bpm=None) -> np.ndarray:
+    """Music-beat one-hot (T,) bool at `fps` of an audio file, beat-tracked as the protocols do
+    (librosa beat_track, sr 10240, hop 512 = 20 fps, tightness 100; start_bpm default 120),
+    beat times placed at round(t * fps)."""
+    samples, _ = music.load_audio(path)
+    beat_frames = music.beat_track_frames(samples, start_bpm=start_bpm)
     num_frames = int(np.ceil(len(samples) / music.MUSIC_SR * fps))
     return beat_frames_to_onehot(np.round(beat_frames * (fps / music.FPS)).astype(np.int64), num_frames)

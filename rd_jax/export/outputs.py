@@ -13,6 +13,7 @@ blocks are projected onto the nearest rotation first, so all formats describe th
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,8 @@ from rd_jax import motion, skeleton
 from rd_jax.data import aist
 from rd_jax.export.bvh import write_bvh
 from rd_jax.data.files import atomic_open
-from rd_jax.export.files import ExportError, check_frames, rigid_frames
+from rd_jax.errors import UserError
+from rd_jax.export.files import ExportError, check_frames
 from rd_jax.export.footlock import foot_lock
 from rd_jax.export.video import write_stick_figure_video
 
@@ -38,6 +40,16 @@ def output_paths(out_stem, formats=FORMATS) -> dict[str, Path]:
     return {name: stem.with_name(stem.name + FORMAT_SUFFIXES[name]) for name in FORMATS if name in formats}
 
 
+def check_output_directory(out):
+    """UserError when `out` cannot become a directory of new files (checked, not created, here)."""
+    out = Path(out)
+    existing = next(parent for parent in (out, *out.parents) if parent.exists())
+    if not existing.is_dir():
+        raise UserError(f"--out {out}: {existing} is not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise UserError(f"--out {out}: {existing} is not writable")
+
+
 def save_npy(path, array) -> Path:
     """np.save through a temporary file."""
     with atomic_open(path) as handle:
@@ -47,7 +59,7 @@ def save_npy(path, array) -> Path:
 
 def write_aist_pkl(path, frames, fps: float = motion.FPS) -> Path:
     """(T, 219|221) frames -> AIST++-style pickle (via rd_jax.data.aist.write_motion_pkl)."""
-    frames = rigid_frames(check_frames(frames, name=str(path)))
+    frames = motion.rigid_frames(check_frames(frames, name=str(path)))
     if not float(fps).is_integer() or fps <= 0:
         raise ExportError(f"{path}: the pkl stores an integer fps, got {fps}")
     root, rotations, _ = motion.unpack_frames(frames)
@@ -86,7 +98,7 @@ def write_outputs(frames, out_stem, formats=FORMATS, fps: float = motion.FPS, mu
         raise ExportError(f"{music_path}: music file not found")
     if lock_feet:
         frames = foot_lock(frames, threshold=contact_threshold)
-    frames = rigid_frames(frames)
+    frames = motion.rigid_frames(frames)
     pose = frames[:, :motion.POSE_DIM]
     joints = motion.frames_to_joints(pose)
     writers = {

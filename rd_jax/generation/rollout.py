@@ -27,17 +27,10 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm import tqdm
 
-from rd_jax import motion, plausibility, skeleton
+from rd_jax import motion, plausibility
 from rd_jax.model import ModelConfig, RobustDancer
-from rd_jax.model.history import history_key_mask
-
-
-def feedback_frames(predicted):
-    """(..., 221) predicted frames -> the same with each rotation re-orthonormalised."""
-    root, rotations, contacts = motion.unpack_frames(predicted)
-    return motion.pack_frames(root, skeleton.orthonormalize(rotations), contacts)
+from rd_jax.progress import progress_bar
 
 
 def constrain_frames(new_frames, previous_frame, floor, *, ground: bool, plant_feet: bool,
@@ -115,13 +108,12 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
         else:
             music_window = jax.lax.dynamic_slice_in_dim(inputs["music"], t - w + 1, w, axis=1)
             music_term = apply(params, RobustDancer.music_style_term, music_window, rng=rng)[0]
-        style = music_term + inputs["motion_term"]
-        context = {"style": style}
-        if config.use_long_history:  # the buffers, with the frames not yet generated masked out
-            frame_mask = (jnp.arange(frames.shape[1]) < t)[None]
-            context.update(keys=keys, values=values, key_mask=history_key_mask(frame_mask, m, n))
+        # the history buffers, with the frames not yet generated masked out
+        frame_mask = (jnp.arange(frames.shape[1]) < t)[None]
+        context = model.apply(params, music_term + inputs["motion_term"], keys, values, frame_mask,
+                              method=RobustDancer.assemble_context)
         predicted = apply(params, RobustDancer.predict, window, beats, context, rng=rng)
-        new_frames = feedback_frames(predicted[:, :stride]).astype(frames.dtype)
+        new_frames = motion.rigid_frames(predicted[:, :stride]).astype(frames.dtype)
         previous = jax.lax.dynamic_index_in_dim(frames, t - 1, axis=1, keepdims=False)
         new_frames = constrain_frames(new_frames, previous, inputs["floor"], ground=ground, plant_feet=plant_feet,
                                       upright_deg=upright_deg, limits=limits)
@@ -272,7 +264,7 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
       ground, plant_feet, upright_deg, joint_limit_sigmas: the physical constraints of the module
         docstring (RolloutConfig).
       sampling_dropout: the dropout rate when sampling with `rng` (None: the model's own).
-      progress: show a tqdm bar.
+      progress: show a progress bar (on a terminal).
     Returns:
       (B, max(num_frames), 221) float32 frames, seed first; zeros past each dance's length.
     """
@@ -281,7 +273,7 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
                           ground=ground, plant_feet=plant_feet, upright_deg=upright_deg,
                           joint_limit_sigmas=joint_limit_sigmas, sampling_dropout=sampling_dropout)
     state = run.state
-    with tqdm(total=run.steps, desc="rollout", unit="step", disable=not progress) as bar:
+    with progress_bar(total=run.steps, enabled=progress, desc="rollout", unit="step") as bar:
         for chunk, first_t in enumerate(run.chunk_starts):
             state = jax.block_until_ready(run.run_chunk(params, state, run.inputs, jnp.int32(first_t)))
             bar.update(min(chunk_steps, run.steps - chunk * chunk_steps))

@@ -14,11 +14,6 @@ from typing import Sequence
 from rd_jax.model.config import ModelConfig, RolloutConfig
 from rd_jax.model.losses import LossWeights
 
-# Fields that may differ between a run and its resumption because they do not change its
-# trajectory: the length (the learning-rate boundaries are absolute steps), the cadence of
-# logging, validation and checkpoints, and the default rollout settings.
-RESUMABLE_FIELDS = ("steps", "log_every", "eval_every", "checkpoint_every", "keep_checkpoints", "rollout")
-
 
 @dataclasses.dataclass(frozen=True)
 class DataConfig:
@@ -64,8 +59,6 @@ class TrainConfig:
     # Frames kept from each self-fed model call (1..predict, dividing self_fed_steps): a longer
     # self-fed horizon at the same cost (see rd_jax.training.objective.self_fed_window).
     self_fed_stride: int = 1
-    # Generate the self-fed frames with dropout on, as a rollout with dropout sampling does.
-    self_fed_dropout: bool = False
     log_every: int = 50
     eval_every: int = 1000
     checkpoint_every: int = 1000
@@ -182,32 +175,3 @@ def apply_overrides(config: TrainConfig, overrides: Sequence[str]) -> TrainConfi
         config = _replace(config, key.strip().split("."), text.strip(), key.strip())
     return config
 
-
-def config_differences(saved: dict, current: dict, prefix: str = "", defaults: dict | None = None) -> list[str]:
-    """Dotted names of fields whose values differ between two `to_dict()` trees, except
-    RESUMABLE_FIELDS at the top level. A field missing from one tree (written before the field
-    existed) counts as its default value."""
-    if defaults is None and not prefix:
-        defaults = TrainConfig(model=ModelConfig()).to_dict()
-    defaults = defaults or {}
-    missing = object()
-    differences = []
-    for name in sorted(set(saved) | set(current)):
-        if not prefix and name in RESUMABLE_FIELDS:
-            continue
-        a, b = saved.get(name, missing), current.get(name, missing)
-        if a is missing or b is missing:
-            present = b if a is missing else a
-            if name in defaults and present == defaults[name]:
-                continue
-            a, b = (None if a is missing else a), (None if b is missing else b)
-        if isinstance(a, dict) and isinstance(b, dict):
-            differences += config_differences(a, b, f"{prefix}{name}.", defaults.get(name) or {})
-        elif a != b:
-            differences.append(f"{prefix}{name}: {_short(a)} -> {_short(b)}")
-    return differences
-
-
-def _short(value, limit: int = 60) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[:limit - 5] + " ...]"

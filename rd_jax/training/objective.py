@@ -3,42 +3,26 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from rd_jax import motion
-from rd_jax.generation.rollout import feedback_frames
+from rd_jax.data.sampler import empty_batch
 from rd_jax.model import losses
 from rd_jax.model.config import ModelConfig
 from rd_jax.model.robust_dancer import RobustDancer
 
 
 def example_batch(model_config: ModelConfig, history_frames: int, batch_size: int = 1) -> dict:
-    """Zeros shaped like a sampler batch (B, L = W + N, H as in rd_jax.data.sampler)."""
-    c = model_config
-    w, frames, music = c.window, c.frame_dim, c.music_dim
-    return {
-        "motion": np.zeros((batch_size, c.tokens, frames), np.float32),
-        "beats": np.zeros((batch_size, c.tokens), np.int32),
-        "motion_exemplar": np.zeros((batch_size, w, frames), np.float32),
-        "music_exemplar": np.zeros((batch_size, w, music), np.float32),
-        "music_positive": np.zeros((batch_size, w, music), np.float32),
-        "music_negative": np.zeros((batch_size, w, music), np.float32),
-        "history": np.zeros((batch_size, history_frames, frames), np.float32),
-        "history_mask": np.ones((batch_size, history_frames), bool),
-        "style": np.zeros((batch_size,), np.int32),
-    }
+    """Zeros in the sampler's batch layout (rd_jax.data.sampler.empty_batch) for this model,
+    L = W + n frames, every history frame valid."""
+    batch = empty_batch(batch_size, model_config.window, model_config.tokens, history_frames)
+    batch["history_mask"][:] = True
+    return batch
 
 
 def _model_inputs(batch: dict, window: int) -> dict:
     return dict(motion_window=batch["motion"][:, :window], beats=batch["beats"],
                 music_exemplar=batch["music_exemplar"], motion_exemplar=batch["motion_exemplar"],
                 history=batch["history"], history_mask=batch["history_mask"])
-
-
-def init_params(model: RobustDancer, rng: jax.Array, history_frames: int):
-    """Fresh parameters (the "params" collection) from `rng`."""
-    inputs = _model_inputs(example_batch(model.config, history_frames), model.config.window)
-    return model.init({"params": rng}, **inputs, deterministic=True)["params"]
 
 
 def noisy_window(motion_window, rng, std: float):
@@ -68,16 +52,14 @@ def height_shifted_window(motion_window, rng, std: float):
     return jnp.asarray(motion_window).at[..., 1].add(shift[:, None])
 
 
-def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, stride: int = 1, rng=None):
+def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, stride: int = 1):
     """The input window after the model has generated `steps` frames itself, as the rollout
     would: starting from the batch's first W frames, each model call appends the
     first `stride` predicted frames (rotations re-orthonormalised) and drops as many of the
     oldest, so `steps / stride` calls generate the `steps` frames (stride 1 is the rollout's
     own step; a larger stride buys a longer self-fed horizon for the same cost, with frames
     predicted up to `stride` frames ahead). Call k reads beats [k stride, k stride + W + n);
-    the exemplars and history stay the batch's. With `rng` the calls run with dropout on, as a
-    rollout with dropout sampling does (RolloutConfig.dropout_sampling); None: deterministic.
-    -> (B, W, 221), no gradient.
+    the exemplars and history stay the batch's; no dropout. -> (B, W, 221), no gradient.
     """
     window, predict = model.config.window, model.config.predict
     if not 1 <= stride <= predict or steps % stride:
@@ -88,12 +70,8 @@ def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, str
 
     def step(frames, k):
         beats = jax.lax.dynamic_slice_in_dim(batch["beats"], k * stride, window + predict, axis=1)
-        if rng is None:
-            prediction = model.apply(variables, frames, beats, context, method=RobustDancer.predict)
-        else:
-            prediction = model.apply(variables, frames, beats, context, False, method=RobustDancer.predict,
-                                     rngs={"dropout": jax.random.fold_in(rng, k)})
-        return jnp.concatenate([frames[:, stride:], feedback_frames(prediction[:, :stride])], axis=1), None
+        prediction = model.apply(variables, frames, beats, context, method=RobustDancer.predict)
+        return jnp.concatenate([frames[:, stride:], motion.rigid_frames(prediction[:, :stride])], axis=1), None
 
     frames, _ = jax.lax.scan(step, batch["motion"][:, :window], jnp.arange(steps // stride))
     return jax.lax.stop_gradient(frames)
@@ -101,7 +79,7 @@ def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, str
 
 def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossWeights(),
                  input_noise: float = 0.0, self_fed_steps: int = 0, height_noise: float = 0.0,
-                 self_fed_stride: int = 1, self_fed_dropout: bool = False):
+                 self_fed_stride: int = 1):
     """loss_fn(params, batch, rng, deterministic) -> (total loss, {"rotation", "root",
     "contact", "triplet"}): prediction of frames W+K..W+K+n-1 from the window of frames
     K..W+K-1, plus the triplet loss on the music style of the exemplar vs. the
@@ -111,9 +89,8 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
     trains). With K > 0 its last K frames are the model's own (self_fed_window) while the
     targets stay the data's, so the model learns to steer its own slightly wrong frames back
     to the dance instead of compounding them, which is what the autoregressive rollout needs
-    (scheduled sampling / auto-conditioning); `self_fed_stride` frames per model call, with
-    dropout on when `self_fed_dropout` and not deterministic (see self_fed_window). When not
-    deterministic, the input frames also get `input_noise` (see noisy_window) and
+    (scheduled sampling / auto-conditioning); `self_fed_stride` frames per model call (see
+    self_fed_window). When not deterministic, the input frames also get `input_noise` (see noisy_window) and
     `height_noise` (see height_shifted_window).
     """
     window, predict = model.config.window, model.config.predict
@@ -124,9 +101,8 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
         height_rng = jax.random.fold_in(noise_rng, 1)
         inputs = _model_inputs(batch, window)
         if self_fed_steps:
-            sampling_rng = jax.random.fold_in(noise_rng, 2) if self_fed_dropout and not deterministic else None
             inputs["motion_window"] = self_fed_window(model, variables, batch, self_fed_steps,
-                                                       self_fed_stride, sampling_rng)
+                                                       self_fed_stride)
             inputs["beats"] = batch["beats"][:, self_fed_steps:self_fed_steps + window + predict]
         if not deterministic:
             inputs["motion_window"] = height_shifted_window(

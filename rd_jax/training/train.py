@@ -1,8 +1,8 @@
-"""`python -m rd_jax train`: train Robust Dancer on a preprocessed cache, resumably.
+"""Training Robust Dancer on a preprocessed cache, resumably (the `train` command).
 
-Workdir layout: `config.json` (the run's config), `metrics.jsonl` (one JSON record per logged
-step: training metrics, and `validation_*` records every eval_every steps), `checkpoints/`
-(orbax, see rd_jax.training.checkpoint), `style_seeds.npz` (see rd_jax.generation.seeds).
+Workdir layout (rd_jax.workdir): `config.json` (the run's config), `metrics.jsonl` (one JSON
+record per logged step: training metrics, and `validation_*` records every eval_every steps),
+`checkpoints/` (orbax, see rd_jax.training.checkpoint), `style_seeds.npz` (see rd_jax.data.seeds).
 Rerunning the same command resumes from the newest readable checkpoint and reproduces the
 uninterrupted run bit for bit.
 """
@@ -17,14 +17,12 @@ import jax.numpy as jnp
 import numpy as np
 import tqdm
 
-from rd_jax.cli import UserError
-from rd_jax.data import files
-from rd_jax.generation import seeds
-from rd_jax.model.robust_dancer import RobustDancer
+from rd_jax import workdir as workdir_lib
+from rd_jax.data import files, seeds
+from rd_jax.errors import UserError
+from rd_jax.model.robust_dancer import RobustDancer, init_params as init_model_params
+from rd_jax.progress import progress_bar
 from rd_jax.training import checkpoint, config as config_lib, objective, parallel, state as state_lib
-
-CONFIG_FILE = "config.json"
-METRICS_FILE = "metrics.jsonl"
 
 
 def _write_atomically(path: pathlib.Path, text: str):
@@ -77,33 +75,25 @@ def _tensorboard_writer(workdir: pathlib.Path):
 
 def read_metrics(workdir) -> list[dict]:
     """Every record of `<workdir>/metrics.jsonl`, in order."""
-    path = pathlib.Path(workdir) / METRICS_FILE
+    path = pathlib.Path(workdir) / workdir_lib.METRICS_FILE
     return [json.loads(line) for line in path.read_text().splitlines()]
 
 
 def check_workdir_config(workdir: pathlib.Path, config: dict):
     """A workdir belongs to one run: refuse a config that differs from the one it was started
-    with (except the fields that may change on resume, see config.RESUMABLE_FIELDS)."""
-    path = workdir / CONFIG_FILE
-    if not path.exists():
-        return
-    try:
-        saved = json.loads(path.read_text())
-    except json.JSONDecodeError as error:
-        raise checkpoint.CheckpointError(f"{path} is not valid JSON ({error})") from None
-    differences = config_lib.config_differences(saved, config)
-    if differences:
-        raise checkpoint.CheckpointError(
-            f"{workdir} holds a run with a different config ({'; '.join(differences)}); use a new "
-            f"--workdir or the original settings")
+    with (except the fields that may change on resume, see rd_jax.workdir.RESUMABLE_FIELDS)."""
+    saved = workdir_lib.read_run_config(workdir)
+    if saved is not None:
+        workdir_lib.require_same_config(saved, config, f"{workdir} holds a run with a different config",
+                                        "; use a new --workdir or the original settings")
 
 
 def evaluate(eval_step, params, sampler, data_config, mesh) -> dict:
     """Teacher-forced validation metrics, averaged over every sample of the validation split."""
     totals, count = {}, 0
     batches = sampler.validation_batches(data_config.validation_split, data_config.validation_batch_size)
-    for batch in tqdm.tqdm(batches, desc="validation", unit="batch", leave=False,
-                           disable=jax.process_index() != 0):
+    for batch in progress_bar(batches, enabled=jax.process_index() == 0, desc="validation", unit="batch",
+                              leave=False):
         size = len(batch["style"])
         for name, value in jax.device_get(eval_step(params, parallel.place_batch(batch, mesh))).items():
             totals[name] = totals.get(name, 0.0) + float(value) * size
@@ -145,18 +135,17 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     model = RobustDancer(config.model)
     loss_fn = objective.make_loss_fn(model, config.loss, input_noise=config.input_noise,
                                      self_fed_steps=config.self_fed_steps, height_noise=config.height_noise,
-                                     self_fed_stride=config.self_fed_stride,
-                                     self_fed_dropout=config.self_fed_dropout)
+                                     self_fed_stride=config.self_fed_stride)
     optimizer = state_lib.make_optimizer(config)
     schedule = state_lib.learning_rate_schedule(config)
     sampler = make_sampler(dataset, config)
 
     init_rng, base_rng = jax.random.split(jax.random.key(config.seed))
-    init_params = lambda rng: objective.init_params(model, rng, config.data.history_frames)
+    init_params = lambda rng: init_model_params(model, rng, config.data.history_frames)
     abstract_params = jax.eval_shape(init_params, init_rng)
     abstract_opt_state = jax.eval_shape(optimizer.init, abstract_params)
 
-    manager = checkpoint.open_manager(workdir, config.keep_checkpoints)
+    manager = workdir_lib.open_manager(workdir, config.keep_checkpoints)
     restored = checkpoint.restore_latest(manager, abstract_params, abstract_opt_state, config_dict, replicated)
     if restored is None:
         create = lambda rng: state_lib.create_train_state(init_params(rng), optimizer)
@@ -167,18 +156,20 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
         base_rng = restored.base_rng
         sampler.restore(restored.sampler_state)
     start_step = 0 if restored is None else restored.step
+    if primary and restored is not None:
+        tqdm.tqdm.write(f"resumed from step {start_step}")
     base_rng = jax.device_put(base_rng, replicated)
     if primary:
-        _write_atomically(workdir / CONFIG_FILE, json.dumps(config_dict, indent=2) + "\n")
+        _write_atomically(workdir / workdir_lib.CONFIG_FILE, json.dumps(config_dict, indent=2) + "\n")
         if not (workdir / seeds.STYLE_SEEDS_FILE).exists():
             # Lets `generate` condition on a genre without the training data at hand.
-            seeds.save_style_seeds(dataset, workdir / seeds.STYLE_SEEDS_FILE)
-        log = MetricsLog(workdir / METRICS_FILE, start_step)
+            seeds.save_style_seeds(dataset, workdir / seeds.STYLE_SEEDS_FILE, window=config.model.window)
+        log = MetricsLog(workdir / workdir_lib.METRICS_FILE, start_step)
 
     train_step = state_lib.make_train_step(loss_fn, optimizer, schedule, mesh)
     eval_step = state_lib.make_eval_step(loss_fn)
     validation = {}
-    bar = tqdm.tqdm(total=config.steps, initial=start_step, unit="step", desc="train", disable=not primary)
+    bar = progress_bar(total=config.steps, initial=start_step, enabled=primary, unit="step", desc="train")
     for step in range(start_step, config.steps):
         batch = parallel.place_batch(sampler.next_batch(), mesh)
         train_state, metrics = train_step(train_state, batch, base_rng)
@@ -212,16 +203,6 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     return validation
 
 
-def add_arguments(parser):
-    parser.add_argument("--config", required=True,
-                        help=f"training preset: one of {', '.join(config_lib.preset_names())}")
-    parser.add_argument("--data", required=True, help="cache directory written by `python -m rd_jax preprocess`")
-    parser.add_argument("--workdir", required=True, help="run directory: config, metrics, checkpoints")
-    parser.add_argument("--steps", type=int, help="total steps (overrides the preset's)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a config field, e.g. model.fusion=mt, data.paired=true, batch_size=8")
-
-
 def build_config(name: str, overrides: Sequence[str], steps: int | None = None) -> config_lib.TrainConfig:
     """Preset `name` with `--set` overrides and --steps applied."""
     overrides = list(overrides) + ([] if steps is None else [f"steps={steps}"])
@@ -231,15 +212,14 @@ def build_config(name: str, overrides: Sequence[str], steps: int | None = None) 
         raise UserError(str(error)) from None
 
 
-def run(args):
+def train(config: config_lib.TrainConfig, data_dir, workdir) -> dict:
+    """Train `config` on the cache in `data_dir` into `workdir` (see train_and_evaluate), after
+    starting jax.distributed when a multi-host launch asks for it. A diverged run raises a
+    UserError naming the last good checkpoint. Returns the last validation metrics."""
     parallel.initialize_distributed()
-    config = build_config(args.config, args.overrides, args.steps)
     from rd_jax.data.cache import load_cache
-    dataset = load_cache(args.data, beat_cap=config.model.beat_cap)  # raises DataError, a UserError
+    dataset = load_cache(data_dir, beat_cap=config.model.beat_cap)  # raises DataError, a UserError
     try:
-        train_and_evaluate(config, args.workdir, dataset)
-    except checkpoint.CheckpointError as error:
-        raise UserError(str(error)) from None
+        return train_and_evaluate(config, workdir, dataset)
     except FloatingPointError as error:  # diverged: the message names the last good checkpoint
         raise UserError(f"training diverged: {error}") from None
-    return 0

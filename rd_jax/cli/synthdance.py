@@ -1,9 +1,9 @@
-"""`python -m rd_jax synthdance --out DIR [--styles N] [--minutes M] [--seed S]`."""
+"""`python -m rd_jax synthdance --out DIR [--styles N] [--minutes M] [--seed S]` (rd_jax.synthdance.world)."""
 from __future__ import annotations
 
 import time
 
-from rd_jax.cli import UserError
+from rd_jax.errors import UserError
 from rd_jax.synthdance.styles import STYLE_ORDER
 
 

@@ -1,7 +1,7 @@
-"""Stored style seeds: a few 40-frame seed clips and motion style exemplars per genre.
+"""Stored style seeds: a few seed clips and motion style exemplars of the model's window per genre.
 
-The `train` command writes `<workdir>/style_seeds.npz` from the training split once at the
-start of a run, so `generate` can condition on a genre without the training data at hand.
+Training writes `<workdir>/style_seeds.npz` from the training split once at the start of a
+run, so generation can condition on a genre without the training data at hand.
 
 File contents (N clips in all, grouped by genre in GENRES order):
   seed_frames       (N, W, 221) float32  seed clips (the first W frames of a dance)
@@ -19,13 +19,12 @@ import pathlib
 import numpy as np
 
 from rd_jax import motion
-from rd_jax.cli import UserError
+from rd_jax.errors import UserError
 from rd_jax.data import aist
 from rd_jax.data.cache import atomic_savez
 from rd_jax.data.labels import CONTACT_THRESHOLD_M_S
 
 STYLE_SEEDS_FILE = "style_seeds.npz"
-SEED_FRAMES = 40
 SEEDS_PER_GENRE = 4
 _KEYS = ("seed_frames", "exemplar_frames", "genre", "seed_source", "seed_start", "exemplar_source",
          "exemplar_start", "contact_threshold_m_s")
@@ -56,12 +55,20 @@ class StyleSeeds:
         return self.seed_frames[chosen], self.exemplar_frames[chosen]
 
 
+def choose_style(requested: str | None, preferred: str | None, available: list[str]) -> str:
+    """The genre to dance in: `requested` (a code or name) as given, else `preferred` when it is
+    `available` (has stored seeds), else the first available genre."""
+    if requested is not None:
+        return aist.parse_style(requested)
+    return preferred if preferred in available else available[0]
+
+
 def _exemplar_start(num_frames: int, window: int) -> int:
     # the middle of a dance: in full swing, past the opening pose most AIST++ dances start from
     return (num_frames - window) // 2
 
 
-def save_style_seeds(dataset, path, per_genre: int = SEEDS_PER_GENRE, window: int = SEED_FRAMES) -> pathlib.Path:
+def save_style_seeds(dataset, path, per_genre: int = SEEDS_PER_GENRE, window: int = motion.WINDOW) -> pathlib.Path:
     """Pick seeds and exemplars from `dataset` (rd_jax.data.cache.Dataset) and write them to `path`.
 
     Per genre, the first `per_genre` usable training dances (not flagged too short, at least
@@ -96,12 +103,17 @@ def save_style_seeds(dataset, path, per_genre: int = SEEDS_PER_GENRE, window: in
     return path
 
 
+def missing_seeds_error(path) -> UserError:
+    """The error for a workdir without stored style seeds at `path`."""
+    return UserError(f"{path}: no stored style seeds (written by `python -m rd_jax train`); "
+                     "pass --seed-motion instead")
+
+
 def load_style_seeds(path) -> StyleSeeds:
     """Read a file written by save_style_seeds; UserError naming it when missing or malformed."""
     path = pathlib.Path(path)
     if not path.is_file():
-        raise UserError(f"{path}: no stored style seeds (written by `python -m rd_jax train`); "
-                        "pass --seed-motion instead")
+        raise missing_seeds_error(path)
     try:
         with np.load(path, allow_pickle=False) as stored:
             missing = [key for key in _KEYS if key not in stored.files]
