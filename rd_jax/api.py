@@ -31,6 +31,7 @@ from rd_jax.export import FORMATS, check_output_directory, output_paths, write_o
 from rd_jax.export.motion_files import check_motion_array, read_motion
 from rd_jax.generation import inputs, rollout
 from rd_jax.model import ModelConfig, RobustDancer
+from rd_jax.model.config import RolloutConfig
 from rd_jax.progress import progress_bar
 
 SEED_EXTENSIONS = (".npy", ".pkl", ".bvh")
@@ -49,6 +50,11 @@ class Model:
     @property
     def module(self) -> RobustDancer:
         return RobustDancer(self.config)
+
+    @property
+    def rollout(self) -> RolloutConfig:
+        """How the run says to roll it out by default (RolloutConfig; SPEC §4 for older runs)."""
+        return RolloutConfig(**self.run_config.get("rollout", {}))
 
     @property
     def styles(self) -> list[str]:
@@ -163,7 +169,8 @@ def _song_name(song) -> str:
 
 
 def generate(model: Model, music, *, seconds: float | None = None, style=None, seed_motion=None,
-             samples: int = 1, beats: str = "onset", key=None, per_song_batches: bool = False,
+             samples: int = 1, beats: str | None = None, rollout_config: RolloutConfig | None = None,
+             key=None, per_song_batches: bool = False,
              progress: bool = True) -> Dances:
     """Dances for songs (SPEC §4), all of them from one jitted batched rollout.
 
@@ -181,8 +188,12 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
       samples: dances per song. The model runs without dropout, so samples differ by seed and
         motion exemplar: sample i takes stored seed i (mod K) of the style and its exemplar,
         or with `seed_motion` the i-th of `samples` evenly spaced windows of the clip.
-      beats: the music events behind the beat context, "onset" (the paper) or "beat_track".
-      key: a jax PRNG key to sample with dropout on at every step; None: deterministic.
+      beats: the music events behind the beat context, "onset" (the paper) or "beat_track";
+        None: the rollout config's.
+      rollout_config: beat source, physical constraints and dropout sampling (RolloutConfig);
+        None: the model's own (Model.rollout: SPEC §4 unless its preset says otherwise).
+      key: a jax PRNG key for dropout sampling; None: key 0 when the rollout config samples,
+        else no sampling.
       per_song_batches: one rollout per song (batch = samples) instead of one for all: what
         the `generate` command does, so that its files repeat earlier runs bit for bit (XLA's
         float rounding depends on the batch size and on the longest song in it; the dances
@@ -199,7 +210,14 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
         raise UserError(f"--samples must be at least 1, got {samples}")
     if seconds is not None and not seconds > 0:
         raise UserError(f"--seconds must be positive, got {seconds}")
+    settings = model.rollout if rollout_config is None else rollout_config
+    if beats is not None:
+        settings = dataclasses.replace(settings, beat_source=beats)
+    beats = settings.beat_source
     check_beat_source(beats)
+    if key is None and settings.dropout_sampling:
+        import jax
+        key = jax.random.key(0)
     config, window = model.config, model.config.window
     styles = _song_styles(model, songs, style, seeded=seed_motion is not None)
     stored = model.style_seeds
@@ -238,7 +256,7 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
     generated = np.zeros((len(lengths), lengths.max(), config.frame_dim), np.float32)
     first_row = 0
     for batch in batches:
-        dances = _roll_out(model, batch, samples, key, progress)
+        dances = _roll_out(model, batch, samples, key, settings, progress)
         generated[first_row:first_row + len(dances), :dances.shape[1]] = dances
         first_row += len(dances)
     joints = np.zeros(generated.shape[:2] + (24, 3), np.float32)
@@ -253,7 +271,8 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
                   per_dance(lambda song: song.music.path))
 
 
-def _roll_out(model: Model, songs: list[_Song], samples: int, key, progress: bool) -> np.ndarray:
+def _roll_out(model: Model, songs: list[_Song], samples: int, key, settings: RolloutConfig,
+              progress: bool) -> np.ndarray:
     """The dances of `songs` (song-major) from one rollout -> (N, max frames, 221), zero-padded."""
     lengths = np.repeat([song.num_frames for song in songs], samples)
     features = np.zeros((len(lengths), lengths.max(), model.config.music_dim), np.float32)
@@ -264,7 +283,9 @@ def _roll_out(model: Model, songs: list[_Song], samples: int, key, progress: boo
         frames_to_next_beat[rows, :song.num_frames] = song.conditioning.frames_to_next_beat
     return rollout.rollout(model.module, {"params": model.params}, np.concatenate([song.seed_frames for song in songs]),
                            features, frames_to_next_beat, np.concatenate([song.motion_exemplars for song in songs]),
-                           lengths, rng=key, progress=progress)
+                           lengths, rng=key, ground=settings.ground, plant_feet=settings.plant_feet,
+                           upright_deg=settings.upright_deg, joint_limit_sigmas=settings.joint_limit_sigmas,
+                           sampling_dropout=settings.sampling_dropout or None, progress=progress)
 
 
 def check_save(out_dir, formats=FORMATS):

@@ -30,9 +30,9 @@ METRICS_FILE = "metrics.jsonl"
 CHECKPOINT_DIR = "checkpoints"
 VALIDATION_METRIC = "validation_loss"
 # Fields that may differ between a run and its resumption because they do not change its
-# trajectory: the length (the learning-rate boundaries are absolute steps) and the cadence of
-# logging, validation and checkpoints.
-RESUMABLE_FIELDS = ("steps", "log_every", "eval_every", "checkpoint_every", "keep_checkpoints")
+# trajectory: the length (the learning-rate boundaries are absolute steps), the cadence of
+# logging, validation and checkpoints, and the default rollout settings.
+RESUMABLE_FIELDS = ("steps", "log_every", "eval_every", "checkpoint_every", "keep_checkpoints", "rollout")
 
 
 # What orbax warns about (through absl logging) that is by design here: checkpoints between
@@ -156,6 +156,8 @@ def load_checkpoint_for_inference(workdir, which: str = "best") -> InferenceChec
     run_config = read_run_config(workdir)
     if run_config is not None:
         require_same_config(run_config, saved, f"checkpoint {where} does not match {pathlib.Path(workdir) / CONFIG_FILE}")
+        if "rollout" in run_config:  # a resumable field: the run's latest word on how to roll it out
+            saved = {**saved, "rollout": run_config["rollout"]}
     model = RobustDancer(model_config)
     # parameter shapes do not depend on the history length: the shortest that gives one key
     history_frames = model_config.key_window + model_config.predict

@@ -82,3 +82,13 @@ def test_config_differences_ignore_length_and_cadence_and_name_nested_fields():
     changed = config_lib.apply_overrides(base, ["model.fusion=mt", "seed=3"])
     assert workdir.config_differences(base.to_dict(), changed.to_dict()) == [
         "model.fusion: 'cln' -> 'mt'", "seed: 0 -> 3"]
+
+
+def test_rollout_defaults_may_change_on_resume():
+    from rd_jax.workdir import config_differences
+
+    base = config_lib.get_preset("tiny")
+    changed = config_lib.apply_overrides(base, ["rollout.ground=true", "rollout.upright_deg=12"])
+    assert config_differences(base.to_dict(), changed.to_dict()) == []
+    strided = config_lib.apply_overrides(base, ["self_fed_steps=4", "self_fed_stride=2"]).to_dict()
+    assert config_differences(base.to_dict(), strided) == ["self_fed_steps: 0 -> 4", "self_fed_stride: 1 -> 2"]

@@ -21,10 +21,12 @@ from __future__ import annotations
 import pathlib
 import tempfile
 import time
+from typing import NamedTuple
 
 import numpy as np
 
 from rd_jax import api, motion
+from rd_jax.cli.generate import add_rollout_arguments, rollout_settings
 from rd_jax.bundled import BUNDLED_CLIPS, BUNDLED_MODEL, DEFAULT_CLIP, MUSIC_DIR
 from rd_jax.data import aist, music, seeds
 from rd_jax.errors import UserError
@@ -52,6 +54,9 @@ def add_arguments(parser):
                         help=f"output directory (default: {DEFAULT_OUT})")
     parser.add_argument("--model", type=pathlib.Path, default=BUNDLED_MODEL,
                         help="training workdir of the model (default: the bundled model)")
+    parser.add_argument("--step", default="best",
+                        help="checkpoint of --model: best (lowest validation loss), latest or a step number")
+    add_rollout_arguments(parser)
 
 
 def generated_beat_align(joints: np.ndarray, music_beats: np.ndarray, seed_frames: int):
@@ -61,12 +66,22 @@ def generated_beat_align(joints: np.ndarray, music_beats: np.ndarray, seed_frame
     return beat_align(protocol, joints, music_beats), protocol
 
 
-def run(args):
-    started = time.perf_counter()
+class DemoResult(NamedTuple):
+    paths: dict                # format -> written file
+    joints: np.ndarray         # (T, 24, 3) FK joints of the dance, seed first
+    music_beats: np.ndarray    # (T,) bool beat_track beats of the looped music
+    seed_frames: int
+    style: str
+    source: pathlib.Path
+    source_seconds: float
+
+
+def make_demo(args, formats=FORMATS) -> DemoResult:
+    """Steps 1-2 of the module docstring, writing `formats`; returns what step 3 scores."""
     if not args.model.is_dir():
         where = "the bundled model is missing" if args.model == BUNDLED_MODEL else "no such directory"
         raise UserError(f"{args.model}: {where}; pass --model with a training workdir")
-    model = api.load_model(args.model)
+    model = api.load_model(args.model, args.step)
     seed_frames = model.config.window
     if not np.isfinite(args.seconds) or round(args.seconds * motion.FPS) <= seed_frames:
         raise UserError(f"--seconds must be longer than the {seed_frames / motion.FPS:g} s seed, "
@@ -76,14 +91,23 @@ def run(args):
     preferred = BUNDLED_CLIPS[args.clip].style if args.music is None else aist.music_file_genre(source)
     style = seeds.choose_style(args.style, preferred, stored.genres)
     stored.for_genre(style)  # UserError when the model has no seed of a requested style
-    api.check_save(args.out, FORMATS)
+    settings = rollout_settings(args, model)
+    api.check_save(args.out, formats)
 
     with tempfile.TemporaryDirectory(prefix="rd_jax_demo_") as folder:
         looped, source_seconds = music.write_looped_audio(source, args.seconds, folder)
-        dances = api.generate(model, looped, seconds=args.seconds, style=style)
-        (paths,) = api.save(dances, args.out, FORMATS)
+        dances = api.generate(model, looped, seconds=args.seconds, style=style, rollout_config=settings)
+        (paths,) = api.save(dances, args.out, formats)
         joints = dances.joints[0, :dances.lengths[0]]
         music_beats = evaluation_inputs.audio_beats(looped, motion.FPS, music.start_bpm_for(source))[:len(joints)]
+    return DemoResult(paths, joints, music_beats, seed_frames, style, source, source_seconds)
+
+
+def run(args):
+    started = time.perf_counter()
+    demo = make_demo(args)
+    joints, music_beats, paths, style, seed_frames = demo.joints, demo.music_beats, demo.paths, demo.style, demo.seed_frames
+    source, source_seconds = demo.source, demo.source_seconds
     score, protocol = generated_beat_align(joints, music_beats, seed_frames)
 
     start, _ = protocol.score_range

@@ -16,10 +16,16 @@ motion style exemplar. Sample i takes
 Output files: `<out>/<song>.<ext>`, or `<out>/<song>_sample<i>.<ext>` for several samples;
 frames 0..39 are the seed, frame t is aligned with music time t / 20 s.
 
+Rollout settings (beat source, the physical constraints, dropout sampling) default to the
+checkpoint's `rollout` config (RolloutConfig, SPEC §4 unless its preset says otherwise); the
+flags override them.
+
 Every input (checkpoint, style, seed, each song) is checked before anything is generated.
 """
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import pathlib
 
 from rd_jax import api
@@ -48,8 +54,41 @@ def add_arguments(parser):
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("generated"), help="output directory")
     parser.add_argument("--formats", default=",".join(FORMATS),
                         help=f"comma-separated subset of {','.join(FORMATS)} (default: all)")
-    parser.add_argument("--beats", choices=music.BEAT_SOURCES, default="onset",
-                        help="music events driving the beat context (default: onset, as the paper)")
+    add_rollout_arguments(parser)
+
+
+def add_rollout_arguments(parser):
+    """--beats, --ground / --plant-feet / --dropout-sampling (each with a --no- form),
+    --sampling-dropout RATE, --upright DEG and --joint-limits SIGMAS: RolloutConfig fields,
+    default the checkpoint's."""
+    parser.add_argument("--beats", choices=music.BEAT_SOURCES,
+                        help="music events driving the beat context (default: the checkpoint's rollout "
+                             "config; onset, as the paper, unless its preset says otherwise)")
+    for name, text in (("ground", "keep the lowest joint on the seed's floor at every step"),
+                       ("plant-feet", "stop a foot with predicted contact from sliding at every step"),
+                       ("dropout-sampling", "sample with dropout on (a stochastic rollout)")):
+        parser.add_argument(f"--{name}", action=argparse.BooleanOptionalAction, default=None,
+                            help=f"{text} (default: the checkpoint's rollout config)")
+    parser.add_argument("--sampling-dropout", type=float, metavar="RATE",
+                        help="dropout rate of --dropout-sampling, 0 = the model's training rate "
+                             "(default: the checkpoint's rollout config)")
+    parser.add_argument("--joint-limits", type=float, metavar="SIGMAS",
+                        help="keep every joint within SIGMAS spreads of its training mean rotation at every "
+                             "step, 0 = off (default: the checkpoint's rollout config)")
+    parser.add_argument("--upright", type=float, metavar="DEG",
+                        help="turn a torso leaning more than DEG from vertical back to DEG at every step, "
+                             "0 = off (default: the checkpoint's rollout config)")
+
+
+def rollout_settings(args, model: api.Model):
+    """The model's RolloutConfig with the flags that were given applied."""
+    given = {"beat_source": args.beats, "ground": args.ground, "plant_feet": args.plant_feet,
+             "dropout_sampling": args.dropout_sampling, "upright_deg": args.upright,
+             "joint_limit_sigmas": args.joint_limits, "sampling_dropout": args.sampling_dropout}
+    try:
+        return dataclasses.replace(model.rollout, **{k: v for k, v in given.items() if v is not None})
+    except ValueError as error:
+        raise UserError(str(error)) from None
 
 
 def parse_formats(text: str) -> tuple[str, ...]:
@@ -81,7 +120,8 @@ def run(args):
     if style is None and args.seed_motion is None:
         style = [music_id_style(path) for path in args.music]
     dances = api.generate(model, args.music, seconds=args.seconds, style=style, seed_motion=args.seed_motion,
-                          samples=args.samples, beats=args.beats, per_song_batches=True)
+                          samples=args.samples, rollout_config=rollout_settings(args, model),
+                          per_song_batches=True)
     api.save(dances, args.out, formats)
     print(f"{len(dances.names)} dance(s) of {len(args.music)} song(s) -> {args.out}")
     return 0

@@ -12,9 +12,16 @@ the keys whose 10-frame window ends in them, instead of re-running CNN_k over th
 Capacities are rounded up to buckets of `chunk_steps` steps, so songs of similar length share
 one compiled program; the scan runs in chunks of `chunk_steps` steps between which a progress
 bar advances.
+
+Optional physical constraints (RolloutConfig.joint_limit_sigmas / upright_deg / plant_feet /
+ground) correct each new frame before it is stored and fed back: every joint stays within the
+training data's range of its rotation, the torso leans at most upright_deg, a planted
+foot does not slide (rd_jax.plausibility.planted_shift against the previous frame) and the
+lowest joint is on the seed's floor (its lowest joint).
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Callable, NamedTuple
 
@@ -22,9 +29,43 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rd_jax import motion
+from rd_jax import motion, plausibility
 from rd_jax.model import ModelConfig, RobustDancer
 from rd_jax.progress import progress_bar
+
+
+def constrain_frames(new_frames, previous_frame, floor, *, ground: bool, plant_feet: bool,
+                     upright_deg: float = 0.0, limits=None):
+    """(B, S, 221) new frames after (B, 221) the previous one -> the frames corrected one by one
+    (rd_jax.plausibility): with `limits` ((24, 3, 3) mean rotations, (24,) max angles) every
+    joint turned back within its limit; with `upright_deg` > 0 the global orientation turned about the pelvis
+    so the torso leans at most that far from vertical; with `plant_feet` the root shifted
+    horizontally so planted feet stay put; with `ground` shifted vertically so the lowest joint
+    is at (B,) `floor`. Contacts are unchanged, and the body's joint angles too except for limits."""
+    if not (ground or plant_feet or upright_deg > 0 or limits is not None):
+        return new_frames
+    corrected = []
+    for s in range(new_frames.shape[1]):
+        frame = new_frames[:, s]
+        if limits is not None:
+            limited = plausibility.limit_joint_rotations(frame[:, 3:219].reshape(-1, 24, 3, 3), *limits)
+            frame = frame.at[:, 3:219].set(limited.reshape(-1, 216))
+        joints = motion.frames_to_joints(frame)
+        if upright_deg > 0:
+            orientation = plausibility.upright_rotation(joints, upright_deg) @ frame[:, 3:12].reshape(-1, 3, 3)
+            frame = frame.at[:, 3:12].set(orientation.reshape(-1, 9))
+            joints = motion.frames_to_joints(frame)
+        if plant_feet:
+            before = motion.frames_to_joints(previous_frame)[:, list(plausibility.ANKLES)]
+            shift = plausibility.planted_shift(before, joints[:, list(plausibility.ANKLES)],
+                                               previous_frame[:, motion.CONTACTS], frame[:, motion.CONTACTS])
+            frame = frame.at[:, list(plausibility.HORIZONTAL)].add(shift)
+            joints = joints.at[..., list(plausibility.HORIZONTAL)].add(shift[:, None])
+        if ground:
+            frame = frame.at[:, 1].add(plausibility.floor_shift(joints, floor))
+        corrected.append(frame)
+        previous_frame = frame
+    return jnp.stack(corrected, axis=1)
 
 
 def step_count(num_frames: int, window: int, stride: int) -> int:
@@ -38,9 +79,18 @@ def buffer_capacity(steps: int, window: int, stride: int) -> int:
 
 
 @functools.lru_cache(maxsize=32)
-def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochastic: bool, fixed_music: bool):
+def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochastic: bool, fixed_music: bool,
+                   ground: bool = False, plant_feet: bool = False, upright_deg: float = 0.0,
+                   joint_limit_sigmas: float = 0.0, sampling_dropout: float | None = None):
     """jit of one chunk of `chunk_steps` steps: (params, state, inputs, first_t) -> state."""
-    model = RobustDancer(config)
+    # the dropout rate is no parameter: sampling may use another rate than training did
+    model = RobustDancer(config if sampling_dropout is None else dataclasses.replace(config, dropout=sampling_dropout))
+    limits = None
+    if joint_limit_sigmas > 0:
+        if not config.motion_std:
+            raise ValueError("joint limits need the model's motion statistics (data.normalize_motion)")
+        limits = tuple(jnp.asarray(a, jnp.float32) for a in
+                       plausibility.joint_limits(config.motion_mean, config.motion_std, joint_limit_sigmas))
     w, m, n = config.window, config.key_window, config.predict
 
     def apply(params, method, *args, rng=None):
@@ -65,6 +115,9 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
                               method=RobustDancer.assemble_context)
         predicted = apply(params, RobustDancer.predict, window, beats, context, rng=rng)
         new_frames = motion.rigid_frames(predicted[:, :stride]).astype(frames.dtype)
+        previous = jax.lax.dynamic_index_in_dim(frames, t - 1, axis=1, keepdims=False)
+        new_frames = constrain_frames(new_frames, previous, inputs["floor"], ground=ground, plant_feet=plant_feet,
+                                      upright_deg=upright_deg, limits=limits)
         frames = jax.lax.dynamic_update_slice_in_dim(frames, new_frames, t, axis=1)
         if config.use_long_history:
             # The keys whose window [j, j + m) ends in a new frame: j = t − m + 1 … t + stride − m.
@@ -140,7 +193,9 @@ class RolloutRun(NamedTuple):
 
 def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat,
                     motion_exemplar, num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None,
-                    chunk_steps: int = 100) -> RolloutRun:
+                    chunk_steps: int = 100, ground: bool = False, plant_feet: bool = False,
+                    upright_deg: float = 0.0, joint_limit_sigmas: float = 0.0,
+                    sampling_dropout: float | None = None) -> RolloutRun:
     """Validate the inputs, pad them to the bucketed capacity and build the initial state.
 
     Arguments as for `rollout`.
@@ -178,15 +233,20 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
     if not fixed_music:
         music_exemplar = np.zeros((batch, w, config.music_dim), np.float32)  # unused placeholder
     state, terms = _start_program(config, capacity, fixed_music)(params, seed_frames, motion_exemplar, music_exemplar)
+    floor = motion.frames_to_joints(seed_frames.astype(np.float64))[..., 1].min(axis=(1, 2))  # (B,)
     inputs = {"beats": jnp.asarray(beats_padded), "music": jnp.asarray(music_padded),
-              "rng": jax.random.key(0) if rng is None else rng, **terms}
+              "floor": jnp.asarray(floor, jnp.float32), "rng": jax.random.key(0) if rng is None else rng, **terms}
     chunk_starts = tuple(w + chunk * chunk_steps * stride for chunk in range(bucket_steps // chunk_steps))
-    return RolloutRun(_chunk_program(config, stride, chunk_steps, rng is not None, fixed_music), state, inputs,
+    program = _chunk_program(config, stride, chunk_steps, rng is not None, fixed_music, ground, plant_feet,
+                             float(upright_deg), float(joint_limit_sigmas), sampling_dropout)
+    return RolloutRun(program, state, inputs,
                       chunk_starts, steps, lengths)
 
 
 def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
             num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None, chunk_steps: int = 100,
+            ground: bool = False, plant_feet: bool = False, upright_deg: float = 0.0,
+            joint_limit_sigmas: float = 0.0, sampling_dropout: float | None = None,
             progress: bool = False) -> np.ndarray:
     """Generate B dances (B songs, or B samples of one song with its inputs repeated) at once.
 
@@ -203,12 +263,17 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
       music_exemplar: (B, 40, 32) fixed music exemplar; None = the music [t − 40, t) of each
         step's input frames.
       chunk_steps: bucket size (steps) of the compiled program; one progress update per chunk.
+      ground, plant_feet, upright_deg, joint_limit_sigmas: the physical constraints of the module
+        docstring (RolloutConfig).
+      sampling_dropout: the dropout rate when sampling with `rng` (None: the model's own).
       progress: show a progress bar (on a terminal).
     Returns:
       (B, max(num_frames), 221) float32 frames, seed first; zeros past each dance's length.
     """
     run = prepare_rollout(model, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
-                          num_frames, stride=stride, rng=rng, music_exemplar=music_exemplar, chunk_steps=chunk_steps)
+                          num_frames, stride=stride, rng=rng, music_exemplar=music_exemplar, chunk_steps=chunk_steps,
+                          ground=ground, plant_feet=plant_feet, upright_deg=upright_deg,
+                          joint_limit_sigmas=joint_limit_sigmas, sampling_dropout=sampling_dropout)
     state = run.state
     with progress_bar(total=run.steps, enabled=progress, desc="rollout", unit="step") as bar:
         for chunk, first_t in enumerate(run.chunk_starts):

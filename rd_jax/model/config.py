@@ -115,6 +115,51 @@ class ModelConfig:
         return cls(**d)  # __post_init__ turns the lists into tuples
 
 
+BEAT_SOURCES = ("onset", "beat_track")
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutConfig:
+    """How a trained model is rolled out by default (`generate` and `demo` read it from the
+    checkpoint; their flags override it). All off / "onset" = SPEC §4 as the paper.
+
+    beat_source: the music events of the beat context ("onset" as the paper, or "beat_track",
+      which matches the unpaired training's motion beats better: about one event per beat).
+    ground: after each step shift the new frame's root height so its lowest joint is on the
+      seed's floor (no sinking, no floating); the model sees the corrected frame next.
+    plant_feet: shift the new frame's root horizontally so a foot whose predicted contact holds
+      over the step does not slide (rd_jax.plausibility.planted_shift): no gliding on a
+      planted foot.
+    upright_deg: where the pelvis-to-neck line of a new frame leans more than this from
+      vertical, turn its global orientation about the pelvis back to this lean (a dancer keeps
+      balance; 0 = off).
+    joint_limit_sigmas: turn every joint of a new frame (but the global orientation) back to
+      within this many spreads of its training-set mean rotation (rd_jax.plausibility
+      .joint_limits, from the model's motion statistics; 0 = off): no joint angle the data
+      never had.
+    dropout_sampling: sample with dropout on at every step (a stochastic rollout) instead of
+      the deterministic mean prediction, which regresses to a standstill over minutes.
+    sampling_dropout: the dropout rate of that sampling (0 = the model's training rate).
+    """
+    beat_source: str = "onset"
+    ground: bool = False
+    plant_feet: bool = False
+    upright_deg: float = 0.0
+    joint_limit_sigmas: float = 0.0
+    dropout_sampling: bool = False
+    sampling_dropout: float = 0.0
+
+    def __post_init__(self):
+        if self.beat_source not in BEAT_SOURCES:
+            raise ValueError(f"beat_source must be one of {BEAT_SOURCES}, got {self.beat_source!r}")
+        if not 0.0 <= self.sampling_dropout < 1.0:
+            raise ValueError(f"sampling_dropout must be in [0, 1), got {self.sampling_dropout}")
+        if self.joint_limit_sigmas < 0:
+            raise ValueError(f"joint_limit_sigmas must be at least 0, got {self.joint_limit_sigmas}")
+        if not 0.0 <= self.upright_deg < 180.0:
+            raise ValueError(f"upright_deg must be in [0, 180), got {self.upright_deg}")
+
+
 PRESETS = {
     "paper": {},
     "tiny": dict(model_dim=64, num_heads=4, ffn_dim=128, generator_layers=4, motion_encoder_layers=1,

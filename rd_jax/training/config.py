@@ -11,7 +11,7 @@ import json
 import pkgutil
 from typing import Sequence
 
-from rd_jax.model.config import ModelConfig
+from rd_jax.model.config import ModelConfig, RolloutConfig
 from rd_jax.model.losses import LossWeights
 
 
@@ -36,6 +36,8 @@ class TrainConfig:
     data: DataConfig = DataConfig()
     # The loss terms' weights and triplet margin (SPEC §3 values by default).
     loss: LossWeights = LossWeights()
+    # How generation rolls the trained model out by default (stored with the checkpoint).
+    rollout: RolloutConfig = RolloutConfig()
     batch_size: int = 128
     steps: int = 100_000
     seed: int = 0
@@ -54,6 +56,9 @@ class TrainConfig:
     # Frames the model generates itself before each training prediction (see
     # rd_jax.training.objective.make_loss_fn); 0 = teacher forcing, as the paper trains.
     self_fed_steps: int = 0
+    # Frames kept from each self-fed model call (1..predict, dividing self_fed_steps): a longer
+    # self-fed horizon at the same cost (see rd_jax.training.objective.self_fed_window).
+    self_fed_stride: int = 1
     log_every: int = 50
     eval_every: int = 1000
     checkpoint_every: int = 1000
@@ -66,6 +71,9 @@ class TrainConfig:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.self_fed_steps < 0:
             raise ValueError(f"self_fed_steps must be at least 0, got {self.self_fed_steps}")
+        if not 1 <= self.self_fed_stride <= self.model.predict or self.self_fed_steps % self.self_fed_stride:
+            raise ValueError(f"self_fed_stride must be in 1..{self.model.predict} and divide self_fed_steps "
+                             f"({self.self_fed_steps}), got {self.self_fed_stride}")
         if list(self.lr_boundaries) != sorted(self.lr_boundaries):
             raise ValueError(f"lr_boundaries must be increasing, got {self.lr_boundaries}")
 
@@ -81,9 +89,11 @@ class TrainConfig:
         _reject_unknown(cls, d, "training")
         _reject_unknown(DataConfig, d.get("data", {}), "data")
         _reject_unknown(LossWeights, d.get("loss", {}), "loss")
+        _reject_unknown(RolloutConfig, d.get("rollout", {}), "rollout")
         d["model"] = ModelConfig.from_dict(d["model"])
         d["data"] = DataConfig(**d.get("data", {}))
         d["loss"] = LossWeights(**d.get("loss", {}))
+        d["rollout"] = RolloutConfig(**d.get("rollout", {}))
         if "lr_boundaries" in d:
             d["lr_boundaries"] = tuple(d["lr_boundaries"])
         return cls(**d)
