@@ -9,7 +9,6 @@ a crafted `.pkl` cannot execute code (e.g. call `os.system`) while being loaded.
 """
 from __future__ import annotations
 
-import io
 import pathlib
 import pickle
 import re
@@ -19,7 +18,7 @@ import numpy as np
 
 from rd_jax import motion, skeleton
 from rd_jax.cli import UserError
-from rd_jax.data import files
+from rd_jax.data import files, safe_pickle
 
 GENRES = ("BR", "PO", "LO", "MH", "LH", "HO", "WA", "KR", "JS", "JB")
 GENRE_NAMES = ("Break", "Pop", "Lock", "Middle Hip-hop", "LA-style Hip-hop", "House", "Waack",
@@ -96,17 +95,6 @@ _ALLOWED_GLOBALS = {
 }
 
 
-class _RefusedGlobal(pickle.UnpicklingError):
-    pass
-
-
-class _RestrictedUnpickler(pickle.Unpickler):
-    def find_class(self, module, name):
-        if (module, name) in _ALLOWED_GLOBALS:
-            return super().find_class(module, name)
-        raise _RefusedGlobal(f"refusing to load global {module}.{name}")
-
-
 def load_motion_pkl(path) -> dict:
     """Load an AIST++ motion pickle safely (restricted unpickler, see the module docstring).
 
@@ -120,8 +108,8 @@ def load_motion_pkl(path) -> dict:
     except OSError as error:
         raise DataError(f"{path}: cannot read motion file ({error.strerror or error})") from None
     try:
-        obj = _RestrictedUnpickler(io.BytesIO(data), encoding="latin1").load()
-    except _RefusedGlobal as error:
+        obj = safe_pickle.restricted_loads(data, dict.fromkeys(_ALLOWED_GLOBALS), encoding="latin1")
+    except safe_pickle.RefusedGlobal as error:
         raise DataError(f"{path}: not a safe AIST++ motion pickle ({error})") from None
     except Exception as error:  # truncated or garbage bytes raise many different types
         raise DataError(f"{path}: unreadable pickle ({type(error).__name__}: {error})") from None
