@@ -12,10 +12,14 @@ class ConditionalLayerNorm(nn.Module):
 
     __call__(x (B, T, d), condition (B, c)) -> (B, T, d); Δγ and Δβ are (B, d), broadcast over
     time. The MLPs' last layers start at zero, so a fresh CLN is exactly a plain LN.
+    `affine_norm`: norm is an affine LN with its own learned scale and bias (the release's
+    LayerNorm followed by a separate ScaleOffset: the same function with one extra affine).
     """
     hidden_dim: int
     epsilon: float = 1e-5
     dtype: Any = jnp.float32
+    affine_norm: bool = False
+    fast_variance: bool = True
 
     def delta(self, condition, dim, name):
         hidden = nn.relu(nn.Dense(self.hidden_dim, dtype=self.dtype, name=f"{name}_hidden")(condition))
@@ -28,5 +32,6 @@ class ConditionalLayerNorm(nn.Module):
         beta = self.param("beta", nn.initializers.zeros, (dim,))
         delta_gamma = self.delta(condition, dim, "delta_gamma")[:, None, :]
         delta_beta = self.delta(condition, dim, "delta_beta")[:, None, :]
-        normed = nn.LayerNorm(epsilon=self.epsilon, use_scale=False, use_bias=False, name="norm")(x)
+        normed = nn.LayerNorm(epsilon=self.epsilon, use_scale=self.affine_norm, use_bias=self.affine_norm,
+                              use_fast_variance=self.fast_variance, name="norm")(x)
         return normed * (gamma + delta_gamma) + (beta + delta_beta)

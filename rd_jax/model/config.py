@@ -1,7 +1,10 @@
 """Every dimension and switch of the Robust Dancer model (SPEC §2), with named presets.
 
 `get_config("paper")` follows the paper and SPEC §2; `get_config("tiny")` keeps the same
-structure at a few hundred thousand parameters for tests and CPU experiments.
+structure at a few hundred thousand parameters for tests and CPU experiments;
+`get_config("released")` is the authors' released `DanceModel` (SPEC §2b), so their checkpoint
+loads into it (rd_jax.release): the switches under "The release's variants" select it, and
+their defaults are the paper's.
 """
 from __future__ import annotations
 
@@ -11,6 +14,9 @@ import jax.numpy as jnp
 
 FUSIONS = ("cln", "mt")
 STYLE_POOLINGS = ("mean", "first")
+MAG_VARIANTS = ("history", "two_branch")
+HISTORY_QUERIES = ("window", "history")
+HISTORY_ROWS = ("padded", "all")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +63,41 @@ class ModelConfig:
     motion_std: tuple = ()
     music_mean: tuple = ()
     music_std: tuple = ()
+    # The release's variants (SPEC §2b); each default is the paper's.
+    # Attention head width, 0 = model_dim / num_heads (the release's music encoder: 8 x 64 on 200).
+    head_dim: int = 0
+    music_encoder_head_dim: int = 0
+    # Row 0 of every sinusoid table zero (the release's tables, built with padding_idx=0).
+    zero_first_position: bool = False
+    # Layer-norm variance as mean((x - mean)^2), as torch computes it, instead of
+    # mean(x^2) - mean^2, which loses digits when the mean is large against the spread.
+    precise_layer_norm: bool = False
+    # One Dense(221 -> d) embeds the generator tokens, the motion exemplar and the history
+    # values (the release's src_emb) instead of three.
+    shared_frame_embedding: bool = False
+    # CLN over an affine LN (the release's LayerNorm + ScaleOffset) instead of a plain one.
+    cln_affine_norm: bool = False
+    # False: the beat embedding is looked up and discarded, so no beat information reaches the
+    # model (the release's bug, kept for its checkpoint); its table then has beat_table_rows rows.
+    use_beat_embedding: bool = True
+    beat_table_rows: int = 0  # 0 = beat_cap + 1
+    padding_table_rows: int = 2  # rows 0 (real) and 1 (padded) are used; the release has 4
+    # MAG: "history" (SPEC §2) or "two_branch": a history and an acoustic branch, the acoustic
+    # input A being the output of the last of `acoustic_layers` plain Transformer blocks, each
+    # applied to the token embedding (the release's beat_stack, which overwrote the others'
+    # outputs; their parameters are kept so its checkpoint loads whole, and jit drops the work).
+    mag_variant: str = "history"
+    acoustic_layers: int = 0
+    # The long-history query from the window's last key_window frames ("window"), or from the
+    # history's (the release's training forward; in a rollout both are the same frames).
+    history_query: str = "window"
+    # History rows for the n padded tokens only ("padded"), or for all L tokens ("all"): the w
+    # real tokens then get the value embedding of a zero frame, as the release's values are
+    # 40 zero frames followed by the 7 value frames.
+    history_rows: str = "padded"
+    # The rollout re-orthonormalises the rotations it feeds back (the release feeds its raw
+    # prediction back, contacts included).
+    orthonormalize_feedback: bool = True
     # Compute dtype of the dense layers; parameters stay float32.
     dtype: str = "float32"
 
@@ -74,10 +115,26 @@ class ModelConfig:
             raise ValueError(f"fusion must be one of {FUSIONS}, got {self.fusion!r}")
         if self.style_pooling not in STYLE_POOLINGS:
             raise ValueError(f"style_pooling must be one of {STYLE_POOLINGS}, got {self.style_pooling!r}")
-        for dim, heads, what in ((self.model_dim, self.num_heads, "model_dim"),
-                                 (self.music_encoder_dim, self.music_encoder_heads, "music_encoder_dim")):
-            if dim % heads:
-                raise ValueError(f"{what}={dim} is not divisible by its {heads} heads")
+        for name, allowed in (("mag_variant", MAG_VARIANTS), ("history_query", HISTORY_QUERIES),
+                              ("history_rows", HISTORY_ROWS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        for dim, heads, head_dim, what in (
+                (self.model_dim, self.num_heads, self.head_dim, "model_dim"),
+                (self.music_encoder_dim, self.music_encoder_heads, self.music_encoder_head_dim, "music_encoder_dim")):
+            if head_dim == 0 and dim % heads:
+                raise ValueError(f"{what}={dim} is not divisible by its {heads} heads; set its head_dim")
+        if (self.mag_variant == "two_branch") != (self.acoustic_layers > 0):
+            raise ValueError(f"mag_variant={self.mag_variant!r} needs acoustic_layers "
+                             f"{'>= 1' if self.mag_variant == 'two_branch' else '= 0'}, got {self.acoustic_layers}")
+        if self.mag_variant == "two_branch" and (self.fusion != "cln" or not self.use_long_history):
+            raise ValueError("mag_variant='two_branch' needs fusion='cln' and the long-history encoder")
+        if self.shared_frame_embedding and self.velocity_input:
+            raise ValueError("shared_frame_embedding needs the same 221-D input everywhere: not with velocity_input")
+        if self.beat_table_rows and self.beat_table_rows < self.beat_cap + 1:
+            raise ValueError(f"beat_table_rows={self.beat_table_rows} cannot hold beat_cap={self.beat_cap}")
+        if self.padding_table_rows < 2:
+            raise ValueError(f"padding_table_rows must be at least 2, got {self.padding_table_rows}")
         receptive_field = sum(self.history_conv_kernels) - len(self.history_conv_kernels) + 1
         if receptive_field != self.key_window:
             raise ValueError(f"history_conv_kernels {self.history_conv_kernels} cover {receptive_field} "
@@ -93,6 +150,11 @@ class ModelConfig:
     def tokens(self) -> int:
         """L = w + n generator tokens."""
         return self.window + self.predict
+
+    @property
+    def beat_rows(self) -> int:
+        """Rows of the beat embedding table."""
+        return self.beat_table_rows or self.beat_cap + 1
 
     @property
     def compute_dtype(self):
@@ -118,11 +180,18 @@ PRESETS = {
     "tiny": dict(model_dim=64, num_heads=4, ffn_dim=128, generator_layers=4, motion_encoder_layers=1,
                  music_encoder_dim=64, music_encoder_heads=4, music_encoder_ffn_dim=128,
                  music_encoder_layers=1, cln_hidden_dim=32, mag_after_layer=2),
+    # The release's defaults (SPEC §2b); rd_jax.release reads other dimensions from a checkpoint.
+    "released": dict(head_dim=64, music_encoder_dim=200, music_encoder_heads=8, music_encoder_head_dim=64,
+                     music_encoder_ffn_dim=1024, cln_hidden_dim=640, style_pooling="first",
+                     residual_on_last_frame=False, zero_first_position=True, precise_layer_norm=True,
+                     shared_frame_embedding=True, cln_affine_norm=True, use_beat_embedding=False,
+                     beat_table_rows=101, padding_table_rows=4, mag_variant="two_branch", acoustic_layers=3,
+                     history_query="history", history_rows="all", orthonormalize_feedback=False),
 }
 
 
 def get_config(name: str, **overrides) -> ModelConfig:
-    """Preset `name` ("paper" or "tiny") with fields replaced by `overrides`."""
+    """Preset `name` ("paper", "tiny" or "released") with fields replaced by `overrides`."""
     if name not in PRESETS:
         raise ValueError(f"unknown model preset {name!r}; choose one of {sorted(PRESETS)}")
     return ModelConfig(**{**PRESETS[name], **overrides})

@@ -23,23 +23,30 @@ class StyleEncoder(nn.Module):
 
     __call__(exemplar (B, W, input_dim), deterministic) -> (B, W, config.model_dim) tokens; a
     final projection maps `dim` to model_dim when the encoder is narrower (the release's E_M).
+    `shared_embed`: a Dense owned by the caller (shared_frame_embedding) instead of its own.
     """
     config: ModelConfig
     dim: int
     num_heads: int
     ffn_dim: int
     num_layers: int
+    head_dim: int = 0
+    shared_embed: nn.Module | None = None
 
     @nn.compact
     def __call__(self, exemplar, *, deterministic: bool):
         c = self.config
         length = exemplar.shape[1]
-        x = nn.Dense(self.dim, dtype=c.compute_dtype, name="embed")(exemplar)
-        x = x + sinusoidal_positions(length, self.dim)
+        embed = self.shared_embed
+        if embed is None:
+            embed = nn.Dense(self.dim, dtype=c.compute_dtype, name="embed")
+        x = embed(exemplar) + sinusoidal_positions(length, self.dim, c.zero_first_position)
         x = nn.Dropout(c.dropout)(x, deterministic=deterministic)
         for layer in range(self.num_layers):
             x = TransformerBlock(self.num_heads, self.ffn_dim, c.dropout, epsilon=c.layer_norm_eps,
-                                 dtype=c.compute_dtype, name=f"block_{layer}")(x, deterministic=deterministic)
+                                 dtype=c.compute_dtype, head_dim=self.head_dim,
+                                 fast_variance=not c.precise_layer_norm, name=f"block_{layer}")(
+                x, deterministic=deterministic)
         if self.dim != c.model_dim:
             x = nn.Dense(c.model_dim, dtype=c.compute_dtype, name="project")(x)
         return x
@@ -47,9 +54,10 @@ class StyleEncoder(nn.Module):
 
 def music_style_encoder(config: ModelConfig, name: str = "music_encoder") -> StyleEncoder:
     return StyleEncoder(config, config.music_encoder_dim, config.music_encoder_heads,
-                        config.music_encoder_ffn_dim, config.music_encoder_layers, name=name)
+                        config.music_encoder_ffn_dim, config.music_encoder_layers,
+                        config.music_encoder_head_dim, name=name)
 
 
-def motion_style_encoder(config: ModelConfig, name: str = "motion_encoder") -> StyleEncoder:
+def motion_style_encoder(config: ModelConfig, shared_embed=None, name: str = "motion_encoder") -> StyleEncoder:
     return StyleEncoder(config, config.model_dim, config.num_heads, config.ffn_dim,
-                        config.motion_encoder_layers, name=name)
+                        config.motion_encoder_layers, config.head_dim, shared_embed, name=name)

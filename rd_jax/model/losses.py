@@ -18,6 +18,8 @@ class LossWeights:
     contact: float = 0.02
     triplet: float = 0.1
     margin: float = 3.0
+    # Added to each difference before its norm, as torch's pairwise_distance does (the release: 1e-6).
+    triplet_eps: float = 0.0
 
 
 def reconstruction_losses(prediction, target) -> dict:
@@ -34,18 +36,21 @@ def reconstruction_losses(prediction, target) -> dict:
             "contact": jnp.mean(error[..., motion.CONTACTS])}
 
 
-def euclidean_distance(a, b):
-    """(..., d), (..., d) -> (...) L2 distance, with a zero (not NaN) gradient at a == b."""
-    squared = jnp.sum(jnp.square(a - b), axis=-1)
+def euclidean_distance(a, b, eps: float = 0.0):
+    """(..., d), (..., d) -> (...) L2 norm of a − b + eps, with a zero (not NaN) gradient at 0."""
+    difference = a - b
+    if eps:
+        difference = difference + eps
+    squared = jnp.sum(jnp.square(difference), axis=-1)
     positive = squared > 0
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)
 
 
-def triplet_loss(anchor, positive, negative, margin: float = 3.0):
-    """mean_b max(‖a − p‖₂ − ‖a − n‖₂ + margin, 0) over (B, d) style vectors -> scalar."""
+def triplet_loss(anchor, positive, negative, margin: float = 3.0, eps: float = 0.0):
+    """mean_b max(‖a − p + eps‖₂ − ‖a − n + eps‖₂ + margin, 0) over (B, d) style vectors -> scalar."""
     anchor, positive, negative = (x.astype(jnp.float32) for x in (anchor, positive, negative))
     return jnp.mean(jnp.maximum(
-        euclidean_distance(anchor, positive) - euclidean_distance(anchor, negative) + margin, 0.0))
+        euclidean_distance(anchor, positive, eps) - euclidean_distance(anchor, negative, eps) + margin, 0.0))
 
 
 def total_loss(prediction, target, anchor_style, positive_style, negative_style,
@@ -56,7 +61,8 @@ def total_loss(prediction, target, anchor_style, positive_style, negative_style,
     music exemplar, of a same-style window (positive) and of another style's window (negative).
     """
     terms = reconstruction_losses(prediction, target)
-    terms["triplet"] = triplet_loss(anchor_style, positive_style, negative_style, weights.margin)
+    terms["triplet"] = triplet_loss(anchor_style, positive_style, negative_style, weights.margin,
+                                    weights.triplet_eps)
     total = (weights.rotation * terms["rotation"] + weights.root * terms["root"]
              + weights.contact * terms["contact"] + weights.triplet * terms["triplet"])
     terms["total"] = total

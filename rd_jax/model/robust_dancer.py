@@ -12,7 +12,7 @@ from rd_jax.model import conditioning
 from rd_jax.model.config import ModelConfig
 from rd_jax.model.encoders import motion_style_encoder, music_style_encoder, pool_style
 from rd_jax.model.generator import Generator
-from rd_jax.model.history import LongHistoryEncoder, history_key_mask
+from rd_jax.model.history import LongHistoryEncoder, history_key_mask, last_valid_frames
 
 
 class RobustDancer(nn.Module):
@@ -20,11 +20,16 @@ class RobustDancer(nn.Module):
 
     def setup(self):
         c = self.config
+        # The release's src_emb: one Dense for generator tokens, motion exemplar and history values.
+        shared = None
+        if c.shared_frame_embedding:
+            self.frame_embedding = nn.Dense(c.model_dim, dtype=c.compute_dtype)
+            shared = self.frame_embedding
         self.music_encoder = music_style_encoder(c)
-        self.motion_encoder = motion_style_encoder(c)
+        self.motion_encoder = motion_style_encoder(c, shared)
         if c.use_long_history:
-            self.history_encoder = LongHistoryEncoder(c)
-        self.generator = Generator(c)
+            self.history_encoder = LongHistoryEncoder(c, shared)
+        self.generator = Generator(c, shared)
 
     def __call__(self, motion_window, beats, music_exemplar, motion_exemplar, history=None,
                  history_mask=None, deterministic: bool = True):
@@ -42,7 +47,8 @@ class RobustDancer(nn.Module):
                 deterministic: bool = True) -> dict:
         """Everything a prediction needs that does not depend on the input window, computed once
         for several windows: {"style", "music_style"} (see encode_style) and, with the
-        long-history encoder, the history's {"keys", "values", "key_mask"}."""
+        long-history encoder, the history's {"keys", "values", "key_mask"}, and its "query"
+        when the config takes the query from the history (history_query="history")."""
         c = self.config
         style, music_style = self.encode_style(music_exemplar, motion_exemplar, deterministic)
         context = {"style": style, "music_style": music_style}
@@ -54,15 +60,21 @@ class RobustDancer(nn.Module):
                                  f"{c.key_window + c.predict} are needed for one key")
             context.update(keys=self.history_keys(history), values=self.history_frame_values(history),
                            key_mask=history_key_mask(history_mask, c.key_window, c.predict))
+            if c.history_query == "history":
+                context["query"] = self.history_query(last_valid_frames(history, history_mask, c.key_window))
         return context
 
     def predict(self, motion_window, beats, context: dict, deterministic: bool = True):
         """(B, W, 221) window, (B, L) beats and a `context` (its "style" and, with the
-        long-history encoder, "keys" / "values" / "key_mask") -> (B, n, 221) predicted frames."""
+        long-history encoder, "keys" / "values" / "key_mask", and "query" if it has one, else
+        the query comes from the window's last frames) -> (B, n, 221) predicted frames."""
         history_embedding = None
         if self.config.use_long_history:
-            history_embedding = self.attend_history(self.history_query(motion_window), context["keys"],
-                                                    context["values"], context["key_mask"])
+            query = context.get("query")
+            if query is None:
+                query = self.history_query(motion_window)
+            history_embedding = self.history_encoder.token_rows(self.attend_history(
+                query, context["keys"], context["values"], context["key_mask"]))
         return self.generate(motion_window, beats, context["style"], history_embedding, deterministic)
 
     def encode_music_style(self, music, deterministic: bool = True):
@@ -118,5 +130,6 @@ class RobustDancer(nn.Module):
         return self.history_encoder.attend(query, keys, frame_values, key_mask)
 
     def generate(self, motion_window, beats, style, history_embedding, deterministic: bool = True):
-        """(B, W, 221), (B, L) int, style, (B, n, d) or None -> (B, n, 221) predicted frames."""
+        """(B, W, 221), (B, L) int, style, history rows (B, n, d) or (B, L, d) or None
+        -> (B, n, 221) predicted frames."""
         return self.generator(motion_window, beats, style, history_embedding, deterministic=deterministic)

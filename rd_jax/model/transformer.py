@@ -2,7 +2,8 @@
 
 Each sub-layer is `x + norm(Dropout(F(x)))`: the residual stream itself is not normalised.
 The norm is a plain affine LN (encoders, and the generator under fusion "mt") or a CLN
-conditioned on the style vector (the generator under fusion "cln").
+conditioned on the style vector (the generator under fusion "cln"). Attention heads are
+`head_dim` wide (0: d / num_heads).
 """
 from __future__ import annotations
 
@@ -27,11 +28,15 @@ class TransformerBlock(nn.Module):
     cln_hidden_dim: int = 0
     epsilon: float = 1e-5
     dtype: Any = jnp.float32
+    head_dim: int = 0
+    cln_affine_norm: bool = False
+    fast_variance: bool = True
 
     def norm(self, y, condition, name):
         if self.conditional:
-            return ConditionalLayerNorm(self.cln_hidden_dim, self.epsilon, self.dtype, name=name)(y, condition)
-        return nn.LayerNorm(epsilon=self.epsilon, name=name)(y)
+            return ConditionalLayerNorm(self.cln_hidden_dim, self.epsilon, self.dtype, self.cln_affine_norm,
+                                        self.fast_variance, name=name)(y, condition)
+        return nn.LayerNorm(epsilon=self.epsilon, use_fast_variance=self.fast_variance, name=name)(y)
 
     @nn.compact
     def __call__(self, x, condition=None, key_mask=None, *, deterministic: bool):
@@ -39,7 +44,7 @@ class TransformerBlock(nn.Module):
             raise ValueError("a CLN Transformer block needs a condition vector")
         dim = x.shape[-1]
         drop = nn.Dropout(self.dropout)
-        y = MultiHeadSelfAttention(self.num_heads, self.dtype, name="attention")(x, key_mask)
+        y = MultiHeadSelfAttention(self.num_heads, self.dtype, self.head_dim, name="attention")(x, key_mask)
         x = x + self.norm(drop(y, deterministic=deterministic), condition, "attention_norm")
         y = nn.Dense(self.ffn_dim, dtype=self.dtype, name="ffn_in")(x)
         y = nn.Dense(dim, dtype=self.dtype, name="ffn_out")(nn.relu(y))
