@@ -1,7 +1,7 @@
 """The jitted lax.scan rollout equals the model called step by step with a growing history.
 
 The reference below is the plain definition of SPEC §4: at step t, call RobustDancer.__call__
-on frames [t−40, t), beats [t−40, t+7), the music window [t−39, t] and the *whole* history so
+on frames [t−40, t), beats [t−40, t+7), the music window [t−40, t) and the *whole* history so
 far with an all-True mask, keep the first `stride` predicted frames (rotations
 re-orthonormalised), append them. The rollout instead keeps fixed-capacity buffers, adds one
 key per new frame and runs in bucketed jitted chunks; both must agree to float tolerance.
@@ -45,7 +45,7 @@ def reference_rollout(call, params, inputs, num_frames, stride=1, music_exemplar
     music = inputs["music_features"]
     frames = inputs["seed_frames"]
     for t in range(40, num_frames, stride):
-        music_window = music[:, t - 39:t + 1] if music_exemplar is None else music_exemplar
+        music_window = music[:, t - 40:t] if music_exemplar is None else music_exemplar
         prediction = call(params, frames[:, t - 40:t], beats[:, t - 40:t + 7], music_window, inputs["motion_exemplar"],
                           frames[:, :t], np.ones((1, t), bool))
         frames = np.concatenate([frames, np.asarray(feedback_frames(prediction[:, :stride]))], axis=1)

@@ -1,9 +1,12 @@
 """Autoregressive rollout (SPEC §4) as a jitted `lax.scan` over generated frames.
 
 Step t (t ≥ w = 40) generates frames [t, t + stride) from: the input frames [t − 40, t), the
-beat context [t − 40, t + 7), the music exemplar window [t − 39, t] (the 40 frames ending at
-the frame being generated, re-encoded each step unless a fixed exemplar is given), the motion
-style exemplar (encoded once) and the whole history [0, t).
+beat context [t − 40, t + 7), the music exemplar window [t − 40, t) (the 40 frames before the
+frame being generated, aligned with the input frames as in paired training and the release's
+generate_old; re-encoded each step unless a fixed exemplar is given), the motion style
+exemplar (encoded once) and the whole history [0, t). The predicted frames are fed back as
+they are, or with their rotations re-orthonormalised (`orthonormalize_feedback`, the default;
+the release feeds back its raw prediction).
 
 The history lives in fixed-capacity buffers (frames, keys, per-frame values) with a validity
 mask, so every step has the same shapes: a step embeds only its new frames and computes only
@@ -27,8 +30,11 @@ from rd_jax.model import ModelConfig, RobustDancer
 from rd_jax.model.history import history_key_mask
 
 
-def feedback_frames(predicted):
-    """(..., 221) predicted frames -> the same with each rotation re-orthonormalised."""
+def feedback_frames(predicted, orthonormalize: bool = True):
+    """(..., 221) predicted frames -> the frames fed back: with each rotation re-orthonormalised,
+    or unchanged when not `orthonormalize` (contacts are kept either way)."""
+    if not orthonormalize:
+        return predicted
     root, rotations, contacts = motion.unpack_frames(predicted)
     return motion.pack_frames(root, skeleton.orthonormalize(rotations), contacts)
 
@@ -63,7 +69,7 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
         if fixed_music:
             music_term = inputs["music_term"]
         else:
-            music_window = jax.lax.dynamic_slice_in_dim(inputs["music"], t - w + 1, w, axis=1)
+            music_window = jax.lax.dynamic_slice_in_dim(inputs["music"], t - w, w, axis=1)
             music_term = apply(params, RobustDancer.music_style_term, music_window, rng=rng)[0]
         style = music_term + inputs["motion_term"]
         context = {"style": style}
@@ -71,7 +77,7 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
             frame_mask = (jnp.arange(frames.shape[1]) < t)[None]
             context.update(keys=keys, values=values, key_mask=history_key_mask(frame_mask, m, n))
         predicted = apply(params, RobustDancer.predict, window, beats, context, rng=rng)
-        new_frames = feedback_frames(predicted[:, :stride]).astype(frames.dtype)
+        new_frames = feedback_frames(predicted[:, :stride], config.orthonormalize_feedback).astype(frames.dtype)
         frames = jax.lax.dynamic_update_slice_in_dim(frames, new_frames, t, axis=1)
         if config.use_long_history:
             # The keys whose window [j, j + m) ends in a new frame: j = t − m + 1 … t + stride − m.
@@ -207,7 +213,7 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
       stride: frames kept from each step's 7 predicted frames (1 = SPEC default).
       rng: a jax PRNG key to sample with dropout on in the music encoder and generator at every
         step (the motion exemplar stays deterministic); None = deterministic.
-      music_exemplar: (B, 40, 32) fixed music exemplar; None = the window ending at each frame.
+      music_exemplar: (B, 40, 32) fixed music exemplar; None = the 40 frames before each frame.
       chunk_steps: bucket size (steps) of the compiled program; one progress update per chunk.
       progress: show a tqdm bar.
     Returns:
