@@ -19,6 +19,7 @@ COMMANDS = {
     "generate": ("rd_jax.generation.generate", "generate dances for music files from a checkpoint"),
     "synthdance": ("rd_jax.synthdance.cli", "write the procedural SynthDance dataset in AIST++ format"),
     "demo": ("rd_jax.demo", "generate 30 s of dance with the bundled model"),
+    "import-release": ("rd_jax.release_import", "the authors' released checkpoint as a workdir, without torch"),
 }
 
 

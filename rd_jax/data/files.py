@@ -1,7 +1,8 @@
 """Atomic file writing: a file under its final name is always complete.
 
 Every writer in the project goes through `atomic_path` (for tools that write a path
-themselves: ffmpeg, matplotlib) or `atomic_open` (for a file handle).
+themselves: ffmpeg, matplotlib) or `atomic_open` (for a file handle); a directory written as
+one piece (an imported model) through `atomic_directory`.
 """
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import contextlib
 import json
 import pathlib
 import secrets
+import shutil
 
 
 @contextlib.contextmanager
@@ -41,3 +43,30 @@ def atomic_open(path, mode: str = "wb"):
 def atomic_write_json(path, obj, indent: int = 1) -> None:
     with atomic_open(path, "w") as handle:
         json.dump(obj, handle, indent=indent)
+
+
+@contextlib.contextmanager
+def atomic_directory(path):
+    """Yield a temporary directory next to `path`, renamed to `path` only if the block succeeds.
+
+    On any error (or interruption) the temporary directory is removed, with any parent
+    directories made for it, so `path` either does not exist or is complete. `path` may exist
+    only as an empty directory (FileExistsError otherwise, before anything is written).
+    """
+    path = pathlib.Path(path).absolute()
+    if path.exists() and not (path.is_dir() and not any(path.iterdir())):
+        raise FileExistsError(f"{path} already exists")
+    created = [parent for parent in path.parents if not parent.exists()]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+    temporary.mkdir()
+    done = False
+    try:
+        yield temporary
+        temporary.replace(path)
+        done = True
+    finally:
+        shutil.rmtree(temporary, ignore_errors=True)
+        for parent in created if not done else ():  # innermost first; only the ones made here
+            with contextlib.suppress(OSError):
+                parent.rmdir()

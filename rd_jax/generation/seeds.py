@@ -61,15 +61,17 @@ def _exemplar_start(num_frames: int, window: int) -> int:
     return (num_frames - window) // 2
 
 
-def save_style_seeds(dataset, path, per_genre: int = SEEDS_PER_GENRE, window: int = SEED_FRAMES) -> pathlib.Path:
+def save_style_seeds(dataset, path, per_genre: int = SEEDS_PER_GENRE, window: int = SEED_FRAMES,
+                     seed_as_exemplar: bool = False) -> pathlib.Path:
     """Pick seeds and exemplars from `dataset` (rd_jax.data.cache.Dataset) and write them to `path`.
 
     Per genre, the first `per_genre` usable training dances (not flagged too short, at least
     `window` frames, index order) each give a seed clip: their first `window` frames, as the
     evaluation protocols seed with the opening of a dance. The next usable dance of the genre
     gives that seed's exemplar, a `window`-frame window from its middle, so a seed and its
-    exemplar come from different dances when the genre has two. Deterministic: the same cache
-    always gives the same file.
+    exemplar come from different dances when the genre has two; with `seed_as_exemplar` the
+    seed is its own exemplar (the release's inference convention). Deterministic: the same
+    cache always gives the same file.
     """
     path = pathlib.Path(path)
     rows = {key: [] for key in _KEYS[:-1]}
@@ -77,8 +79,8 @@ def save_style_seeds(dataset, path, per_genre: int = SEEDS_PER_GENRE, window: in
         usable = [record for record in dataset.split("train")
                   if record.genre == code and not record.too_short and len(record.frames) >= window]
         for i, record in enumerate(usable[:per_genre]):
-            partner = usable[(i + 1) % len(usable)]
-            start = _exemplar_start(len(partner.frames), window)
+            partner = record if seed_as_exemplar else usable[(i + 1) % len(usable)]
+            start = 0 if seed_as_exemplar else _exemplar_start(len(partner.frames), window)
             rows["seed_frames"].append(record.frames[:window])
             rows["exemplar_frames"].append(partner.frames[start:start + window])
             rows["genre"].append(code)

@@ -26,6 +26,9 @@ from rd_jax.training.config import TrainConfig, config_differences
 
 CHECKPOINT_DIR = "checkpoints"
 VALIDATION_METRIC = "validation_loss"
+# Written by `import-release` into the workdirs it makes: a model to generate with or to
+# fine-tune from (train --init-from), not a training run to resume.
+IMPORTED_MARKER = "release.json"
 
 
 class CheckpointError(Exception):
@@ -71,6 +74,16 @@ def save(manager: ocp.CheckpointManager, state, base_rng: jax.Array, sampler_sta
         params=ocp.args.StandardSave(state.params), opt_state=ocp.args.StandardSave(state.opt_state),
         progress=ocp.args.JsonSave(progress), config=ocp.args.JsonSave(config)),
         metrics=None if validation_loss is None else {VALIDATION_METRIC: float(validation_loss)})
+
+
+def save_model(workdir, params, config: dict, step: int = 0):
+    """Write a checkpoint of parameters and config only (no optimiser or sampler state) at
+    `step`: what generation and `train --init-from` read, e.g. an imported model's."""
+    manager = open_manager(workdir)
+    manager.save(step, args=ocp.args.Composite(params=ocp.args.StandardSave(params),
+                                               config=ocp.args.JsonSave(config)))
+    manager.wait_until_finished()
+    manager.close()
 
 
 @dataclasses.dataclass(frozen=True)

@@ -59,6 +59,10 @@ class TrainConfig:
     # Frames the model generates itself before each training prediction (see
     # rd_jax.training.objective.make_loss_fn); 0 = teacher forcing, as the paper trains.
     self_fed_steps: int = 0
+    # A workdir whose best checkpoint's parameters start the run instead of a fresh
+    # initialisation (fine-tuning, e.g. an imported release); "" = none. Its model config is the
+    # run's (see rd_jax.training.train.build_config).
+    init_from: str = ""
     log_every: int = 50
     eval_every: int = 1000
     checkpoint_every: int = 1000
@@ -171,9 +175,21 @@ def apply_overrides(config: TrainConfig, overrides: Sequence[str]) -> TrainConfi
     return config
 
 
+def _with_defaults(d: dict) -> dict:
+    """A TrainConfig dict with the fields it predates filled in (a config written before a
+    field existed means its default), or `d` itself when it is not a readable TrainConfig."""
+    try:
+        return TrainConfig.from_dict(d).to_dict()
+    except (ValueError, TypeError, KeyError):
+        return d
+
+
 def config_differences(saved: dict, current: dict, prefix: str = "") -> list[str]:
     """Dotted names of fields whose values differ between two `to_dict()` trees, except
-    RESUMABLE_FIELDS at the top level."""
+    RESUMABLE_FIELDS at the top level. Fields missing from a TrainConfig dict count as their
+    defaults, so runs written before a field was added still resume."""
+    if not prefix:
+        saved, current = _with_defaults(saved), _with_defaults(current)
     differences = []
     for name in sorted(set(saved) | set(current)):
         if not prefix and name in RESUMABLE_FIELDS:

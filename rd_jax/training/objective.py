@@ -71,8 +71,9 @@ def height_shifted_window(motion_window, rng, std: float):
 def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int):
     """The input window after the model has generated `steps` frames itself (no dropout), as
     the rollout would: starting from the batch's first W frames, each step appends the first
-    predicted frame (rotations re-orthonormalised) and drops the oldest. Step k reads beats
-    [k, k + W + n); the exemplars and history stay the batch's. -> (B, W, 221), no gradient.
+    predicted frame (fed back as the rollout does, rollout.feedback_frames) and drops the oldest.
+    Step k reads beats [k, k + W + n); the exemplars and history stay the batch's.
+    -> (B, W, 221), no gradient.
     """
     window, predict = model.config.window, model.config.predict
     # Style and history keys/values do not change between the steps: computed once.
@@ -82,7 +83,8 @@ def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int):
     def step(frames, k):
         beats = jax.lax.dynamic_slice_in_dim(batch["beats"], k, window + predict, axis=1)
         prediction = model.apply(variables, frames, beats, context, method=RobustDancer.predict)
-        return jnp.concatenate([frames[:, 1:], feedback_frames(prediction[:, :1])], axis=1), None
+        fed_back = feedback_frames(prediction[:, :1], model.config.orthonormalize_feedback)
+        return jnp.concatenate([frames[:, 1:], fed_back], axis=1), None
 
     frames, _ = jax.lax.scan(step, batch["motion"][:, :window], jnp.arange(steps))
     return jax.lax.stop_gradient(frames)
@@ -115,17 +117,35 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
         if not deterministic:
             inputs["motion_window"] = height_shifted_window(
                 noisy_window(inputs["motion_window"], noise_rng, input_noise), height_rng, height_noise)
-        outputs = model.apply(variables, **inputs, deterministic=deterministic,
-                              rngs={"dropout": generation_rng})
-        # Positive and negative windows share one encoder pass: half the kernel launches.
-        contrast = model.apply(
-            variables, jnp.concatenate([batch["music_positive"], batch["music_negative"]]),
-            deterministic, method=RobustDancer.encode_music_style, rngs={"dropout": style_rng})
-        positive, negative = jnp.split(contrast, 2)
         targets = batch["motion"][:, window + self_fed_steps:window + self_fed_steps + predict]
-        loss, terms = losses.total_loss(outputs["prediction"], targets,
-                                        outputs["music_style"], positive, negative, weights)
+        _, loss, terms = _predict_and_score(model, variables, inputs, batch, targets, weights, deterministic,
+                                            {"dropout": generation_rng}, {"dropout": style_rng})
         terms.pop("total")
         return loss, terms
 
     return loss_fn
+
+
+def _predict_and_score(model, variables, inputs, batch, targets, weights, deterministic, rngs, style_rngs):
+    """-> (prediction (B, n, 221), total loss, terms) of the model on `inputs` against `targets`,
+    with the triplet loss on the batch's music exemplar, positive and negative windows."""
+    outputs = model.apply(variables, **inputs, deterministic=deterministic, rngs=rngs)
+    # Positive and negative windows share one encoder pass: half the kernel launches.
+    contrast = model.apply(
+        variables, jnp.concatenate([batch["music_positive"], batch["music_negative"]]),
+        deterministic, method=RobustDancer.encode_music_style, rngs=style_rngs)
+    positive, negative = jnp.split(contrast, 2)
+    loss, terms = losses.total_loss(outputs["prediction"], targets, outputs["music_style"], positive, negative,
+                                    weights)
+    return outputs["prediction"], loss, terms
+
+
+def evaluate_batch(model: RobustDancer, variables, batch: dict,
+                   weights: losses.LossWeights = losses.LossWeights()):
+    """The teacher-forced, deterministic forward of a sampler-layout batch with L = W + n frames
+    -> (prediction (B, n, 221), total loss, {"rotation", "root", "contact", "triplet",
+    "total"}), the terms a validation step averages."""
+    window = model.config.window
+    targets = batch["motion"][:, window:window + model.config.predict]
+    return _predict_and_score(model, variables, _model_inputs(batch, window), batch, targets, weights, True,
+                              None, None)

@@ -8,6 +8,7 @@ uninterrupted run bit for bit.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 from typing import Sequence
@@ -130,6 +131,9 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     Returns the last validation metrics.
     """
     workdir = pathlib.Path(workdir)
+    if (workdir / checkpoint.IMPORTED_MARKER).exists():
+        raise checkpoint.CheckpointError(f"{workdir} holds an imported model, not a training run; fine-tune it "
+                                         f"in a new workdir with --init-from {workdir}")
     workdir.mkdir(parents=True, exist_ok=True)
     config = config_lib.with_feature_statistics(config, dataset.stats)
     config_dict = config.to_dict()
@@ -156,7 +160,11 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
 
     manager = checkpoint.open_manager(workdir, config.keep_checkpoints)
     restored = checkpoint.restore_latest(manager, abstract_params, abstract_opt_state, config_dict, replicated)
-    if restored is None:
+    if restored is None and config.init_from:
+        start = initial_params(config.init_from, abstract_params)
+        create = lambda params: state_lib.create_train_state(params, optimizer)
+        train_state = jax.jit(create, out_shardings=replicated)(start)
+    elif restored is None:
         create = lambda rng: state_lib.create_train_state(init_params(rng), optimizer)
         train_state = jax.jit(create, out_shardings=replicated)(init_rng)
     else:
@@ -210,28 +218,53 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     return validation
 
 
+def initial_params(workdir, abstract_params):
+    """The best checkpoint's parameters of `workdir` (--init-from), which must have the shapes
+    of `abstract_params`; CheckpointError otherwise."""
+    loaded = checkpoint.load_checkpoint_for_inference(workdir)
+    shapes = lambda tree: {jax.tree_util.keystr(path): tuple(leaf.shape)
+                           for path, leaf in jax.tree_util.tree_leaves_with_path(tree)}
+    wanted, found = shapes(abstract_params), shapes(loaded.params)
+    if wanted != found:
+        differ = sorted(name for name in set(wanted) | set(found) if wanted.get(name) != found.get(name))
+        raise checkpoint.CheckpointError(f"--init-from {workdir}: its parameters do not fit this run's model "
+                                         f"({len(differ)} differ, e.g. {differ[0]})")
+    return loaded.params
+
+
 def add_arguments(parser):
     parser.add_argument("--config", required=True,
                         help=f"training preset: one of {', '.join(config_lib.preset_names())}")
     parser.add_argument("--data", required=True, help="cache directory written by `python -m rd_jax preprocess`")
     parser.add_argument("--workdir", required=True, help="run directory: config, metrics, checkpoints")
     parser.add_argument("--steps", type=int, help="total steps (overrides the preset's)")
+    parser.add_argument("--init-from", type=pathlib.Path, metavar="WORKDIR",
+                        help="start from this workdir's best checkpoint and model config (fine-tuning, e.g. "
+                             "a workdir written by import-release) instead of a fresh initialisation")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config field, e.g. model.fusion=mt, data.paired=true, batch_size=8")
 
 
-def build_config(name: str, overrides: Sequence[str], steps: int | None = None) -> config_lib.TrainConfig:
-    """Preset `name` with `--set` overrides and --steps applied."""
+def build_config(name: str, overrides: Sequence[str], steps: int | None = None,
+                 init_from=None) -> config_lib.TrainConfig:
+    """Preset `name` with --init-from's model config, then the `--set` overrides and --steps."""
     overrides = list(overrides) + ([] if steps is None else [f"steps={steps}"])
     try:
-        return config_lib.apply_overrides(config_lib.get_preset(name), overrides)
+        preset = config_lib.get_preset(name)
+        if init_from is not None:
+            source = checkpoint.load_checkpoint_for_inference(init_from)
+            preset = dataclasses.replace(preset, model=source.model_config,
+                                         init_from=str(pathlib.Path(init_from).absolute()))
+        return config_lib.apply_overrides(preset, overrides)
+    except checkpoint.CheckpointError as error:
+        raise UserError(f"--init-from: {error}") from None
     except (ValueError, TypeError) as error:
         raise UserError(str(error)) from None
 
 
 def run(args):
     parallel.initialize_distributed()
-    config = build_config(args.config, args.overrides, args.steps)
+    config = build_config(args.config, args.overrides, args.steps, args.init_from)
     from rd_jax.data.cache import load_cache
     dataset = load_cache(args.data, beat_cap=config.model.beat_cap)  # raises DataError, a UserError
     try:
