@@ -108,3 +108,28 @@ def test_buffer_with_invalid_tail_equals_cropped_history(model_and_params):
     # Sanity: the history does reach the prediction (otherwise the equality above proves nothing).
     other = dict(cropped, history=cropped["history"][:, ::-1].copy())
     assert np.abs(np.asarray(apply(other)) - np.asarray(apply(cropped))).max() > 1e-4
+
+
+def test_release_variants_query_from_the_history_and_rows_for_every_token():
+    """history_query="history" takes the query from the history's last valid frames, and
+    history_rows="all" gives the w real tokens the value of a zero frame (SPEC §2b)."""
+    from rd_jax.model.history import last_valid_frames
+
+    frames = np.arange(2 * 6 * 1, dtype=np.float32).reshape(2, 6, 1)
+    mask = np.array([[True] * 6, [True] * 4 + [False] * 2])
+    np.testing.assert_array_equal(np.asarray(last_valid_frames(frames, mask, 3))[..., 0], [[3, 4, 5], [7, 8, 9]])
+    model, params = small_model(history_query="history", history_rows="all", shared_frame_embedding=True)
+    inputs = random_inputs(np.random.default_rng(4), model.config)
+    history, history_mask = inputs["history"], inputs["history_mask"].copy()
+    history_mask[:, 33:] = False  # an invalid tail: the query comes from frames [23, 33)
+    context = jax.jit(lambda p: model.apply(p, inputs["music_exemplar"], inputs["motion_exemplar"], history,
+                                            history_mask, method=RobustDancer.context))(params)
+    expected = method(model, params, "history_query")(history[:, 23:33])
+    np.testing.assert_allclose(context["query"], expected, rtol=1e-5, atol=1e-5)
+    rows = jax.jit(lambda p, e: model.apply(p, e, method=lambda m, e: m.history_encoder.token_rows(e)))(
+        params, np.zeros((2, N, D), np.float32))
+    chex.assert_shape(rows, (2, 40 + N, D))
+    embedding = params["params"]["frame_embedding"]  # one embedding: tokens, exemplar and values
+    assert "value_embed" not in params["params"]["history_encoder"] and "embed" not in params["params"]["generator"]
+    np.testing.assert_allclose(rows[:, :40], np.broadcast_to(embedding["bias"], (2, 40, D)), atol=1e-7)
+    np.testing.assert_array_equal(rows[:, 40:], 0.0)

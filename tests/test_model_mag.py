@@ -88,3 +88,46 @@ def test_gate_is_a_relu():
     alpha = np.minimum(np.linalg.norm(z, axis=-1, keepdims=True) / (np.linalg.norm(h, axis=-1, keepdims=True) + 1e-6)
                        * 0.1, 1)
     np.testing.assert_allclose(closed, numpy_affine_layer_norm(z + alpha * h, p["norm"]), atol=1e-5)
+
+
+TWO_BRANCH = get_config("released", model_dim=DIM, num_heads=2, head_dim=4)
+
+
+def numpy_two_branch_mag(p, z, v, a, beta=0.1):
+    """The release's MAG (SPEC §2b): h = ReLU(W_hv [v; z]) ⊙ W_v v + ReLU(W_ha [a; z]) ⊙ W_a a."""
+    dense = lambda q, x: x @ q["kernel"] + q["bias"]
+    h = (np.maximum(dense(p["history_gate"], np.concatenate([v, z], -1)), 0) * dense(p["history"], v)
+         + np.maximum(dense(p["acoustic_gate"], np.concatenate([a, z], -1)), 0) * dense(p["acoustic"], a))
+    h_norm = np.linalg.norm(h, axis=-1, keepdims=True)
+    alpha = np.minimum(np.linalg.norm(z, axis=-1, keepdims=True) / (np.where(h_norm == 0, 1, h_norm) + 1e-6)
+                       * beta, 1)
+    return numpy_affine_layer_norm(z + alpha * h, p["norm"]), h, alpha
+
+
+def test_two_branch_mag_matches_numpy_and_its_corners():
+    rng = np.random.default_rng(3)
+    z, v, a = (rng.normal(size=(BATCH, TIME, DIM)).astype(np.float32) for _ in range(3))
+    module = MultimodalAdaptationGate(TWO_BRANCH)
+    params = module.init(jax.random.key(0), z, v, a, deterministic=True)["params"]
+    assert sorted(params) == ["acoustic", "acoustic_gate", "history", "history_gate", "norm"]
+    params = jax.tree.map(lambda x: jnp.asarray(rng.normal(size=x.shape), jnp.float32), params)
+    apply = jax.jit(lambda p, z, v, a: module.apply({"params": p}, z, v, a, deterministic=True,
+                                                    mutable=["intermediates"]))
+    # A token with nearly zero history and acoustic inputs (and unbiased value projections):
+    # tiny h, so α clamps at 1 there.
+    params["history"]["bias"] = jnp.zeros_like(params["history"]["bias"])
+    params["acoustic"]["bias"] = jnp.zeros_like(params["acoustic"]["bias"])
+    v[0, 1] *= 1e-4
+    a[0, 1] *= 1e-4
+    out, state = apply(params, z, v, a)
+    expected, h, alpha = numpy_two_branch_mag(jax.tree.map(np.asarray, params), z, v, a)
+    np.testing.assert_allclose(out, expected, atol=1e-4)
+    np.testing.assert_allclose(state["intermediates"]["h"][0], h, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(state["intermediates"]["alpha"][0], alpha, rtol=1e-5)
+    assert alpha[0, 1, 0] == 1.0 and (alpha < 1).any()
+    # ‖h‖ = 0 (both value projections zero): α is ‖z‖ β / (1 + eps), as the release computes it.
+    silent = jax.tree.map(jnp.zeros_like, params)
+    silent["norm"] = params["norm"]
+    _, state = apply(silent, z, v, a)
+    np.testing.assert_allclose(state["intermediates"]["alpha"][0],
+                               np.minimum(np.linalg.norm(z, axis=-1, keepdims=True) * 0.1 / (1 + 1e-6), 1), rtol=1e-6)
