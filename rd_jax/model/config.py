@@ -3,7 +3,7 @@
 `get_config("paper")` follows the paper and SPEC §2; `get_config("tiny")` keeps the same
 structure at a few hundred thousand parameters for tests and CPU experiments;
 `get_config("released")` is the authors' released `DanceModel` (SPEC §2b), so their checkpoint
-loads into it (rd_jax.release): the switches under "The release's variants" select it, and
+loads into it (rd_jax.release_import): the switches under "The release's variants" select it, and
 their defaults are the paper's.
 """
 from __future__ import annotations
@@ -180,7 +180,7 @@ PRESETS = {
     "tiny": dict(model_dim=64, num_heads=4, ffn_dim=128, generator_layers=4, motion_encoder_layers=1,
                  music_encoder_dim=64, music_encoder_heads=4, music_encoder_ffn_dim=128,
                  music_encoder_layers=1, cln_hidden_dim=32, mag_after_layer=2),
-    # The release's defaults (SPEC §2b); rd_jax.release reads other dimensions from a checkpoint.
+    # The release's defaults (SPEC §2b); import-release takes other dimensions from --dims.
     "released": dict(head_dim=64, music_encoder_dim=200, music_encoder_heads=8, music_encoder_head_dim=64,
                      music_encoder_ffn_dim=1024, cln_hidden_dim=640, style_pooling="first",
                      residual_on_last_frame=False, zero_first_position=True, precise_layer_norm=True,
