@@ -1,15 +1,20 @@
 """Rollout speed: generated frames per second in steady state, compile time, implied FLOP
 utilisation against this machine's float32 matmul peak (measured in the same run), memory.
 
-usage: python experiments/bench_rollout.py [--configs tiny paper] [--batches 1 8 32]
+usage: python experiments/bench_rollout.py [--configs tiny paper released] [--batches 1 8 32]
                                            [--seconds 20 60] [--timed-chunks 2]
+
+`released` (the authors' model at its default size, rd_jax.released) is printed next to the
+authors' PyTorch generate_old measured on the same CPU kinds (see PYTORCH_RELEASE), e.g.
+    python experiments/bench_rollout.py --configs released --batches 1 8 --seconds 20
 
 Each case compiles the rollout's chunk program for its song length (the history buffers span
 the whole song), runs one chunk to warm up, then times `--timed-chunks` chunks and keeps the
 fastest. FLOPs per step are XLA's cost analysis of the compiled chunk (it counts a scan body
 once, i.e. one step). The matmul peak is re-measured right after each case and the load average
-printed, because on a shared machine both move. Parameters are random: speed does not depend
-on their values.
+printed, because on a shared machine both move; the process's CPU time per frame (all threads)
+is printed too, as it barely depends on what else runs. Parameters are random: speed does not
+depend on their values.
 """
 from __future__ import annotations
 
@@ -31,8 +36,18 @@ from rd_jax.generation.rollout import prepare_rollout  # noqa: E402
 from rd_jax.model import RobustDancer, get_config  # noqa: E402
 
 # Steps per timed chunk: enough to dominate the call overhead without long runs of the big model.
-CHUNK_STEPS = {"tiny": 50, "paper": 5}
+CHUNK_STEPS = {"tiny": 50, "paper": 5, "released": 5}
 PAPER_TARGETS = "targets on CPU: paper >= 7 frames/s at batch 1, >= 10 at batch 8; tiny >= 500 at batch 1"
+# The authors' PyTorch generate_old (random weights, 2 threads, 20 s song; issue 13), by the
+# CPU's model name: (its float32 matmul peak, frames/s at batch 1, frames/s at batch 8).
+PYTORCH_RELEASE = {"AMD EPYC": ("83 GFLOP/s", 4.24, 7.21),
+                   "Intel(R) Xeon(R)": ("200-270 GFLOP/s (AMX)", 9.14, 15.0)}
+RELEASED_TARGETS = "targets for released: >= 1.5 x PyTorch's frames/s at batch 1, >= 70 % of the matmul peak at batch 8"
+
+
+def cpu_model() -> str:
+    with open("/proc/cpuinfo") as info:
+        return next((line.split(":", 1)[1].strip() for line in info if line.startswith("model name")), "unknown")
 
 
 def random_params(model, config, seed=0):
@@ -66,12 +81,14 @@ def bench_case(name, model, params, batch, seconds, timed_chunks):
     flops_per_step = float(analysis.get("flops", 0.0))
     memory = compiled.memory_analysis()
     state = jax.block_until_ready(compiled(params, run.state, run.inputs, jnp.int32(run.chunk_starts[0])))
-    times = []
+    times, cpu_times = [], []
     for first_t in run.chunk_starts[1:timed_chunks + 1]:
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), process_cpu_seconds()
         state = jax.block_until_ready(compiled(params, state, run.inputs, jnp.int32(first_t)))
         times.append(time.perf_counter() - start)
+        cpu_times.append(process_cpu_seconds() - cpu_start)
     chunk_s = min(times)
+    cpu_per_frame = min(cpu_times) / (batch * chunk_steps)
     peak_flops = benchlib.matmul_peak_flops()
     frames_per_s = batch * chunk_steps / chunk_s
     utilisation = flops_per_step * chunk_steps / chunk_s / peak_flops
@@ -80,7 +97,16 @@ def bench_case(name, model, params, batch, seconds, timed_chunks):
           f"({1e3 * chunk_s / chunk_steps:8.2f} ms/step) | compile {compile_s:6.1f} s | "
           f"{flops_per_step / batch / 1e9:6.3f} GFLOP/frame, utilisation {100 * utilisation:5.1f} % | "
           f"program {program_mb:8.1f} MiB, process peak RSS {peak_rss_mib():8.1f} MiB | "
-          f"peak {peak_flops / 1e9:5.1f} GFLOP/s, load {os.getloadavg()[0]:4.1f}", flush=True)
+          f"peak {peak_flops / 1e9:5.1f} GFLOP/s, load {os.getloadavg()[0]:4.1f} | "
+          f"{1e3 * cpu_per_frame:7.1f} CPU-ms/frame ({1 / cpu_per_frame:6.1f} frames per CPU-second)", flush=True)
+    return frames_per_s, utilisation
+
+
+def process_cpu_seconds() -> float:
+    """User + system CPU time of this process (all its threads): unlike wall time, it does not
+    grow when other processes share the cores, so it tells the cost of a step on a busy machine."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
 
 
 def peak_rss_mib() -> float:
@@ -94,8 +120,8 @@ def main() -> None:
     parser.add_argument("--seconds", nargs="+", type=int, default=[20, 60])
     parser.add_argument("--timed-chunks", type=int, default=3)
     args = parser.parse_args()
-    print(benchlib.describe_machine(), f"| {os.cpu_count()} CPUs | utilisation against the float32 matmul "
-          "peak (2048^3, best of 10) measured after each case")
+    print(benchlib.describe_machine(), f"| {cpu_model()} | {os.cpu_count()} CPUs | utilisation against the "
+          "float32 matmul peak (2048^3, best of 10) measured after each case")
     print(PAPER_TARGETS)
     for name in args.configs:
         config = get_config(name)
@@ -103,7 +129,23 @@ def main() -> None:
         params = random_params(model, config)
         for seconds in args.seconds:
             for batch in args.batches:
-                bench_case(name, model, params, batch, seconds, args.timed_chunks)
+                frames_per_s, utilisation = bench_case(name, model, params, batch, seconds, args.timed_chunks)
+                if name == "released":
+                    compare_with_pytorch(batch, seconds, frames_per_s, utilisation)
+
+
+def compare_with_pytorch(batch: int, seconds: int, frames_per_s: float, utilisation: float):
+    """One line: this case against the authors' PyTorch generate_old on this CPU kind."""
+    row = next((value for kind, value in PYTORCH_RELEASE.items() if cpu_model().startswith(kind)), None)
+    if row is None or batch not in (1, 8) or seconds != 20:
+        return
+    peak, *reference = row
+    pytorch = reference[0 if batch == 1 else 1]
+    target = (f"target >= {1.5 * pytorch:.1f} frames/s" if batch == 1 else "target >= 70 % of peak")
+    met = frames_per_s >= 1.5 * pytorch if batch == 1 else utilisation >= 0.7
+    print(f"  vs PyTorch release on this CPU kind (peak {peak}): {pytorch:g} frames/s at batch {batch} -> "
+          f"{frames_per_s / pytorch:.2f} x; {target}: {'met' if met else 'NOT met'} | {RELEASED_TARGETS}",
+          flush=True)
 
 
 if __name__ == "__main__":
