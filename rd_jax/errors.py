@@ -20,3 +20,7 @@ class ExportError(UserError, ValueError):
 
 class CheckpointError(UserError):
     """No usable checkpoint, or one that belongs to a different config."""
+
+
+class TorchCheckpointError(UserError, ValueError):
+    """A PyTorch checkpoint file is missing, unreadable, unsafe or not a state_dict; names the file."""

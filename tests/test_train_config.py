@@ -82,3 +82,19 @@ def test_config_differences_ignore_length_and_cadence_and_name_nested_fields():
     changed = config_lib.apply_overrides(base, ["model.fusion=mt", "seed=3"])
     assert workdir.config_differences(base.to_dict(), changed.to_dict()) == [
         "model.fusion: 'cln' -> 'mt'", "seed: 0 -> 3"]
+
+
+def test_fields_an_older_config_lacks_count_as_their_defaults():
+    """A run saved before init_from, loss.triplet_eps and the release's model switches existed
+    still matches the same run today; a field set away from its default still differs."""
+    current = config_lib.get_preset("tiny").to_dict()
+    older = json.loads(json.dumps(current))
+    del older["init_from"], older["loss"]["triplet_eps"], older["model"]["shared_frame_embedding"]
+    defaults = config_lib.field_defaults()
+    assert workdir.config_differences(older, current, defaults=defaults) == []
+    assert workdir.config_differences(current, older, defaults=defaults) == []
+    assert workdir.config_differences(older, current) == [
+        "init_from: None -> ''", "loss.triplet_eps: None -> 0.0", "model.shared_frame_embedding: None -> False"]
+    changed = config_lib.apply_overrides(config_lib.get_preset("tiny"), ["loss.triplet_eps=1e-6", "init_from=x"])
+    assert workdir.config_differences(older, changed.to_dict(), defaults=defaults) == [
+        "init_from: '' -> 'x'", "loss.triplet_eps: 0.0 -> 1e-06"]

@@ -25,6 +25,7 @@ COMMANDS = {
     "generate": ("rd_jax.cli.generate", "generate dances for music files from a checkpoint"),
     "synthdance": ("rd_jax.cli.synthdance", "write the procedural SynthDance dataset in AIST++ format"),
     "demo": ("rd_jax.cli.demo", "generate 30 s of dance with the bundled model"),
+    "import-release": ("rd_jax.cli.import_release", "the authors' released checkpoint as a workdir, without torch"),
 }
 
 

@@ -1,9 +1,12 @@
 """Autoregressive rollout (SPEC §4) as a jitted `lax.scan` over generated frames.
 
 Step t (t ≥ w = 40) generates frames [t, t + stride) from: the input frames [t − 40, t), the
-beat context [t − 40, t + 7), the music exemplar window [t − 39, t] (the 40 frames ending at
-the frame being generated, re-encoded each step unless a fixed exemplar is given), the motion
-style exemplar (encoded once) and the whole history [0, t).
+beat context [t − 40, t + 7), the music exemplar window [t − 40, t) (the 40 frames before the
+frame being generated, aligned with the input frames as in paired training and the release's
+generate_old; re-encoded each step unless a fixed exemplar is given), the motion style
+exemplar (encoded once) and the whole history [0, t). The predicted frames are fed back as
+they are, or with their rotations re-orthonormalised (`orthonormalize_feedback`, the default;
+the release feeds back its raw prediction).
 
 The history lives in fixed-capacity buffers (frames, keys, per-frame values) with a validity
 mask, so every step has the same shapes: a step embeds only its new frames and computes only
@@ -21,8 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rd_jax import motion
 from rd_jax.model import ModelConfig, RobustDancer
+from rd_jax.model.robust_dancer import feedback_frames
 from rd_jax.progress import progress_bar
 
 
@@ -56,14 +59,14 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
         if fixed_music:
             music_term = inputs["music_term"]
         else:
-            music_window = jax.lax.dynamic_slice_in_dim(inputs["music"], t - w + 1, w, axis=1)
+            music_window = jax.lax.dynamic_slice_in_dim(inputs["music"], t - w, w, axis=1)
             music_term = apply(params, RobustDancer.music_style_term, music_window, rng=rng)[0]
         # the history buffers, with the frames not yet generated masked out
         frame_mask = (jnp.arange(frames.shape[1]) < t)[None]
         context = model.apply(params, music_term + inputs["motion_term"], keys, values, frame_mask,
                               method=RobustDancer.assemble_context)
         predicted = apply(params, RobustDancer.predict, window, beats, context, rng=rng)
-        new_frames = motion.rigid_frames(predicted[:, :stride]).astype(frames.dtype)
+        new_frames = feedback_frames(config, predicted[:, :stride]).astype(frames.dtype)
         frames = jax.lax.dynamic_update_slice_in_dim(frames, new_frames, t, axis=1)
         if config.use_long_history:
             # The keys whose window [j, j + m) ends in a new frame: j = t − m + 1 … t + stride − m.
@@ -199,7 +202,7 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
       stride: frames kept from each step's 7 predicted frames (1 = SPEC default).
       rng: a jax PRNG key to sample with dropout on in the music encoder and generator at every
         step (the motion exemplar stays deterministic); None = deterministic.
-      music_exemplar: (B, 40, 32) fixed music exemplar; None = the window ending at each frame.
+      music_exemplar: (B, 40, 32) fixed music exemplar; None = the 40 frames before each frame.
       chunk_steps: bucket size (steps) of the compiled program; one progress update per chunk.
       progress: show a progress bar (on a terminal).
     Returns:

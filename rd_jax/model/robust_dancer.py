@@ -10,11 +10,12 @@ import flax.linen as nn
 import jax
 import numpy as np
 
+from rd_jax import motion
 from rd_jax.model import conditioning
 from rd_jax.model.config import ModelConfig
 from rd_jax.model.encoders import motion_style_encoder, music_style_encoder, pool_style
 from rd_jax.model.generator import Generator
-from rd_jax.model.history import LongHistoryEncoder, history_key_mask
+from rd_jax.model.history import LongHistoryEncoder, history_key_mask, last_valid_frames
 
 
 class RobustDancer(nn.Module):
@@ -22,11 +23,16 @@ class RobustDancer(nn.Module):
 
     def setup(self):
         c = self.config
+        # The release's src_emb: one Dense for generator tokens, motion exemplar and history values.
+        shared = None
+        if c.shared_frame_embedding:
+            self.frame_embedding = nn.Dense(c.model_dim, dtype=c.compute_dtype)
+            shared = self.frame_embedding
         self.music_encoder = music_style_encoder(c)
-        self.motion_encoder = motion_style_encoder(c)
+        self.motion_encoder = motion_style_encoder(c, shared)
         if c.use_long_history:
-            self.history_encoder = LongHistoryEncoder(c)
-        self.generator = Generator(c)
+            self.history_encoder = LongHistoryEncoder(c, shared)
+        self.generator = Generator(c, shared)
 
     def __call__(self, motion_window, beats, music_exemplar, motion_exemplar, history=None,
                  history_mask=None, deterministic: bool = True):
@@ -44,10 +50,11 @@ class RobustDancer(nn.Module):
                 deterministic: bool = True) -> dict:
         """Everything a prediction needs that does not depend on the input window, computed once
         for several windows: {"style", "music_style"} (see encode_style) and, with the
-        long-history encoder, the history's {"keys", "values", "key_mask"}."""
+        long-history encoder, the history's {"keys", "values", "key_mask"}, and its "query"
+        when the config takes the query from the history (history_query="history")."""
         c = self.config
         style, music_style = self.encode_style(music_exemplar, motion_exemplar, deterministic)
-        keys = values = None
+        keys = values = query = None
         if c.use_long_history:
             if history is None or history_mask is None:
                 raise ValueError("this model uses the long-history encoder: pass history and history_mask")
@@ -55,27 +62,37 @@ class RobustDancer(nn.Module):
                 raise ValueError(f"history has {history.shape[1]} frames; at least "
                                  f"{c.key_window + c.predict} are needed for one key")
             keys, values = self.history_keys(history), self.history_frame_values(history)
-        return {**self.assemble_context(style, keys, values, history_mask), "music_style": music_style}
+            if c.history_query == "history":
+                query = self.history_query(last_valid_frames(history, history_mask, c.key_window))
+        return {**self.assemble_context(style, keys, values, history_mask, query), "music_style": music_style}
 
-    def assemble_context(self, style, keys=None, frame_values=None, frame_mask=None) -> dict:
+    def assemble_context(self, style, keys=None, frame_values=None, frame_mask=None, query=None) -> dict:
         """A context for `predict` from its parts: H_style (see encode_style) and, with the
         long-history encoder, history keys (B, K, d) and per-frame values (B, T, d) with the
-        (B or 1, T) bool mask of the frames they cover. The rollout, which keeps keys and values
-        in growing buffers, builds its context here too."""
+        (B or 1, T) bool mask of the frames they cover, and the history query (B, d) when it
+        does not come from the input window (history_query="history"). The rollout, which keeps
+        keys and values in growing buffers, builds its context here too; its history ends with
+        its input window, so the window's query is the history's."""
         context = {"style": style}
         if self.config.use_long_history:
             c = self.config
             context.update(keys=keys, values=frame_values,
                            key_mask=history_key_mask(frame_mask, c.key_window, c.predict))
+            if query is not None:
+                context["query"] = query
         return context
 
     def predict(self, motion_window, beats, context: dict, deterministic: bool = True):
         """(B, W, 221) window, (B, L) beats and a `context` (its "style" and, with the
-        long-history encoder, "keys" / "values" / "key_mask") -> (B, n, 221) predicted frames."""
+        long-history encoder, "keys" / "values" / "key_mask", and "query" if it has one, else
+        the query comes from the window's last frames) -> (B, n, 221) predicted frames."""
         history_embedding = None
         if self.config.use_long_history:
-            history_embedding = self.attend_history(self.history_query(motion_window), context["keys"],
-                                                    context["values"], context["key_mask"])
+            query = context.get("query")
+            if query is None:
+                query = self.history_query(motion_window)
+            history_embedding = self.history_encoder.token_rows(self.attend_history(
+                query, context["keys"], context["values"], context["key_mask"]))
         return self.generate(motion_window, beats, context["style"], history_embedding, deterministic)
 
     def encode_music_style(self, music, deterministic: bool = True):
@@ -131,7 +148,8 @@ class RobustDancer(nn.Module):
         return self.history_encoder.attend(query, keys, frame_values, key_mask)
 
     def generate(self, motion_window, beats, style, history_embedding, deterministic: bool = True):
-        """(B, W, 221), (B, L) int, style, (B, n, d) or None -> (B, n, 221) predicted frames."""
+        """(B, W, 221), (B, L) int, style, history rows (B, n, d) or (B, L, d) or None
+        -> (B, n, 221) predicted frames."""
         return self.generator(motion_window, beats, style, history_embedding, deterministic=deterministic)
 
 
@@ -144,3 +162,11 @@ def init_params(model: RobustDancer, rng: jax.Array, history_frames: int):
                   music_exemplar=zeros(c.window, c.music_dim), motion_exemplar=zeros(c.window, c.frame_dim),
                   history=zeros(history_frames, c.frame_dim), history_mask=np.ones((1, history_frames), bool))
     return model.init({"params": rng}, **inputs, deterministic=True)["params"]
+
+
+def feedback_frames(config: ModelConfig, predicted):
+    """(..., 221) predicted frames -> the frames an autoregressive step feeds back (the rollout
+    and self-fed training): every rotation projected onto the nearest one (motion.rigid_frames),
+    or the raw prediction when `config.orthonormalize_feedback` is off (the release); contacts
+    are kept either way."""
+    return motion.rigid_frames(predicted) if config.orthonormalize_feedback else predicted

@@ -18,6 +18,7 @@ import orbax.checkpoint as ocp
 
 from rd_jax import workdir
 from rd_jax.errors import CheckpointError
+from rd_jax.training import config as config_lib
 
 
 def save(manager: ocp.CheckpointManager, state, base_rng: jax.Array, sampler_state: dict, config: dict,
@@ -48,7 +49,8 @@ def _abstract(tree, sharding):
 def _check_config(manager, step: int, config: dict):
     saved = manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore())).config
     workdir.require_same_config(saved, config, f"checkpoint {manager.directory / str(step)} was written with a "
-                                "different config", "; use a new --workdir or the original settings")
+                                "different config", "; use a new --workdir or the original settings",
+                                defaults=config_lib.field_defaults())
 
 
 def restore_latest(manager: ocp.CheckpointManager, params_like, opt_state_like, config: dict,
