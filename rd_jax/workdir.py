@@ -2,8 +2,11 @@
 
     <workdir>/config.json          the run's config (TrainConfig.to_dict())
     <workdir>/metrics.jsonl        training metrics, one JSON record per logged step
-    <workdir>/checkpoints/<step>/  orbax checkpoints (written by rd_jax.training.checkpoint)
+    <workdir>/checkpoints/<step>/  orbax checkpoints (written by rd_jax.training.checkpoint, or
+                                   parameters and config only by save_model)
     <workdir>/style_seeds.npz      stored seeds per genre (rd_jax.data.seeds)
+    <workdir>/release.json         only in a workdir written by `import-release`: a model to
+                                   generate with or fine-tune from, not a run to resume
 
 Training and generation both stand on this module: the checkpoint manager, the comparison of
 a saved config with another, and loading a run's parameters for inference.
@@ -29,6 +32,9 @@ CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.jsonl"
 CHECKPOINT_DIR = "checkpoints"
 VALIDATION_METRIC = "validation_loss"
+# Written by `import-release` into the workdirs it makes (rd_jax.release_import): a model to
+# generate with or to fine-tune from (train --init-from), not a training run to resume.
+IMPORTED_MARKER = "release.json"
 # Fields that may differ between a run and its resumption because they do not change its
 # trajectory: the length (the learning-rate boundaries are absolute steps), the cadence of
 # logging, validation and checkpoints, and the default rollout settings.
@@ -69,16 +75,21 @@ def open_manager(workdir, keep: int = 3, *, read_only: bool = False) -> ocp.Chec
     return ocp.CheckpointManager(checkpoint_directory(workdir), options=options)
 
 
-def config_differences(saved: dict, current: dict, prefix: str = "") -> list[str]:
+def config_differences(saved: dict, current: dict, prefix: str = "", defaults: dict | None = None) -> list[str]:
     """Dotted names of fields whose values differ between two `to_dict()` trees, except
-    RESUMABLE_FIELDS at the top level."""
+    RESUMABLE_FIELDS at the top level. `defaults`, a tree of the same kind holding every
+    field's default (rd_jax.training.config.field_defaults()), makes a field one side lacks
+    count as its default: a config written before the field existed means it, so such runs
+    still resume and load."""
+    defaults = defaults or {}
     differences = []
     for name in sorted(set(saved) | set(current)):
         if not prefix and name in RESUMABLE_FIELDS:
             continue
-        a, b = saved.get(name), current.get(name)
+        a, b = saved.get(name, defaults.get(name)), current.get(name, defaults.get(name))
         if isinstance(a, dict) and isinstance(b, dict):
-            differences += config_differences(a, b, f"{prefix}{name}.")
+            nested = defaults.get(name)
+            differences += config_differences(a, b, f"{prefix}{name}.", nested if isinstance(nested, dict) else None)
         elif a != b:
             differences.append(f"{prefix}{name}: {_short(a)} -> {_short(b)}")
     return differences
@@ -89,10 +100,10 @@ def _short(value, limit: int = 60) -> str:
     return text if len(text) <= limit else text[:limit - 5] + " ...]"
 
 
-def require_same_config(saved: dict, current: dict, mismatch: str, advice: str = ""):
+def require_same_config(saved: dict, current: dict, mismatch: str, advice: str = "", defaults: dict | None = None):
     """CheckpointError "<mismatch> (<differences>)<advice>" unless the two configs agree
-    (config_differences)."""
-    differences = config_differences(saved, current)
+    (config_differences, with fields either lacks counting as their `defaults`)."""
+    differences = config_differences(saved, current, defaults=defaults)
     if differences:
         raise CheckpointError(f"{mismatch} ({'; '.join(differences)}){advice}")
 
@@ -106,6 +117,16 @@ def read_run_config(workdir) -> dict | None:
         return json.loads(path.read_text())
     except json.JSONDecodeError as error:
         raise CheckpointError(f"{path} is not valid JSON ({error})") from None
+
+
+def save_model(workdir, params, config: dict, step: int = 0):
+    """Write a checkpoint of parameters and config only (no optimiser or sampler state) at
+    `step`: what generation and `train --init-from` read, e.g. an imported model's."""
+    manager = open_manager(workdir)
+    manager.save(step, args=ocp.args.Composite(params=ocp.args.StandardSave(params),
+                                               config=ocp.args.JsonSave(config)))
+    manager.wait_until_finished()
+    manager.close()
 
 
 def load_params(workdir, which: str = "best"):
@@ -140,12 +161,15 @@ class InferenceCheckpoint:
     step: int
 
 
-def load_checkpoint_for_inference(workdir, which: str = "best") -> InferenceCheckpoint:
+def load_checkpoint_for_inference(workdir, which: str = "best", config_defaults: dict | None = None
+                                  ) -> InferenceCheckpoint:
     """Parameters and model config of a run, checked against each other, for generation.
 
     Raises CheckpointError naming the checkpoint when there is none, when its model config
-    cannot be read by this version, when `<workdir>/config.json` describes a different run, or
-    when the stored parameters do not have the shapes the config's model needs.
+    cannot be read by this version, when `<workdir>/config.json` describes a different run (a
+    field either lacks counting as its value in `config_defaults`, see config_differences: a
+    resumed run's config.json can be newer than its early checkpoints), or when the stored
+    parameters do not have the shapes the config's model needs.
     """
     params, saved, step = load_params(workdir, which)
     where = checkpoint_directory(workdir) / str(step)
@@ -155,7 +179,8 @@ def load_checkpoint_for_inference(workdir, which: str = "best") -> InferenceChec
         raise CheckpointError(f"checkpoint {where}: its config does not fit this version ({error})") from None
     run_config = read_run_config(workdir)
     if run_config is not None:
-        require_same_config(run_config, saved, f"checkpoint {where} does not match {pathlib.Path(workdir) / CONFIG_FILE}")
+        require_same_config(run_config, saved, f"checkpoint {where} does not match {pathlib.Path(workdir) / CONFIG_FILE}",
+                            defaults=config_defaults)
         if "rollout" in run_config:  # a resumable field: the run's latest word on how to roll it out
             saved = {**saved, "rollout": run_config["rollout"]}
     model = RobustDancer(model_config)

@@ -1,5 +1,4 @@
 """AIST++ reader: names, tempi, the restricted unpickler, 60 -> 20 fps frames, splits."""
-import os
 import pickle
 
 import chex
@@ -9,6 +8,7 @@ import pytest
 from rd_jax import motion, skeleton
 from rd_jax.data import aist
 from rd_jax.data.aist import DataError
+from unsafe_pickle import Exploit
 
 
 def test_parse_sequence_name_fields():
@@ -38,18 +38,10 @@ def test_genre_index_and_tempo_rule():
         aist.genre_index("ZZ")
 
 
-class _Exploit:
-    def __init__(self, marker):
-        self.marker = marker
-
-    def __reduce__(self):
-        return os.system, (f"touch {self.marker}",)
-
-
 def test_malicious_pickle_is_refused_without_running_code(tmp_path):
     marker = tmp_path / "pwned"
     path = tmp_path / "evil.pkl"
-    path.write_bytes(pickle.dumps({"smpl_poses": _Exploit(marker)}))
+    path.write_bytes(pickle.dumps({"smpl_poses": Exploit(marker)}))
     with pytest.raises(DataError, match=r"evil\.pkl.*(posix|os)\.system"):
         aist.load_motion_pkl(path)
     assert not marker.exists()

@@ -92,3 +92,19 @@ def test_rollout_defaults_may_change_on_resume():
     assert config_differences(base.to_dict(), changed.to_dict()) == []
     strided = config_lib.apply_overrides(base, ["self_fed_steps=4", "self_fed_stride=2"]).to_dict()
     assert config_differences(base.to_dict(), strided) == ["self_fed_steps: 0 -> 4", "self_fed_stride: 1 -> 2"]
+
+
+def test_fields_an_older_config_lacks_count_as_their_defaults():
+    """A run saved before init_from, loss.triplet_eps and the release's model switches existed
+    still matches the same run today; a field set away from its default still differs."""
+    current = config_lib.get_preset("tiny").to_dict()
+    older = json.loads(json.dumps(current))
+    del older["init_from"], older["loss"]["triplet_eps"], older["model"]["shared_frame_embedding"]
+    defaults = config_lib.field_defaults()
+    assert workdir.config_differences(older, current, defaults=defaults) == []
+    assert workdir.config_differences(current, older, defaults=defaults) == []
+    assert workdir.config_differences(older, current) == [
+        "init_from: None -> ''", "loss.triplet_eps: None -> 0.0", "model.shared_frame_embedding: None -> False"]
+    changed = config_lib.apply_overrides(config_lib.get_preset("tiny"), ["loss.triplet_eps=1e-6", "init_from=x"])
+    assert workdir.config_differences(older, changed.to_dict(), defaults=defaults) == [
+        "init_from: '' -> 'x'", "loss.triplet_eps: 0.0 -> 1e-06"]

@@ -1,5 +1,7 @@
-"""`python -m rd_jax train --config NAME --data CACHE --workdir DIR` (rd_jax.training.train)."""
+"""`python -m rd_jax train --config NAME --data CACHE --workdir DIR [--init-from WORKDIR]` (rd_jax.training.train)."""
 from __future__ import annotations
+
+import pathlib
 
 from rd_jax.training import config as config_lib
 from rd_jax.training.train import build_config, train
@@ -11,10 +13,13 @@ def add_arguments(parser):
     parser.add_argument("--data", required=True, help="cache directory written by `python -m rd_jax preprocess`")
     parser.add_argument("--workdir", required=True, help="run directory: config, metrics, checkpoints")
     parser.add_argument("--steps", type=int, help="total steps (overrides the preset's)")
+    parser.add_argument("--init-from", type=pathlib.Path, metavar="WORKDIR",
+                        help="start from this workdir's best checkpoint and model config (fine-tuning, e.g. "
+                             "a workdir written by import-release) instead of a fresh initialisation")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config field, e.g. model.fusion=mt, data.paired=true, batch_size=8")
 
 
 def run(args):
-    train(build_config(args.config, args.overrides, args.steps), args.data, args.workdir)
+    train(build_config(args.config, args.overrides, args.steps, args.init_from), args.data, args.workdir)
     return 0

@@ -1,10 +1,12 @@
 """Autoregressive rollout (SPEC §4) as a jitted `lax.scan` over generated frames.
 
 Step t (t ≥ w = 40) generates frames [t, t + stride) from: the input frames [t − 40, t), the
-beat context [t − 40, t + 7), the music exemplar window [t − 40, t) (the music of the input
-frames, as the paired training exemplar and the authors' release; re-encoded each step unless
-a fixed exemplar is given), the motion style exemplar (encoded once) and the whole history
-[0, t).
+beat context [t − 40, t + 7), the music exemplar window [t − 40, t) (the 40 frames before the
+frame being generated, aligned with the input frames as in paired training and the release's
+generate_old; re-encoded each step unless a fixed exemplar is given), the motion style
+exemplar (encoded once) and the whole history [0, t). The predicted frames are fed back as
+they are, or with their rotations re-orthonormalised (`orthonormalize_feedback`, the default;
+the release feeds back its raw prediction).
 
 The history lives in fixed-capacity buffers (frames, keys, per-frame values) with a validity
 mask, so every step has the same shapes: a step embeds only its new frames and computes only
@@ -31,6 +33,7 @@ import numpy as np
 
 from rd_jax import motion, plausibility
 from rd_jax.model import ModelConfig, RobustDancer
+from rd_jax.model.robust_dancer import feedback_frames
 from rd_jax.progress import progress_bar
 
 
@@ -114,7 +117,7 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
         context = model.apply(params, music_term + inputs["motion_term"], keys, values, frame_mask,
                               method=RobustDancer.assemble_context)
         predicted = apply(params, RobustDancer.predict, window, beats, context, rng=rng)
-        new_frames = motion.rigid_frames(predicted[:, :stride]).astype(frames.dtype)
+        new_frames = feedback_frames(config, predicted[:, :stride]).astype(frames.dtype)
         previous = jax.lax.dynamic_index_in_dim(frames, t - 1, axis=1, keepdims=False)
         new_frames = constrain_frames(new_frames, previous, inputs["floor"], ground=ground, plant_feet=plant_feet,
                                       upright_deg=upright_deg, limits=limits)

@@ -59,6 +59,10 @@ class TrainConfig:
     # Frames kept from each self-fed model call (1..predict, dividing self_fed_steps): a longer
     # self-fed horizon at the same cost (see rd_jax.training.objective.self_fed_window).
     self_fed_stride: int = 1
+    # A workdir whose best checkpoint's parameters start the run instead of a fresh
+    # initialisation (fine-tuning, e.g. an imported release); "" = none. Its model config is the
+    # run's (see rd_jax.training.train.build_config).
+    init_from: str = ""
     log_every: int = 50
     eval_every: int = 1000
     checkpoint_every: int = 1000
@@ -97,6 +101,13 @@ class TrainConfig:
         if "lr_boundaries" in d:
             d["lr_boundaries"] = tuple(d["lr_boundaries"])
         return cls(**d)
+
+
+def field_defaults() -> dict:
+    """Every TrainConfig field's default as a to_dict() tree (the model's: ModelConfig's): what
+    a field missing from a config saved before the field existed means, when saved configs are
+    compared (rd_jax.workdir.config_differences)."""
+    return TrainConfig(model=ModelConfig()).to_dict()
 
 
 def with_feature_statistics(config: TrainConfig, stats: dict) -> TrainConfig:

@@ -8,6 +8,7 @@ uninterrupted run bit for bit.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 from typing import Sequence
@@ -19,7 +20,7 @@ import tqdm
 
 from rd_jax import workdir as workdir_lib
 from rd_jax.data import files, seeds
-from rd_jax.errors import UserError
+from rd_jax.errors import CheckpointError, UserError
 from rd_jax.model.robust_dancer import RobustDancer, init_params as init_model_params
 from rd_jax.progress import progress_bar
 from rd_jax.training import checkpoint, config as config_lib, objective, parallel, state as state_lib
@@ -85,7 +86,8 @@ def check_workdir_config(workdir: pathlib.Path, config: dict):
     saved = workdir_lib.read_run_config(workdir)
     if saved is not None:
         workdir_lib.require_same_config(saved, config, f"{workdir} holds a run with a different config",
-                                        "; use a new --workdir or the original settings")
+                                        "; use a new --workdir or the original settings",
+                                        defaults=config_lib.field_defaults())
 
 
 def evaluate(eval_step, params, sampler, data_config, mesh) -> dict:
@@ -120,6 +122,9 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     Returns the last validation metrics.
     """
     workdir = pathlib.Path(workdir)
+    if (workdir / workdir_lib.IMPORTED_MARKER).exists():
+        raise CheckpointError(f"{workdir} holds an imported model, not a training run; fine-tune it "
+                              f"in a new workdir with --init-from {workdir}")
     workdir.mkdir(parents=True, exist_ok=True)
     config = config_lib.with_feature_statistics(config, dataset.stats)
     config_dict = config.to_dict()
@@ -147,7 +152,11 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
 
     manager = workdir_lib.open_manager(workdir, config.keep_checkpoints)
     restored = checkpoint.restore_latest(manager, abstract_params, abstract_opt_state, config_dict, replicated)
-    if restored is None:
+    if restored is None and config.init_from:
+        start = initial_params(config.init_from, abstract_params)
+        create = lambda params: state_lib.create_train_state(params, optimizer)
+        train_state = jax.jit(create, out_shardings=replicated)(start)
+    elif restored is None:
         create = lambda rng: state_lib.create_train_state(init_params(rng), optimizer)
         train_state = jax.jit(create, out_shardings=replicated)(init_rng)
     else:
@@ -203,11 +212,33 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     return validation
 
 
-def build_config(name: str, overrides: Sequence[str], steps: int | None = None) -> config_lib.TrainConfig:
-    """Preset `name` with `--set` overrides and --steps applied."""
+def initial_params(workdir, abstract_params):
+    """The best checkpoint's parameters of `workdir` (--init-from), which must have the shapes
+    of `abstract_params`; CheckpointError otherwise."""
+    loaded = workdir_lib.load_checkpoint_for_inference(workdir, config_defaults=config_lib.field_defaults())
+    shapes = lambda tree: {jax.tree_util.keystr(path): tuple(leaf.shape)
+                           for path, leaf in jax.tree_util.tree_leaves_with_path(tree)}
+    wanted, found = shapes(abstract_params), shapes(loaded.params)
+    if wanted != found:
+        differ = sorted(name for name in set(wanted) | set(found) if wanted.get(name) != found.get(name))
+        raise CheckpointError(f"--init-from {workdir}: its parameters do not fit this run's model "
+                              f"({len(differ)} differ, e.g. {differ[0]})")
+    return loaded.params
+
+
+def build_config(name: str, overrides: Sequence[str], steps: int | None = None,
+                 init_from=None) -> config_lib.TrainConfig:
+    """Preset `name` with --init-from's model config, then the `--set` overrides and --steps."""
     overrides = list(overrides) + ([] if steps is None else [f"steps={steps}"])
     try:
-        return config_lib.apply_overrides(config_lib.get_preset(name), overrides)
+        preset = config_lib.get_preset(name)
+        if init_from is not None:
+            source = workdir_lib.load_checkpoint_for_inference(init_from, config_defaults=config_lib.field_defaults())
+            preset = dataclasses.replace(preset, model=source.model_config,
+                                         init_from=str(pathlib.Path(init_from).absolute()))
+        return config_lib.apply_overrides(preset, overrides)
+    except CheckpointError as error:
+        raise UserError(f"--init-from: {error}") from None
     except (ValueError, TypeError) as error:
         raise UserError(str(error)) from None
 
