@@ -23,7 +23,6 @@ data's own range.
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import sys
 
@@ -34,7 +33,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # run from
 import rd_jax  # noqa: E402
 from rd_jax import motion  # noqa: E402
 from rd_jax.bundled import BUNDLED_CLIPS, BUNDLED_MODEL, MUSIC_DIR  # noqa: E402
-from rd_jax.data import aist, seeds  # noqa: E402
+from rd_jax.data import aist, files, seeds  # noqa: E402
 from rd_jax.evaluation import long_dance  # noqa: E402
 from rd_jax.generation import inputs  # noqa: E402
 
@@ -97,13 +96,14 @@ def main(argv=None) -> int:
     model = rd_jax.load_model(args.model, args.step)
     config = model.config
     songs = [(MUSIC_DIR / clip.file, clip.style) for clip in BUNDLED_CLIPS.values()] + args.music
-    styles = [seeds.choose_style(None, style, model.styles) for _, style in songs]
+    styles = [seeds.choose_style(None, path, model.styles, song_style=style).style for path, style in songs]
     report = {"model": str(args.model), "step": model.step, "seconds": args.seconds, "songs": []}
     dances = rd_jax.generate(model, [path for path, _ in songs], seconds=args.seconds, style=styles,
                              samples=args.samples, per_song_batches=True, progress=False)
     num_frames = int(round(args.seconds * motion.FPS))
     for index, ((path, _), style) in enumerate(zip(songs, styles)):
-        looped = inputs.loop_music(rd_jax.music_features(path), num_frames, "beat_track", 0)
+        # capped at the dance's length, so that only frames on a beat count down to 0
+        looped = inputs.loop_music(rd_jax.music_features(path), num_frames, "beat_track", num_frames)
         beats = np.flatnonzero(looped.frames_to_next_beat == 0)
         rows = range(index * args.samples, (index + 1) * args.samples)
         health = [dance_health(dances.frames[i, :dances.lengths[i]], config.window, beats) for i in rows]
@@ -121,8 +121,7 @@ def main(argv=None) -> int:
                 report["reference"][record.name] = h
                 print_health(record.name, h)
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=1) + "\n")
+        files.atomic_write_json(args.json, report)
     return 0
 
 

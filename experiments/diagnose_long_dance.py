@@ -31,7 +31,7 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # run from anywhere
 
 from rd_jax import motion  # noqa: E402
-from rd_jax.data import music  # noqa: E402
+from rd_jax.data import files, music  # noqa: E402
 from rd_jax.data.cache import load_cache  # noqa: E402
 from rd_jax.data import seeds  # noqa: E402
 from rd_jax.generation import inputs, rollout  # noqa: E402
@@ -132,8 +132,7 @@ def main(argv=None) -> int:
               "history_use": history_use(config, loaded.params, model, dataset) if config.use_long_history else None}
     print(json.dumps(report, indent=1))
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=1) + "\n")
+        files.atomic_write_json(args.json, report)
     return 0
 
 

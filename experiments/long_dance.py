@@ -21,8 +21,8 @@ tools, `apt-get download PACKAGE && dpkg-deb -x PACKAGE_*.deb x/`):
   metal, 223.6 s, CC BY-SA 3.0: .../songs/muldjord/internal_degeneration/{song,guitar}.ogg;
 - warzone2100-music 4.3.3-3: "Track 3" of the original soundtrack by Martin Severn,
   electronic, 299.1 s, GPL-2+: x/usr/share/games/warzone2100/music/albums/original_soundtrack/track3.opus;
-- warzone2100-music 4.3.3-3: "Undisclosed Location" (track19.opus of the aftermath album) by
-  LupusMechanicus, electronic, 361.5 s, GPL-2+.
+- warzone2100-music 4.3.3-3: "Undisclosed Location" by LupusMechanicus, electronic,
+  361.5 s, GPL-2+: x/usr/share/games/warzone2100/music/albums/aftermath_soundtrack/track19.opus.
 A Frets on Fire song is a backing track (song.ogg) plus the guitar (guitar.ogg): the full
 song is their sum (`mix_tracks` below; `--mix OUT.wav IN1 IN2 ...` writes it).
 """

@@ -23,9 +23,9 @@ import numpy as np
 
 from rd_jax import motion, workdir as workdir_lib
 from rd_jax.bundled import BUNDLED_MODEL
-from rd_jax.data import aist, labels, seeds
+from rd_jax.data import labels, seeds
 from rd_jax.data.music import analyze_music, check_beat_source
-from rd_jax.errors import UserError
+from rd_jax.errors import UserError, plural
 from rd_jax.evaluation import inputs as evaluation_inputs, protocols, scoring
 from rd_jax.export import FORMATS, check_output_directory, output_paths, write_outputs
 from rd_jax.export.motion_files import check_motion_array, read_motion
@@ -145,24 +145,36 @@ class _Song(NamedTuple):
     motion_exemplars: np.ndarray          # (samples, W, 221)
 
 
+def choose_style(model: Model, song, style=None, song_style: str | None = None) -> seeds.StyleChoice:
+    """The style `song` (an audio path or a Music) dances in from stored seeds: `style` (a genre
+    code or name), else its own (`song_style`, or the genre of the AIST++ music id it is named
+    after) when the model has seeds of it, else the model's first style with a note saying so
+    (rd_jax.data.seeds.choose_style, the rule of `generate` and `demo`). UserError when the
+    model has no stored seeds of the style chosen.
+    """
+    if isinstance(song, Music):
+        song = song.path if song.path is not None else song.name
+    stored = model.stored_seeds()
+    choice = seeds.choose_style(style, song, stored.genres, song_style)
+    stored.for_genre(choice.style)  # UserError when there is no seed of that style
+    return choice
+
+
 def _song_styles(model: Model, songs: list, style, seeded: bool) -> list:
-    """One genre code (or None) per song, as `generate` documents; checked against the stored seeds."""
+    """One genre code (or None: a seed clip that is its own exemplar) per song, as `generate`
+    documents; a note on a style that is not the song's own is a warning."""
     if style is None or isinstance(style, str):
         styles = [style] * len(songs)
     else:
         styles = list(style)
         if len(styles) != len(songs):
-            raise UserError(f"style: {len(styles)} styles for {len(songs)} songs")
-    styles = [None if s is None else aist.parse_style(s) for s in styles]
-    if not seeded:
-        stored = model.stored_seeds()
-        styles = [s if s is not None else seeds.choose_style(None, aist.music_file_genre(_song_name(song)),
-                                                             stored.genres)
-                  for s, song in zip(styles, songs)]
-    for s in dict.fromkeys(styles):
-        if s is not None:
-            model.stored_seeds().for_genre(s)  # UserError when there is no seed of that style
-    return styles
+            raise UserError(f"style: {plural(len(styles), 'style')} for {plural(len(songs), 'song')}")
+    choices = [None if requested is None and seeded else choose_style(model, song, requested)
+               for requested, song in zip(styles, songs)]
+    for choice in choices:
+        if choice is not None and choice.note:
+            warnings.warn(choice.note, stacklevel=3)
+    return [None if choice is None else choice.style for choice in choices]
 
 
 def _song_name(song) -> str:
@@ -182,8 +194,8 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
         dance longer than its song loops the music (features and beat events).
       style: a genre code or name for every song, or a list with one per song. None: the genre
         of a song named after an AIST++ music id (mBR0.wav -> Break) when the model has
-        stored seeds of it, else the model's first style; with `seed_motion` and no style
-        the seed clip is its own motion exemplar.
+        stored seeds of it, else the model's first style, with a warning that says so
+        (choose_style); with `seed_motion` and no style the seed clip is its own motion exemplar.
       seed_motion: None (stored seeds of the style), a motion file (.npy 20 fps frame vectors,
         AIST++ .pkl, SMPL-skeleton .bvh) or a (T, 219|221) array at 20 fps.
       samples: dances per song. The model runs without dropout, so samples differ by seed and
@@ -240,17 +252,17 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
         where = song.path if song.path is not None else song.name
         num_frames = len(song.features) if seconds is None else int(round(seconds * motion.FPS))
         if num_frames <= window:
-            length = f"its {len(song.features)} frames" if seconds is None else f"--seconds {seconds:g}"
-            raise UserError(f"{where}: {length} give a {num_frames}-frame dance; it must be longer than "
-                            f"its {window}-frame seed")
+            cause = "the song's length" if seconds is None else f"--seconds {seconds:g}"
+            raise UserError(f"{where}: the dance would have {plural(num_frames, 'frame')} ({cause}); it must be "
+                            f"longer than its {window}-frame seed")
         conditioning = inputs.loop_music(song, num_frames, beats, config.beat_cap)
         seed_frames, exemplars = inputs.seeds_and_exemplars(song_style, samples, seed_clip, stored, window)
         planned.append(_Song(song, song_style, num_frames, conditioning, seed_frames, exemplars))
     first = planned[0]
     distinct = len({(s.tobytes(), e.tobytes()) for s, e in zip(first.seed_frames, first.motion_exemplars)})
     if distinct < samples:
-        warnings.warn(f"only {distinct} of the {samples} samples per song have distinct seeds; "
-                      "the others repeat them (the model is deterministic; use a longer --seed-motion)")
+        warnings.warn(f"only {plural(distinct, 'distinct seed')} for the {samples} samples per song: the model "
+                      "is deterministic, so some dances repeat (use a longer --seed-motion)")
 
     lengths = np.repeat([song.num_frames for song in planned], samples)
     batches = [[song] for song in planned] if per_song_batches else [planned]
@@ -319,9 +331,13 @@ def evaluate(pred, gt, protocol="robustdancer", *, gt_split=None, music_dir=None
 
     Args:
       pred: a folder of generated motion files (.npy joints or frame vectors, AIST++ .pkl) or
-        Dances; each is matched to its music and genre by the AIST++ music id in its name.
-      gt: a folder of ground-truth motion files, or the AIST++ root with gt_split ("protocol":
-        the protocol's GT set, or "train", "val", "test", "all"; minus the ignore list).
+        Dances; each is matched to its music and genre by the AIST++ music id in its name. A
+        folder counts each dance once: of the files `save` writes for one dance (NAME.npy,
+        NAME.pkl, NAME_joints.npy) the first of that order is scored, and they must hold the
+        same motion (else UserError naming both files).
+      gt: a folder of ground-truth motion files (one per dance, as pred), or the AIST++ root
+        with gt_split ("protocol": the protocol's GT set, or "train", "val", "test", "all";
+        minus the ignore list).
       protocol: "robustdancer", "fact", "bailando", or a rd_jax.evaluation.protocols.Protocol
         (e.g. one `with_crop` another crop).
       music_dir: music per music id (`<id>.npy` beat one-hots or audio) for BeatAlign.
@@ -329,18 +345,17 @@ def evaluate(pred, gt, protocol="robustdancer", *, gt_split=None, music_dir=None
       gt_beat_align: also the GT's BeatAlign. joints_fps: rate of (T, 24, 3) joint files.
       cache, cache_dir: GT features are cached by file content (default ~/.cache/rd_jax).
     Returns:
-      the result dict (what `evaluate --json` writes): the protocol's description, counts and
-      every metric.
+      the result dict (what `evaluate --json` writes): the protocol's description, counts,
+      "inputs" (per side: the source, e.g. which GT split of which folder, the number of
+      dances, the files not scored; the generated dances shorter than the protocol's crop)
+      and every metric. Dances shorter than the crop also give a warning.
     """
     protocol = protocols.get_protocol(protocol) if isinstance(protocol, str) else protocol
     if isinstance(pred, Dances):
-        dances = [evaluation_inputs.GeneratedMotion(name, pred.joints[i, :pred.lengths[i]], pred.fps)
-                  for i, name in enumerate(pred.names)]
-        pred_name = "dances"
-    else:
-        dances, pred_name = evaluation_inputs.list_motion_files(pred), pred
+        pred = [evaluation_inputs.GeneratedMotion(name, pred.joints[i, :pred.lengths[i]], pred.fps)
+                for i, name in enumerate(pred.names)]
     cache_dir = (cache_dir or evaluation_inputs.default_cache_dir()) if cache else None
-    return scoring.evaluate(dances, gt, protocol, pred_name=pred_name, gt_split=gt_split, music_dir=music_dir,
+    return scoring.evaluate(pred, gt, protocol, gt_split=gt_split, music_dir=music_dir,
                             style=style, style_model=style_model, gt_beat_align=gt_beat_align,
                             joints_fps=joints_fps, cache_dir=cache_dir, progress=progress)
 

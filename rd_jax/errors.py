@@ -1,4 +1,5 @@
-"""The error types of the library, below every other module.
+"""The error types of the library, below every other module, and `plural`, which every message
+that counts things uses.
 
 A UserError is bad input from the user (a missing or malformed file, an impossible setting):
 its message names what is wrong in one line. The API raises them; the command line prints the
@@ -24,3 +25,11 @@ class CheckpointError(UserError):
 
 class TorchCheckpointError(UserError, ValueError):
     """A PyTorch checkpoint file is missing, unreadable, unsafe or not a state_dict; names the file."""
+
+
+def plural(count, noun: str, plural_noun: str | None = None) -> str:
+    """`count` things as a message says them: plural(1, "frame") == "1 frame",
+    plural(40, "frame") == "40 frames", plural(1.5, "second") == "1.5 seconds";
+    `plural_noun` where the plural is not noun + "s" (plural(2, "process", "processes"))."""
+    number = f"{int(count)}" if float(count).is_integer() else f"{float(count):g}"
+    return f"{number} {noun if count == 1 else plural_noun or noun + 's'}"

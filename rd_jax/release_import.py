@@ -32,7 +32,7 @@ import numpy as np
 from rd_jax import workdir as workdir_lib
 from rd_jax.data import files, seeds
 from rd_jax.data.torch_checkpoint import read_state_dict
-from rd_jax.errors import UserError
+from rd_jax.errors import UserError, plural
 from rd_jax.model import RobustDancer
 from rd_jax.model import release_layout as layout
 from rd_jax.model.robust_dancer import init_params
@@ -85,12 +85,12 @@ def checked_state_dict(state: dict, dims: layout.ReleaseDims, source) -> tuple[d
         raise UserError(f"{source}: {error}; pass --dims with the checkpoint's dimensions") from None
     missing = [k for k in expected if k not in state and k not in unused and k not in layout.FROZEN_KEYS]
     if missing:
-        raise UserError(f"{source}: {len(missing)} key(s) the model needs are missing: {_listing(missing)}")
+        raise UserError(f"{source}: missing {plural(len(missing), 'key')} the model needs: {_listing(missing)}")
     wrong = [f"{k} {tuple(state[k].shape)}, dims imply {expected[k]}" for k in expected
              if k in state and tuple(state[k].shape) != expected[k]]
     if wrong:
-        raise UserError(f"{source}: {len(wrong)} shape(s) differ from the dims ({_listing(wrong, 3)}); "
-                        "pass --dims with the checkpoint's dimensions")
+        raise UserError(f"{source}: the dims imply other shapes for {plural(len(wrong), 'key')} "
+                        f"({_listing(wrong, 3)}); pass --dims with the checkpoint's dimensions")
     not_float = [k for k in expected if k in state and not np.issubdtype(state[k].dtype, np.floating)]
     if not_float:
         raise UserError(f"{source}: {_listing(not_float)} hold {state[not_float[0]].dtype}, not floating point")

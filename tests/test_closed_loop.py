@@ -71,7 +71,9 @@ def test_script_reports_every_bundled_clip_and_the_reference_dances(tiny_checkpo
         (dance,) = song["dances"]
         assert all(np.isfinite(value) for value in dance.values() if isinstance(value, float))
         # the long-dance measures of the dance against its song's beats, with the targets' verdict
-        assert len(dance["long_dance"]["window_speed_m_s"]) == 1 and dance["long_dance"]["music_beats"] > 0
+        assert len(dance["long_dance"]["window_speed_m_s"]) == 1
+        # beat_track beats: a few in 2.5 s (at most 3 a second), not every frame
+        assert 0 < dance["long_dance"]["music_beats"] <= 2.5 * 3
         assert dance["long_dance"]["travel_max_m"] == pytest.approx(dance["travel_m"], abs=1e-4)
         assert set(dance["passes"]) >= {"travel", "beat_align", "all"}
     from rd_jax.data.cache import load_cache

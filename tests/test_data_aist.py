@@ -167,6 +167,20 @@ def test_splits_and_ignore_list(aist_tree, tmp_path):
         aist.list_motion_files(tmp_path)
 
 
+def test_a_name_in_two_split_files_is_kept_in_the_last_with_a_warning_naming_it(tmp_path):
+    (tmp_path / "splits").mkdir()
+    for split, names in {"train": ["gBR_a", "gBR_b", "gBR_c"], "val": ["gBR_c", "gBR_e"],
+                         "test": ["gBR_a", "gBR_c", "gBR_d"]}.items():
+        (tmp_path / "splits" / f"crossmodal_{split}.txt").write_text("\n".join(names) + "\n")
+    with pytest.warns(UserWarning) as caught:
+        assignment = aist.read_splits(tmp_path)
+    assert [str(warning.message) for warning in caught] == [
+        f"2 sequences listed in more than one split file of {tmp_path / 'splits'}, each kept in the last: "
+        "gBR_a (crossmodal_train.txt and crossmodal_test.txt: test); "
+        "gBR_c (crossmodal_train.txt and crossmodal_val.txt and crossmodal_test.txt: test)"]
+    assert assignment == {"gBR_a": "test", "gBR_b": "train", "gBR_c": "test", "gBR_e": "val", "gBR_d": "test"}
+
+
 def test_find_music_file(aist_tree):
     assert aist.find_music_file(aist_tree.music_dir, "mBR0").name == "mBR0.wav"
     with pytest.raises(DataError, match="mKR2.wav: music file not found"):

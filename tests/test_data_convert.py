@@ -84,3 +84,39 @@ def test_impossible_and_bad_conversions_fail_clearly(golden, golden_pkl, tmp_pat
     assert cli.main(["convert", str(golden_pkl), str(tmp_path / "out.txt")]) == 2
     assert "out.txt: cannot tell the output format" in capsys.readouterr().err
     assert not list(tmp_path.glob("*.tmp")) and not list(tmp_path.glob(".*.tmp"))
+
+
+def test_an_existing_directory_as_output_gets_the_input_name_in_it(golden_pkl, tmp_path, capsys):
+    """As cp does: `convert x.pkl DIR --to npy` writes DIR/x.npy (the joints suffix for joints)."""
+    folder = tmp_path / "converted"
+    folder.mkdir()
+    for target, name in (("npy", f"{golden_pkl.stem}.npy"), ("joints", f"{golden_pkl.stem}.joints.npy")):
+        assert cli.main(["convert", str(golden_pkl), str(folder), "--to", target]) == 0
+        assert capsys.readouterr().out == f"wrote {folder / name} ({target})\n"
+    np.testing.assert_allclose(np.load(folder / f"{golden_pkl.stem}.npy"), aist.motion_pkl_to_frames(golden_pkl),
+                               atol=1e-6)
+    assert sorted(path.name for path in folder.iterdir()) == sorted(
+        [f"{golden_pkl.stem}.npy", f"{golden_pkl.stem}.joints.npy"])
+
+
+@pytest.mark.parametrize("case, message", [
+    ("directory_without_to", "converted: is a directory; pass --to pkl|npy|joints"),
+    ("under_a_file", "x.npy: {tmp}/a_file is not a directory"),
+    ("the_input_itself", "{pkl}: is the input file; give another output"),
+    ("input_name_is_a_directory", "converted/{stem}.npy: is a directory; give a file name"),
+])
+def test_an_output_that_cannot_be_the_file_is_one_error_line(golden_pkl, tmp_path, capsys, case, message):
+    folder = tmp_path / "converted"
+    folder.mkdir()
+    (tmp_path / "a_file").write_text("not a folder")
+    output, extra = {"directory_without_to": (folder, []), "under_a_file": (tmp_path / "a_file" / "x.npy", []),
+                     "the_input_itself": (tmp_path, ["--to", "pkl"]),
+                     "input_name_is_a_directory": (folder, ["--to", "npy"])}[case]
+    if case == "input_name_is_a_directory":
+        (folder / f"{golden_pkl.stem}.npy").mkdir()
+    before = sorted(tmp_path.rglob("*"))
+    assert cli.main(["convert", str(golden_pkl), str(output), *extra]) == 2
+    err = capsys.readouterr().err
+    expected = message.format(tmp=tmp_path, pkl=golden_pkl, stem=golden_pkl.stem)
+    assert err.count("\n") == 1 and err.startswith("error: ") and expected in err, err
+    assert sorted(tmp_path.rglob("*")) == before  # nothing written, the input untouched

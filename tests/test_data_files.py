@@ -1,6 +1,7 @@
 """Atomic writes: complete files only, plain-open permissions, nothing left on failure, and
 what a killed writer left removed by the next write."""
 import os
+import re
 import stat
 import subprocess
 import sys
@@ -8,6 +9,7 @@ import sys
 import pytest
 
 from rd_jax.data.files import atomic_open, atomic_path
+from rd_jax.errors import UserError
 
 
 def test_atomic_file_gets_plain_open_permissions(tmp_path):
@@ -54,3 +56,16 @@ def test_next_write_removes_the_stale_temporaries_of_its_own_name_only(tmp_path)
         temporary.write_bytes(b"complete")
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(kept + ["dance.mp4"])
     assert (tmp_path / "dance.mp4").read_bytes() == b"complete"
+
+
+def test_a_directory_or_a_path_under_a_file_is_a_user_error_before_the_write(tmp_path):
+    """Every writer goes through atomic_path: none gets as far as os.replace onto a directory."""
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "a_file").write_text("x")
+    for path, message in ((tmp_path / "folder", "folder: is a directory; give a file name"),
+                          (tmp_path / "a_file" / "out.json", f"out.json: {tmp_path / 'a_file'} is not a directory")):
+        with pytest.raises(UserError, match=re.escape(message)):
+            with atomic_open(path) as handle:
+                handle.write(b"never")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "folder"]
+    assert list((tmp_path / "folder").iterdir()) == []

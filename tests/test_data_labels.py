@@ -134,3 +134,11 @@ def test_contacts_follow_the_speed_threshold():
     assert not labels.foot_contacts(joints, fps=fps, threshold_m_s=0.4)[:, 1].any()
     # clips shorter than the smoothing window still work
     chex.assert_shape(labels.foot_contacts(joints[:4]), (4, 2))
+
+
+def test_a_single_frame_is_labelled_without_contacts_or_beats():
+    """A one-frame AIST++ file has no speed to measure (np.gradient needs two frames): preprocess
+    keeps it, flagged too short, instead of failing on it."""
+    contacts, beats = labels.sequence_labels(np.zeros((1, 24, 3)), fps=60)
+    chex.assert_shape([contacts, beats], [(1, 2), (1,)])
+    assert not contacts.any() and not beats.any()

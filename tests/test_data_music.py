@@ -6,6 +6,7 @@ import soundfile
 
 import slow_references
 from aist_fixture import click_track
+from rd_jax import bundled
 from rd_jax.data import music
 from rd_jax.data.aist import DataError
 
@@ -112,6 +113,36 @@ def test_bad_audio_gives_clear_errors(tmp_path):
     for name, message in expected.items():
         with pytest.raises(DataError, match=f"{name}: .*{message}"):
             music.load_audio(tmp_path / name)
+
+
+def cut_audio(tmp_path, extension, size):
+    """The first `size` bytes of a 3 s click track written as `extension`."""
+    whole = tmp_path / f"whole.{extension}"
+    soundfile.write(whole, clicks_from(0.25, 3.0, 22050), 22050)
+    return whole.read_bytes()[:size]
+
+
+@pytest.mark.parametrize("name, contents, reason", [
+    ("empty.wav", lambda tmp_path: b"", "the file is empty (0 bytes)"),
+    ("notes.wav", lambda tmp_path: b"some notes, renamed\n" * 20, "not an audio file (unrecognised format; "
+                                                                  "wav, flac, ogg and mp3 are read)"),
+    ("notes.mp3", lambda tmp_path: b"some notes, renamed\n" * 20, "not an audio file (unrecognised format"),
+    ("cut.flac", lambda tmp_path: (bundled.MUSIC_DIR / "loop_amen_full.flac").read_bytes()[:20000],
+     "truncated or corrupt FLAC file (it starts as FLAC but does not decode)"),
+    ("cut.wav", lambda tmp_path: cut_audio(tmp_path, "wav", 30), "truncated or corrupt WAV file"),
+    ("cut.mp3", lambda tmp_path: cut_audio(tmp_path, "mp3", 100), "truncated or corrupt MP3 file"),
+])
+def test_an_undecodable_file_is_named_for_what_is_wrong_with_it(tmp_path, capfd, name, contents, reason):
+    """The decoders' own exceptions carry no text (EOFError, NoBackendError): the file's size and
+    first bytes tell an empty file, a file that is not audio and a truncated one apart; no
+    decoder note reaches the terminal."""
+    path = tmp_path / name
+    path.write_bytes(contents(tmp_path))
+    capfd.readouterr()
+    with pytest.raises(DataError) as error:
+        music.load_audio(path)
+    assert str(error.value).startswith(f"{path}: cannot decode audio: {reason}")
+    assert capfd.readouterr() == ("", "")
 
 
 def test_a_broken_mp3_is_one_error_without_decoder_notes(tmp_path, capfd):

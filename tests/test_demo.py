@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import soundfile
 
-from rd_jax import bundled, cli, motion
+from rd_jax import api, bundled, cli, motion
 from rd_jax.data import aist, music, seeds
 from rd_jax.export import FORMATS, output_paths
 
@@ -117,12 +117,49 @@ def test_write_demo_music_loops_or_cuts_to_the_requested_length(tmp_path):
         np.testing.assert_allclose(written[:, 1], 0.5 * expected, atol=1e-6)
 
 
-def test_style_is_the_request_else_the_preference_the_model_knows_else_its_first():
+def test_style_is_the_request_else_the_songs_own_the_model_knows_else_its_first_with_a_note():
     available = ["BR", "PO", "HO"]
-    assert seeds.choose_style("house", "BR", available) == "HO"
-    assert seeds.choose_style(None, "PO", available) == "PO"
-    assert seeds.choose_style(None, "JB", available) == "BR"
-    assert seeds.choose_style(None, None, available) == "BR"
+    assert seeds.choose_style("house", "mBR0.wav", available) == ("HO", None)
+    assert seeds.choose_style(None, "music/mPO1.wav", available) == ("PO", None)
+    assert seeds.choose_style(None, "loop_tabla.flac", available, song_style="PO") == ("PO", None)
+    assert seeds.choose_style(None, "music/mJB5.wav", available) == (
+        "BR", "mJB5.wav: the model has no stored seeds of its style JB (Ballet Jazz); dancing in the model's "
+              "first style, BR (Break); choose another with --style (BR, PO, HO)")
+    assert seeds.choose_style(None, "loop_amen_full.flac", ["PO", "HO"], song_style="BR").style == "PO"
+    assert seeds.choose_style(None, "my_song.mp3", ["PO", "HO"]) == (
+        "PO", "my_song.mp3: its name is not an AIST++ music id (such as mBR0.wav); dancing in the model's "
+              "first style, PO (Pop); choose another with --style (PO, HO)")
+
+
+@pytest.mark.parametrize("name, note", [
+    ("my_song.wav", "my_song.wav: its name is not an AIST++ music id (such as mBR0.wav)"),
+    ("mJB5.wav", "mJB5.wav: the model has no stored seeds of its style JB (Ballet Jazz)"),
+])
+def test_demo_generate_and_the_api_pick_the_same_style_for_a_song_the_model_has_no_style_of(
+        tiny_checkpoint, aist_tree, tmp_path, private_tempdir, capsys, name, note):
+    """One rule (rd_jax.api.choose_style): the model's first style, BR here, with one note line
+    saying so; before, `generate` refused such a song and the demo chose silently."""
+    song = tmp_path / name
+    song.write_bytes((aist_tree.music_dir / "mBR0.wav").read_bytes())
+    note_line = (f"note: {note}; dancing in the model's first style, BR (Break); choose another with "
+                 "--style (BR, PO, HO)")
+    status, stdout, err = run_demo(capsys, "--model", tiny_checkpoint, "--music", song, "--seconds", SECONDS,
+                                   "--out", tmp_path / "demo")
+    assert status == 0, err
+    assert err.splitlines() == [note_line] and "in style BR (Break)" in stdout
+    status = cli.main(["generate", "--checkpoint", str(tiny_checkpoint), "--music", str(song), "--seconds",
+                       str(SECONDS), "--formats", "npy", "--out", str(tmp_path / "generated")])
+    err = capsys.readouterr().err
+    assert status == 0, err
+    assert err.splitlines() == [note_line]
+    model = api.load_model(tiny_checkpoint)
+    with pytest.warns(UserWarning, match=re.escape(note_line.removeprefix("note: "))):
+        dances = api.generate(model, song, seconds=SECONDS, progress=False)
+    assert dances.styles == ("BR",)
+    stored_seed = model.stored_seeds().for_genre("BR")[0][0, :, :motion.POSE_DIM]
+    for dance in (tmp_path / "demo" / f"{song.stem}.npy", tmp_path / "generated" / f"{song.stem}.npy"):
+        np.testing.assert_allclose(np.load(dance)[:40], stored_seed, atol=1e-5)
+    np.testing.assert_allclose(dances.frames[0, :40], stored_seed, atol=1e-5)
 
 
 def test_every_bundled_clip_is_there_with_its_licence_notice():

@@ -10,6 +10,7 @@ from rd_jax import motion
 from rd_jax.cli import main
 from rd_jax.data import aist
 from rd_jax.evaluation import inputs
+from rd_jax.export import write_outputs
 
 DATA = pathlib.Path(__file__).parent / "data"
 
@@ -186,7 +187,7 @@ def test_bad_inputs_fail_with_clear_errors_and_no_json(dirs, tmp_path, capsys):
         tmp_path, capsys, "--pred", wrong_shape, *common)
 
     one = copy_some(dirs["pred60"], tmp_path / "one", 1)
-    assert "at least 2 generated files, found 1" in run_failing(tmp_path, capsys, "--pred", one, *common)
+    assert "at least 2 generated dances, found 1" in run_failing(tmp_path, capsys, "--pred", one, *common)
 
     nan = copy_some(dirs["pred60"], tmp_path / "nan", 3)
     broken = np.load(sorted(nan.iterdir())[0])
@@ -217,22 +218,125 @@ def test_bad_inputs_fail_with_clear_errors_and_no_json(dirs, tmp_path, capsys):
         tmp_path, capsys, "--pred", dirs["pred60"], *common[:-4], "--seed-frames", 239, "--frames", "all")
 
 
-def test_gt_split_reads_split_files_minus_ignore_list(dirs, tmp_path):
+@pytest.mark.parametrize("command, output", [
+    ("evaluate", "--json"), ("evaluate", "--style-model"),
+    ("evaluate-longterm", "--json"), ("evaluate-longterm", "--plot"),
+])
+def test_an_output_file_that_is_a_directory_is_refused_before_any_scoring(dirs, tmp_path, capsys, command, output):
+    folder = tmp_path / "taken"
+    folder.mkdir()
+    files = {"--json": tmp_path / "result.json", "--plot": tmp_path / "curve.png", "--style-model": None}
+    files[output] = folder
+    args = [command, "--pred", str(dirs["pred60"]), "--gt", str(dirs["gt60"]), "--protocol", "fact"]
+    args += ["--json", str(files["--json"])]
+    if command == "evaluate":
+        args += ["--cache-dir", str(tmp_path / "cache")]
+        args += ["--style", "--style-model", str(files["--style-model"])] if output == "--style-model" else []
+    else:
+        args += ["--plot", str(files["--plot"])]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err == f"error: {folder}: is a directory; give a file name\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["taken"]  # no GT feature cache, no result
+
+
+def test_gt_split_reads_split_files_minus_ignore_list(dirs, tmp_path, capsys):
     root = tmp_path / "aist"
     (root / "splits").mkdir(parents=True)
     motions = copy_some(dirs["gt_pkl"], root / "motions", 40)
     names = sorted(p.stem for p in motions.iterdir())
     (root / "splits" / "crossmodal_train.txt").write_text("\n".join(names[:30]) + "\n")
     (root / "splits" / "crossmodal_val.txt").write_text("\n".join(names[30:35]) + "\n")
-    (root / "splits" / "crossmodal_test.txt").write_text("\n".join(names[35:]) + "\n")
+    # names[1] is listed twice: once in train, once here; it is one GT dance
+    (root / "splits" / "crossmodal_test.txt").write_text("\n".join(names[35:] + [names[1]]) + "\n")
     (root / "ignore_list.txt").write_text(names[0] + " \n" + names[31] + "\n")
+    crop = ("--seed-frames", 0, "--frames", "all")
     code, out = evaluate(tmp_path, "--pred", dirs["pred_pkl"], "--gt", root, "--gt-split", "protocol",
-                         "--protocol", "robustdancer", "--seed-frames", 0, "--frames", "all")
+                         "--protocol", "robustdancer", *crop)
     assert code == 0
     assert json.loads(out.read_text())["counts"]["ground_truth"] == 29
+    printed = capsys.readouterr().out
+    assert (f"ground truth: 29 dances from the train split of {root} less the 1 dance of its ignore list; "
+            "the protocol's GT splits\n") in printed
+    assert "GT AIST++" not in printed  # the published set is no claim about this one
     code, out = evaluate(tmp_path, "--pred", dirs["pred_pkl"], "--gt", root, "--gt-split", "protocol",
-                         "--protocol", "fact", "--seed-frames", 0, "--frames", "all")
+                         "--protocol", "fact", *crop)
     assert json.loads(out.read_text())["counts"]["ground_truth"] == 38
+    assert (f"ground truth: 38 dances from the train + val + test splits of {root} less the 2 dances of its "
+            "ignore list; the protocol's GT splits\n") in capsys.readouterr().out
+    code, out = evaluate(tmp_path, "--pred", dirs["pred_pkl"], "--gt", root, "--gt-split", "all",
+                         "--protocol", "robustdancer", *crop)
+    assert json.loads(out.read_text())["inputs"]["ground_truth"] == {
+        "source": f"the train + val + test splits of {root} less the 2 dances of its ignore list; "
+                  "not the protocol's GT splits (AIST++ train minus ignore list (952))",
+        "dances": 38, "unscored_files": []}
+    assert "ground truth: 38 dances from the train + val + test splits" in capsys.readouterr().out
+    code, out = evaluate(tmp_path, "--pred", dirs["pred_pkl"], "--gt", motions, "--protocol", "robustdancer", *crop)
+    assert (f"ground truth: 40 dances from the motion files in {motions}; the protocol's published numbers "
+            "use AIST++ train minus ignore list (952)\n") in capsys.readouterr().out
+
+
+def write_generate_folder(frames_dir, folder) -> pathlib.Path:
+    """What `generate` writes by default but the mp4 and bvh: NAME.npy, NAME_joints.npy and
+    NAME.pkl of every 219-D frames file of `frames_dir`."""
+    for path in sorted(frames_dir.iterdir()):
+        write_outputs(np.load(path), folder / path.stem, formats=("npy", "joints", "pkl"), progress=False)
+    return folder
+
+
+def test_a_generate_folder_scores_each_dance_once(dirs, tmp_path, capsys):
+    folder = write_generate_folder(dirs["pred219"], tmp_path / "generated")
+    npy_only = tmp_path / "npy_only"
+    npy_only.mkdir()
+    for path in folder.glob("*.npy"):
+        if not path.name.endswith("_joints.npy"):
+            (npy_only / path.name).write_bytes(path.read_bytes())
+    common = ("--gt", dirs["gt20"], "--protocol", "robustdancer", "--seed-frames", 0, "--frames", "all",
+              "--music-dir", dirs["music20"], "--no-cache")
+    code, out = evaluate(tmp_path, "--pred", folder, *common)
+    assert code == 0
+    every_format = json.loads(out.read_text())
+    printed = capsys.readouterr().out
+    code, out = evaluate(tmp_path, "--pred", npy_only, *common)
+    one_format = json.loads(out.read_text())
+    assert every_format["counts"] == one_format["counts"] == {"generated": 16, "ground_truth": 40, "beat_scored": 16}
+    for key in ("FID_k", "FID_g", "Dist_k", "Dist_g", "BeatAlign"):
+        assert every_format[key] == one_format[key], key
+    assert sorted(every_format["beat_scores"]) == sorted(path.name for path in npy_only.iterdir())
+    unscored = every_format["inputs"]["generated"]["unscored_files"]
+    assert len(unscored) == 32 and all(name.endswith(("_joints.npy", ".pkl")) for name in unscored)
+    assert (f"generated: 16 dances from {folder}; not scored: 32 more files with other formats of them "
+            "(one file per dance, the first of NAME.npy, NAME.pkl, NAME_joints.npy)\n") in printed
+
+
+def test_two_files_of_one_dance_that_differ_are_refused_naming_both(dirs, tmp_path, capsys):
+    folder = write_generate_folder(dirs["pred219"], tmp_path / "generated")
+    frames_file = sorted(folder.glob("*_mBR0_*.pkl"))[0]
+    joints_file = folder / f"{frames_file.stem}_joints.npy"
+    np.save(joints_file, np.load(joints_file) + np.float32(0.01))
+    err = run_failing(tmp_path, capsys, "--pred", folder, "--gt", dirs["gt20"], "--protocol", "robustdancer",
+                      "--seed-frames", 0, "--frames", "all", "--no-cache")
+    assert err.startswith(f"error: {folder / frames_file.stem}.npy and {joints_file} are two files of dance "
+                          f"{frames_file.stem} but hold different motions: joints differ by up to 0.01 m")
+    # at another rate than the frame vectors' the joint files are other dances too; the message says why
+    np.save(joints_file, np.load(joints_file) - np.float32(0.01))
+    err = run_failing(tmp_path, capsys, "--pred", folder, "--gt", dirs["gt60"], "--protocol", "fact",
+                      "--seed-frames", 0, "--frames", "all", "--no-cache")
+    assert "joint files are read at --joints-fps, default the protocol's fps" in err
+
+
+def test_dances_shorter_than_the_crop_give_one_warning_line(dirs, tmp_path, capsys):
+    """The robustdancer protocol scores frames [40:440]; the 4 s dances have 80 frames."""
+    code, out = evaluate(tmp_path, "--pred", dirs["pred219"], "--gt", dirs["gt20"], "--protocol", "robustdancer",
+                         "--no-cache")
+    assert code == 0
+    err = capsys.readouterr().err
+    warnings = [line for line in err.splitlines() if line.startswith("warning:")]
+    assert warnings == [
+        "warning: generated dances shorter than the 440 frames protocol robustdancer scores ([40:440] at 20 fps), "
+        "so scored on fewer frames: 16 of 16 (shortest: gBR_sBM_cAll_d00_mBR0_ch02.npy, 80 frames)"]
+    assert "Traceback" not in err and "warnings.warn" not in err
+    assert len(json.loads(out.read_text())["inputs"]["generated"]["shorter_than_crop"]) == 16
 
 
 def test_longterm_writes_json_and_png_with_anchors_every_3s(golden, tmp_path):

@@ -132,3 +132,31 @@ def test_bundled_model_loads_for_inference_and_fits_the_size_limit():
     style_seeds = seeds.load_style_seeds(bundle_model.BUNDLE / seeds.STYLE_SEEDS_FILE)
     assert set(style_seeds.genre) == {"BR", "PO", "HO", "JB"}
     assert style_seeds.seed_frames.shape[1:] == (40, 221)
+
+
+def test_run_all_rebundles_a_new_training_of_the_same_length(tiny_checkpoint, tmp_path):
+    """A bundle of an earlier training has the same step as a new one: only identical parameters
+    count as already bundled."""
+    import shutil
+
+    import jax
+    import orbax.checkpoint as ocp
+
+    import bundle_model
+    from rd_jax import workdir
+    from rd_jax.data import seeds
+
+    out = bundle_model.bundle(tiny_checkpoint, tmp_path / "bundle")
+    assert bundle_model.holds(tiny_checkpoint, out)
+    params, saved_config, step = workdir.load_params(tiny_checkpoint, "latest")
+    other = tmp_path / "other_run"
+    other.mkdir()
+    shutil.copy(tiny_checkpoint / "config.json", other / "config.json")
+    shutil.copy(tiny_checkpoint / seeds.STYLE_SEEDS_FILE, other / seeds.STYLE_SEEDS_FILE)
+    manager = workdir.open_manager(other, keep=1)
+    manager.save(step, args=ocp.args.Composite(params=ocp.args.StandardSave(jax.tree.map(lambda x: x + 1, params)),
+                                               config=ocp.args.JsonSave(saved_config)))
+    manager.wait_until_finished()
+    manager.close()
+    assert not bundle_model.holds(other, out)
+    assert not bundle_model.holds(tiny_checkpoint, tmp_path / "no_bundle_yet")

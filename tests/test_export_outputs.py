@@ -65,7 +65,7 @@ def test_predicted_rotations_are_projected_once_for_all_formats(tmp_path):
 @pytest.mark.parametrize("bad, kwargs, message", [
     (np.zeros((5, 100)), {}, r"shape \(T, 219\) or \(T, 221\)"),
     (np.zeros((0, 219)), {}, "no frames"),
-    ("nan", {}, r"1 frame\(s\) contain NaN or infinity \(first at frame 3\)"),
+    ("nan", {}, r"NaN or infinity in 1 frame \(first at frame 3\)"),
     (None, {"formats": {"npy", "gif"}}, "unknown output format"),
     (None, {"fps": 0}, "fps must be positive"),
     (None, {"music_path": "/nonexistent/song.wav"}, "song.wav: music file not found"),

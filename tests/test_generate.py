@@ -114,7 +114,7 @@ def test_generate_into_a_log_prints_its_summary_line_only(tiny_checkpoint, aist_
                              "--formats", "npy,mp4"], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert result.stderr == ""
-    assert result.stdout == f"2 dance(s) of 2 song(s) -> {tmp_path}\n"
+    assert result.stdout == f"2 dances of 2 songs -> {tmp_path}\n"
 
 
 @pytest.fixture(scope="module")
@@ -149,13 +149,14 @@ def mismatched_config_workdir(tiny_checkpoint, tmp_path, where):
     ("silent_audio", "silent.wav: audio is silent"),
     ("second_song_silent", "silent.wav: audio is silent"),
     ("short_seed", "seed.npy: seed motion has 39 frames"),
+    ("one_frame_seed", "seed.pkl: seed motion has 1 frame at 20 fps (1 at 60 fps); at least 40 are needed"),
     ("config_json_mismatch", "does not match"),
     ("checkpoint_params_mismatch", "parameters do not match its model config"),
     ("no_checkpoint", "holds no checkpoints"),
     ("unknown_style", "unknown style 'Salsa'"),
     ("style_not_in_checkpoint", "no stored style seeds for style 'JB'"),
-    ("no_style_for_song", "pass --style or --seed-motion"),
-    ("seconds_too_short", "must be longer than its 40-frame seed"),
+    ("seconds_too_short", "mBR0.wav: the dance would have 1 frame (--seconds 0.05); it must be longer than "
+                          "its 40-frame seed"),
     ("unknown_format", "unknown output format"),
     ("out_is_a_file", "is not a directory"),
 ])
@@ -171,6 +172,10 @@ def test_bad_input_is_one_clear_error_and_writes_nothing(
     elif case == "second_song_silent":
         songs = [good_song, bad_audio / "silent.wav"]
         extra = ["--style", "BR"]
+    elif case == "one_frame_seed":
+        smpl = aist.read_smpl_motion(aist_tree.motion_path(aist_tree.splits["train"][0]))
+        aist.write_motion_pkl(tmp_path / "seed.pkl", smpl.poses[:1], smpl.translation[:1])
+        extra = ["--seed-motion", tmp_path / "seed.pkl"]
     elif case == "short_seed":
         np.save(tmp_path / "seed.npy", aist.motion_pkl_to_frames(aist_tree.motion_path(aist_tree.splits["train"][0]))[:39])
         extra = ["--seed-motion", tmp_path / "seed.npy"]
@@ -185,11 +190,8 @@ def test_bad_input_is_one_clear_error_and_writes_nothing(
         extra = ["--style", "Salsa"]
     elif case == "style_not_in_checkpoint":
         extra = ["--style", "Ballet Jazz"]
-    elif case == "no_style_for_song":
-        shutil.copy(good_song, tmp_path / "my_song.wav")
-        songs = [tmp_path / "my_song.wav"]
     elif case == "seconds_too_short":
-        extra = ["--seconds", "2"]
+        extra = ["--seconds", "0.05"]
     elif case == "unknown_format":
         extra = ["--formats", "npy,gif"]
     out = tmp_path / "out"

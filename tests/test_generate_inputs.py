@@ -1,4 +1,6 @@
 """Seed motion loading (npy / pkl / bvh), seed windows and music looping for `generate`."""
+import re
+
 import chex
 import numpy as np
 import pytest
@@ -118,6 +120,27 @@ def test_bad_seed_motion_is_a_user_error_naming_the_file(seed_pkl, tmp_path, cas
     with pytest.raises(UserError, match=message) as error:
         load_seed_motion(path)
     assert str(path) in str(error.value)
+
+
+@pytest.mark.parametrize("kind, frames, message", [
+    ("pkl", 1, r"seed motion has 1 frame at 20 fps \(1 at 60 fps\); at least 40 are needed"),
+    ("pkl", 2, r"seed motion has 1 frame at 20 fps \(2 at 60 fps\); at least 40 are needed"),
+    ("bvh", 1, r"seed motion has 1 frame at 20 fps \(1 at 30 fps\); at least 40 are needed"),
+    ("npy", 1, r"seed motion has 1 frame at 20 fps; at least 40 are needed"),
+])
+def test_a_seed_of_a_frame_or_two_is_refused_before_its_foot_contacts_are_labelled(
+        seed_pkl, tmp_path, kind, frames, message):
+    """Labelling takes velocities (np.gradient needs two frames): the length is checked first."""
+    smpl = aist.read_smpl_motion(seed_pkl)
+    path = tmp_path / f"seed.{kind}"
+    if kind == "pkl":
+        aist.write_motion_pkl(path, smpl.poses[:frames], smpl.translation[:frames])
+    elif kind == "bvh":  # 30 fps: interpolated to 20 fps, then labelled there
+        write_bvh(path, aist.smpl_to_frames(smpl.poses[:frames], smpl.translation[:frames]), fps=30)
+    else:
+        np.save(path, aist.smpl_to_frames(smpl.poses[:frames], smpl.translation[:frames]))
+    with pytest.raises(UserError, match=f"{re.escape(str(path))}: {message}$"):
+        load_seed_motion(path)
 
 
 def test_loop_music_repeats_features_and_beats_across_the_loop_point():

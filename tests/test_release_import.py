@@ -161,9 +161,9 @@ def _pickle_exploit(tmp_path):
     ("truncated", r"truncated\.pt: truncated or damaged archive"),
     ("legacy", r"legacy format"),
     ("pickle_calls_a_function", r"evil\.pt: not a plain state_dict, the pickle would call other code"),
-    ("npz_missing_keys", r"bad\.npz: 2 key\(s\) the model needs are missing: mag\.W_ha\.weight, pose_decode\.bias"),
-    ("wrong_dims", r"shape\(s\) differ from the dims \(beat_stack\.0\.slf_attn\.w_qs\.weight \(128, 128\), dims "
-                   r"imply \(256, 128\).*pass --dims"),
+    ("npz_missing_keys", r"bad\.npz: missing 2 keys the model needs: mag\.W_ha\.weight, pose_decode\.bias"),
+    ("wrong_dims", r"the dims imply other shapes for \d+ keys \(beat_stack\.0\.slf_attn\.w_qs\.weight "
+                   r"\(128, 128\), dims imply \(256, 128\).*pass --dims"),
     ("default_dims_for_a_small_file", r"layer counts differ \(layer_stack: 4 in the checkpoint, 12 in the dims; "
                                       r"style_stack: 2 in the checkpoint, 3 in the dims\); pass --dims"),
     ("layer_count", r"layer counts differ \(layer_stack: 4 in the checkpoint, 3 in the dims\)"),

@@ -237,7 +237,12 @@ def test_cli_writes_a_world_and_rejects_bad_arguments(tmp_path, capsys):
     out = tmp_path / "cli_world"
     assert main(["synthdance", "--out", str(out), "--styles", "1", "--minutes", "0.3", "--seed", "1"]) == 0
     assert (out / "aist" / "splits" / "crossmodal_test.txt").read_text().strip()
-    capsys.readouterr()
+    err = capsys.readouterr().err
+    # a world `train` refuses is said at once, in one line, and still written
+    assert [line for line in err.splitlines() if line.startswith("warning:")] == [
+        "warning: --minutes 0.3 is below the smallest SynthDance world, about 1.7 minutes per style (2 test "
+        "dances and 3 others), which is written instead; `train` will refuse this world (split 'train' has "
+        "music of one style only: the triplet loss needs a music piece of another style)"]
     assert main(["synthdance", "--out", str(out), "--styles", "1", "--minutes", "0.3"]) == 2
     assert "not empty" in capsys.readouterr().err
     assert main(["synthdance", "--out", str(tmp_path / "x"), "--styles", "11"]) == 2
@@ -262,3 +267,19 @@ def test_a_failure_midway_leaves_neither_output_nor_staging(tmp_path, monkeypatc
         world.write_world(tmp_path / "out", num_styles=1, minutes_per_style=0.3, progress=False)
     assert len(calls) == 3
     assert list(tmp_path.iterdir()) == []
+
+
+def test_too_few_minutes_for_training_are_said_at_planning_time():
+    """Below about 1.7 minutes per style every --minutes plans the same smallest world; with
+    seed 0 its two PO training dances share one piece, which unpaired training refuses (the
+    Sampler's message, as `train` gives it); 2 minutes give a third training dance on another
+    piece."""
+    warning = world.size_warning(world.plan_world(2, 0.5, 0), 0.5)
+    assert warning.startswith("--minutes 0.5 is below the smallest SynthDance world, about 1.7 minutes per style")
+    assert ("`train` will refuse this world (style PO has only mPO0 in split 'train': unpaired sampling needs a "
+            "style-PO piece other than the dance's own music") in warning
+    assert warning.endswith("; --minutes 2 gives a world it accepts with seed 0")
+    assert world.plan_world(2, 0.5, 0) == world.plan_world(2, 1.5, 0)  # the floor
+    assert world.training_refusal(world.plan_world(2, 2.0, 0)) is None
+    # the CLI default and the SynthDance results' world are trainable and as large as asked
+    assert all(world.size_warning(world.plan_world(4, minutes, 0), minutes) is None for minutes in (2.5, 5.0))

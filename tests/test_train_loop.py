@@ -4,9 +4,11 @@ resumes bit for bit, 4 devices match 1, and bad input gives one clear line.
 Runs are subprocesses sharing a persistent compilation cache, so only the first run of each
 device count compiles.
 """
+import dataclasses
 import json
 import os
 import pathlib
+import shutil
 import signal
 import subprocess
 import sys
@@ -18,6 +20,7 @@ import pytest
 
 from rd_jax import cli, motion, workdir as workdir_lib
 from rd_jax.data.cache import load_cache
+from rd_jax.errors import CheckpointError
 from rd_jax.training import train
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -187,13 +190,52 @@ def test_workdir_of_another_config_is_refused(runs, aist_cache, capsys):
     (["--data", "/nonexistent/cache"], "/nonexistent/cache"),
     (["--set", "data.history_frames=0"], "history_frames"),
     (["--set", "batch_size=5", "--set", "data.mirror=yes please"], "expected true or false"),
+    (["--set", "model.window=200"], "split 'train' has no sequence of at least 207 frames"),
 ])
 def test_bad_input_gives_one_clear_line(aist_cache, tmp_path, capsys, extra, message):
-    args = ["train", "--config", "tiny", "--data", str(aist_cache), "--workdir", str(tmp_path / "run"), *extra]
+    args = ["train", "--config", "tiny", "--data", str(aist_cache), "--workdir", str(tmp_path / "new" / "run"),
+            *extra]
+    assert cli.main(args) == 2
+    last = capsys.readouterr().err.splitlines()[-1]  # after any warning lines
+    assert message in last and last.startswith("error: ")
+    assert not (tmp_path / "new").exists()  # a refused run leaves no workdir
+
+
+def test_every_split_the_run_reads_is_checked_before_any_compilation(aist_cache, tmp_path, capsys, monkeypatch):
+    """A cache without validation dances is refused before anything is compiled or created."""
+    cache = tmp_path / "cache"
+    shutil.copytree(aist_cache, cache)
+    index = json.loads((cache / "index.json").read_text())
+    for entry in index["sequences"]:
+        entry["split"] = "none" if entry["split"] == "val" else entry["split"]
+    (cache / "index.json").write_text(json.dumps(index))
+
+    def compile_called(*args, **kwargs):
+        raise AssertionError("compiled before every split was checked")
+
+    monkeypatch.setattr(train.jax, "jit", compile_called)
+    args = ["train", "--config", "tiny", "--data", str(cache), "--workdir", str(tmp_path / "run")]
     assert cli.main(args) == 2
     err = capsys.readouterr().err
-    assert message in err and err.startswith("error: ")
-    assert not (tmp_path / "run" / "checkpoints").exists()
+    assert err.endswith("\nerror: cannot validate on split 'val': split 'val' has no sequences in the cache\n")
+    assert err.count("error:") == 1 and "Traceback" not in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_refusal_after_the_workdir_is_made_removes_it_but_never_an_existing_one(aist_cache, tmp_path):
+    """--init-from is read once the workdir holds no checkpoint to resume from."""
+    smallest = ["model.mag_after_layer=1", "model.generator_layers=1"]  # quick to trace
+    config = dataclasses.replace(train.build_config("tiny", smallest), init_from=str(tmp_path / "no_such_run"))
+    dataset = load_cache(aist_cache)
+    with pytest.raises(CheckpointError):
+        train.train_and_evaluate(config, tmp_path / "new" / "run", dataset)
+    assert not (tmp_path / "new").exists()
+    existing = tmp_path / "existing"
+    existing.mkdir()
+    (existing / "notes.txt").write_text("mine")
+    with pytest.raises(CheckpointError):
+        train.train_and_evaluate(config, existing, dataset)
+    assert (existing / "notes.txt").read_text() == "mine"
 
 
 def test_divergence_is_one_clear_line(aist_cache, tmp_path, capsys, monkeypatch):

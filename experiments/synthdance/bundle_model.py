@@ -35,6 +35,21 @@ def directory_bytes(path: pathlib.Path) -> int:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
 
 
+def same_params(a, b) -> bool:
+    a, b = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b))
+
+
+def holds(run: pathlib.Path, out: pathlib.Path = BUNDLE) -> bool:
+    """True if `out` is already the bundle of `run`'s final checkpoint: the same step and
+    identical parameters (a bundle of an earlier training of the same config has the same step)."""
+    if not (out / "checkpoints").is_dir():
+        return False
+    step = json.loads((pathlib.Path(run) / "config.json").read_text())["steps"]
+    bundled = workdir_lib.load_checkpoint_for_inference(out, "latest")
+    return bundled.step == step and same_params(bundled.params, workdir_lib.load_params(run, str(step))[0])
+
+
 def bundle(run: pathlib.Path, out: pathlib.Path = BUNDLE) -> pathlib.Path:
     """Write the bundle of `run`'s final checkpoint (its config's `steps`) to `out`."""
     run = pathlib.Path(run)
@@ -53,9 +68,7 @@ def bundle(run: pathlib.Path, out: pathlib.Path = BUNDLE) -> pathlib.Path:
     manager.close()
 
     loaded = workdir_lib.load_checkpoint_for_inference(temporary, "latest")
-    original, copied = jax.tree.leaves(params), jax.tree.leaves(loaded.params)
-    if (loaded.step != step or len(original) != len(copied)
-            or any(not np.array_equal(a, b) for a, b in zip(original, copied))):
+    if loaded.step != step or not same_params(params, loaded.params):
         raise RuntimeError(f"the bundle in {temporary} does not load back as step {step} of {run}")
     size = directory_bytes(temporary)
     if size > MAX_BYTES:

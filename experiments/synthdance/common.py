@@ -27,6 +27,8 @@ import sys
 import time
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO))
+from rd_jax.data import files  # noqa: E402
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 PROTOCOL = "robustdancer"
 
@@ -177,7 +179,6 @@ def total_steps(settings: Settings) -> int:
     """Training length: settings.steps, else the `synthdance` preset's."""
     if settings.steps is not None:
         return settings.steps
-    sys.path.insert(0, str(REPO))
     from rd_jax.training.config import get_preset
     return get_preset("synthdance").steps
 
@@ -374,14 +375,9 @@ def markdown_table(rows) -> str:
 
 def write_result(name: str, payload: dict, results_dir: pathlib.Path = RESULTS):
     """results/<name>.json (atomically), and results/<name>.md when the payload has rows."""
-    results_dir.mkdir(parents=True, exist_ok=True)
-    temporary = results_dir / f".{name}.json.tmp"
-    temporary.write_text(json.dumps(payload, indent=1) + "\n")
-    os.replace(temporary, results_dir / f"{name}.json")
+    files.atomic_write_text(results_dir / f"{name}.json", json.dumps(payload, indent=1) + "\n")
     if "rows" in payload:
-        temporary = results_dir / f".{name}.md.tmp"
-        temporary.write_text(markdown_table(payload["rows"]))
-        os.replace(temporary, results_dir / f"{name}.md")
+        files.atomic_write_text(results_dir / f"{name}.md", markdown_table(payload["rows"]))
 
 
 def long_dance(paths: Paths, settings: Settings, model: str) -> list[dict]:

@@ -41,9 +41,8 @@ def prepare(paths: common.Paths, settings: common.Settings):
 def trained(paths, settings, names, bundle_to=None):
     """Train `names`; bundle the unpaired model when `bundle_to` is a directory."""
     def on_trained(name):
-        final = common.final_step(paths, settings, "unpaired")
-        if name == "unpaired" and bundle_to is not None and not (bundle_to / "checkpoints" / str(final)).is_dir():
-            import bundle_model
+        import bundle_model
+        if name == "unpaired" and bundle_to is not None and not bundle_model.holds(paths.train("unpaired"), bundle_to):
             bundle_model.bundle(paths.train("unpaired"), bundle_to)
     common.train(paths, settings, names, on_trained)
 
@@ -114,9 +113,7 @@ def long_dance(paths, settings, results_dir):
                "songs": songs, **settings_record(paths, settings)}
     common.write_result("long_dance", payload, results_dir)
     table = common.long_dance_table(songs)
-    temporary = results_dir / ".long_dance.md.tmp"
-    temporary.write_text(table)
-    temporary.replace(results_dir / "long_dance.md")
+    common.files.atomic_write_text(results_dir / "long_dance.md", table)
     return table
 
 

@@ -4,7 +4,8 @@ Each command is a thin adapter in its own module of this package: `add_arguments
 declares its options, `run(args)` parses them, calls the Python API (rd_jax.api, or the one
 library function of a command the API does not cover) and prints. A UserError from below
 becomes one `error:` line and exit status 2. Modules are imported only when their command
-runs, so `--help` stays fast. A new command is one entry below plus its module.
+runs, so `--help` stays fast. A new command is one entry below plus its module. Warnings
+from below are printed as one `warning:` line each.
 """
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import importlib
 import os
 import pathlib
 import sys
+import warnings
 
 from rd_jax.errors import UserError
 
@@ -45,6 +47,11 @@ def build_parser(commands=COMMANDS) -> argparse.ArgumentParser:
     return parser
 
 
+def _print_warning(message, category, filename, lineno, file=None, line=None):
+    """warnings.showwarning for the commands: the message alone, not the source line."""
+    print(f"warning: {message}", file=sys.stderr if file is None else file)
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
@@ -53,11 +60,14 @@ def main(argv=None) -> int:
         return 2
     name, rest = argv[0], argv[1:]
     try:
-        module = importlib.import_module(COMMANDS[name][0])
-        command_parser = argparse.ArgumentParser(prog=f"{program_name()} {name}", description=COMMANDS[name][1])
-        module.add_arguments(command_parser)
-        args = command_parser.parse_args(rest)
-        return int(module.run(args) or 0)
+        with warnings.catch_warnings():
+            warnings.showwarning = _print_warning
+            module = importlib.import_module(COMMANDS[name][0])
+            command_parser = argparse.ArgumentParser(prog=f"{program_name()} {name}",
+                                                     description=COMMANDS[name][1])
+            module.add_arguments(command_parser)
+            args = command_parser.parse_args(rest)
+            return int(module.run(args) or 0)
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -9,7 +9,9 @@ from rd_jax.export.convert import FORMATS, convert, output_format
 
 def add_arguments(parser):
     parser.add_argument("input", type=pathlib.Path, help="a .pkl, a (T, 219|221) .npy or a (T, 24, 3) .npy")
-    parser.add_argument("output", type=pathlib.Path, help="output file (.pkl, .npy or .joints.npy)")
+    parser.add_argument("output", type=pathlib.Path,
+                        help="output file (.pkl, .npy or .joints.npy), or with --to an existing directory "
+                             "to write <input name>.<format suffix> into")
     parser.add_argument("--to", choices=FORMATS, default=None,
                         help="output format (default: from the output name)")
     parser.add_argument("--fps", type=int, default=motion.FPS,
@@ -19,6 +21,6 @@ def add_arguments(parser):
 
 def run(args):
     target = args.to or output_format(args.output)
-    convert(args.input, args.output, target, fps=args.fps)
-    print(f"wrote {args.output} ({target})")
+    written = convert(args.input, args.output, target, fps=args.fps)
+    print(f"wrote {written} ({target})")
     return 0

@@ -26,10 +26,10 @@ from typing import NamedTuple
 import numpy as np
 
 from rd_jax import api, motion
-from rd_jax.cli.generate import add_rollout_arguments, rollout_settings
+from rd_jax.cli.generate import add_rollout_arguments, rollout_settings, song_styles
 from rd_jax.bundled import BUNDLED_CLIPS, BUNDLED_MODEL, DEFAULT_CLIP, MUSIC_DIR
-from rd_jax.data import aist, music, seeds
-from rd_jax.errors import UserError
+from rd_jax.data import aist, music
+from rd_jax.errors import UserError, plural
 from rd_jax.evaluation import inputs as evaluation_inputs, protocols
 from rd_jax.evaluation.scoring import beat_align
 from rd_jax.export import FORMATS
@@ -47,7 +47,8 @@ def add_arguments(parser):
                         help=f"bundled CC0 clip (default: {DEFAULT_CLIP}; see rd_jax/assets/music/NOTICE.md)")
     parser.add_argument("--style", metavar="GENRE",
                         help="genre code or name to dance in (default: the clip's style; for --music the "
-                             "genre of an AIST++ music id file name, else the model's first style)")
+                             "genre of an AIST++ music id file name such as mBR0.wav; else, or when the model "
+                             "has no seeds of it, the model's first style, with a note)")
     parser.add_argument("--seconds", type=float, default=DEFAULT_SECONDS,
                         help=f"length of the dance including the 2 s seed (default: {DEFAULT_SECONDS:g})")
     parser.add_argument("--out", type=pathlib.Path, default=DEFAULT_OUT,
@@ -87,10 +88,8 @@ def make_demo(args, formats=FORMATS) -> DemoResult:
         raise UserError(f"--seconds must be longer than the {seed_frames / motion.FPS:g} s seed, "
                         f"got {args.seconds:g}")
     source = args.music if args.music is not None else MUSIC_DIR / BUNDLED_CLIPS[args.clip].file
-    stored = model.stored_seeds()
-    preferred = BUNDLED_CLIPS[args.clip].style if args.music is None else aist.music_file_genre(source)
-    style = seeds.choose_style(args.style, preferred, stored.genres)
-    stored.for_genre(style)  # UserError when the model has no seed of a requested style
+    clip_style = BUNDLED_CLIPS[args.clip].style if args.music is None else None
+    (style,) = song_styles(model, [source], args.style, clip_style)
     settings = rollout_settings(args, model)
     api.check_save(args.out, formats)
 
@@ -111,7 +110,7 @@ def run(args):
     score, protocol = generated_beat_align(joints, music_beats, seed_frames)
 
     start, _ = protocol.score_range
-    print(f"\ndemo: {len(joints) / motion.FPS:g} s of dance ({len(joints)} frames at {motion.FPS} fps, "
+    print(f"\ndemo: {len(joints) / motion.FPS:g} s of dance ({plural(len(joints), 'frame')} at {motion.FPS} fps, "
           f"the first {seed_frames} the seed) in style {style} "
           f"({aist.GENRE_NAMES[aist.genre_index(style)]})")
     print(f"music: {source} ({source_seconds:.2f} s, "
@@ -122,6 +121,7 @@ def run(args):
         print(f"  {name:<7} {path.name}")
     print(f"BeatAlign {score:.3f} over frames [{start}:{len(joints)}] with the {BEAT_PROTOCOL} protocol's "
           f"beat detector (kinematic beats: order-{protocol.beat_order} minima of the root-relative joint "
-          f"speed; {int(music_beats.sum())} beat_track music beats; sigma {protocol.beat_sigma:g} frame)")
+          f"speed; {plural(int(music_beats.sum()), 'beat_track music beat')}; "
+          f"sigma {plural(protocol.beat_sigma, 'frame')})")
     print(f"done in {time.perf_counter() - started:.0f} s")
     return 0

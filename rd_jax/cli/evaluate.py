@@ -5,19 +5,24 @@
         [--music-dir DIR] [--style] --json OUT.json
 
 The protocol (printed and stored in the JSON) fixes fps, crop, zero start and beat detector;
---seed-frames / --frames override the crop and rename the protocol accordingly.
+--seed-frames / --frames override the crop and rename the protocol accordingly. Then come the
+dances scored (one per dance of --pred, see rd_jax.api.evaluate) and the GT set actually used
+(the result's "inputs"), and the metrics.
 """
 from __future__ import annotations
 
 from rd_jax import api
-from rd_jax.data.files import atomic_write_json
-from rd_jax.errors import UserError
+from rd_jax.data.files import atomic_write_json, check_output_file
+from rd_jax.errors import UserError, plural
 from rd_jax.evaluation import inputs, protocols
 from rd_jax.evaluation.scoring import GT_SPLIT_CHOICES
+from rd_jax.export.outputs import FORMAT_SUFFIXES
 
 
 def add_arguments(parser):
-    parser.add_argument("--pred", required=True, help="directory of generated motions (.npy joints / 219-D, .pkl)")
+    parser.add_argument("--pred", required=True,
+                        help="directory of generated motions (.npy joints / 219-D, .pkl), one dance per "
+                             "file name: of NAME.npy, NAME.pkl and NAME_joints.npy the first is scored")
     parser.add_argument("--gt", required=True,
                         help="directory of ground-truth motions, or the AIST++ root with --gt-split")
     parser.add_argument("--gt-split", choices=GT_SPLIT_CHOICES,
@@ -59,13 +64,28 @@ def resolve_protocol(args) -> protocols.Protocol:
     return protocols.get_protocol(args.protocol).with_crop(args.seed_frames, _frames_override(args.frames))
 
 
+def input_lines(record: dict) -> list[str]:
+    """What a result scored (its "inputs"), one line per side."""
+    preference = ", ".join(f"NAME{FORMAT_SUFFIXES[name]}" for name in inputs.DANCE_FORMAT_PREFERENCE)
+    lines = []
+    for side, label in (("generated", "generated"), ("ground_truth", "ground truth")):
+        entry = record[side]
+        unscored = entry["unscored_files"]
+        lines.append(f"{label}: {plural(entry['dances'], 'dance')} from {entry['source']}"
+                     + (f"; not scored: {plural(len(unscored), 'more file')} with other formats of them "
+                        f"(one file per dance, the first of {preference})" if unscored else ""))
+    return lines
+
+
 def run(args):
+    check_output_file(args.json)
     protocol = resolve_protocol(args)
     print(protocol.summary_line())
     result = api.evaluate(args.pred, args.gt, protocol, gt_split=args.gt_split, music_dir=args.music_dir,
                           style=args.style, style_model=args.style_model, gt_beat_align=args.gt_beat_align,
                           joints_fps=args.joints_fps, cache=not args.no_cache, cache_dir=args.cache_dir)
     atomic_write_json(args.json, result)
+    print("\n".join(input_lines(result["inputs"])))
     shown = [key for key in ("FID_k", "FID_g", "Dist_k", "Dist_g", "BeatAlign", "Acc_S",
                                         "GT_Dist_k", "GT_Dist_g", "GT_BeatAlign") if key in result]
     print("  ".join(f"{key} {result[key]:.4f}" for key in shown))

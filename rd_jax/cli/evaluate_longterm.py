@@ -2,7 +2,9 @@
 (rd_jax.evaluation.longterm)."""
 from __future__ import annotations
 
+from rd_jax.cli.evaluate import input_lines
 from rd_jax.data import files
+from rd_jax.errors import plural
 from rd_jax.evaluation import longterm, protocols
 from rd_jax.evaluation.scoring import GT_SPLIT_CHOICES
 
@@ -21,12 +23,15 @@ def add_arguments(parser):
 
 
 def run(args):
+    files.check_output_file(args.json)
+    files.check_output_file(args.plot)
     protocol = protocols.get_protocol(args.protocol)
     print(protocol.summary_line())
     result = longterm.evaluate_longterm(args.pred, args.gt, args.gt_split, protocol, args.interval, args.window)
     longterm.plot_curve(result, args.plot)
     files.atomic_write_json(args.json, result)
+    print("\n".join(input_lines(result["inputs"])))
     for anchor, value, count in zip(result["anchors_s"], result["FID_k"], result["generated_windows"]):
-        print(f"  {anchor:7.1f} s  FID_k {'n/a' if value is None else f'{value:.3f}'}  ({count} windows)")
+        print(f"  {anchor:7.1f} s  FID_k {'n/a' if value is None else f'{value:.3f}'}  ({plural(count, 'window')})")
     print(f"wrote {args.json} and {args.plot}")
     return 0

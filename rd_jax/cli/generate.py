@@ -12,7 +12,8 @@ motion style exemplar. Sample i takes
   and as motion exemplar the stored exemplar i (mod K) of `--style`, or without `--style`
   the seed window itself;
 - without: stored seed i (mod K) of the style and its stored exemplar, where the style is
-  `--style` or the genre of the song's AIST++ music id (mBR0.wav -> BR).
+  `--style`, else the genre of the song's AIST++ music id (mBR0.wav -> BR) when the model has
+  seeds of it, else the model's first style, with a note saying so (the demo's rule too).
 Output files: `<out>/<song>.<ext>`, or `<out>/<song>_sample<i>.<ext>` for several samples;
 frames 0..39 are the seed, frame t is aligned with music time t / 20 s.
 
@@ -27,10 +28,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import pathlib
+import sys
 
 from rd_jax import api
 from rd_jax.data import aist, music
-from rd_jax.errors import UserError
+from rd_jax.errors import UserError, plural
 from rd_jax.export import FORMATS, output_paths
 
 
@@ -46,7 +48,8 @@ def add_arguments(parser):
                              "(at least 40 frames at 20 fps); default: a stored seed of the style")
     parser.add_argument("--style", metavar="GENRE",
                         help=f"genre code ({' '.join(aist.GENRES)}) or name; default: the genre of "
-                             "each song's AIST++ music id")
+                             "each song's AIST++ music id file name (mBR0.wav -> BR) when the model has it, "
+                             "else the model's first style (with a note)")
     parser.add_argument("--seconds", type=float,
                         help="length of each dance including the 2 s seed (default: the song's "
                              "length; a longer dance loops the music)")
@@ -99,13 +102,13 @@ def parse_formats(text: str) -> tuple[str, ...]:
     return formats
 
 
-def music_id_style(path: pathlib.Path) -> str:
-    """Without --style or --seed-motion, a song dances in the genre of its AIST++ music id."""
-    genre = aist.music_file_genre(path)
-    if genre is None:
-        raise UserError(f"{path}: no style to dance in: its name is not an AIST++ music id; "
-                        "pass --style or --seed-motion")
-    return genre
+def song_styles(model: api.Model, songs, style, song_style=None) -> list[str]:
+    """The style of each song (rd_jax.api.choose_style), printing its note as one line."""
+    choices = [api.choose_style(model, song, style, song_style) for song in songs]
+    for choice in choices:
+        if choice.note:
+            print(f"note: {choice.note}", file=sys.stderr)
+    return [choice.style for choice in choices]
 
 
 def run(args):
@@ -117,11 +120,11 @@ def run(args):
     formats = parse_formats(args.formats)
     api.check_save(args.out, formats)
     model = api.load_model(args.checkpoint, args.step)
-    if style is None and args.seed_motion is None:
-        style = [music_id_style(path) for path in args.music]
+    if args.seed_motion is None:
+        style = song_styles(model, args.music, style)
     dances = api.generate(model, args.music, seconds=args.seconds, style=style, seed_motion=args.seed_motion,
                           samples=args.samples, rollout_config=rollout_settings(args, model),
                           per_song_batches=True)
     api.save(dances, args.out, formats)
-    print(f"{len(dances.names)} dance(s) of {len(args.music)} song(s) -> {args.out}")
+    print(f"{plural(len(dances.names), 'dance')} of {plural(len(args.music), 'song')} -> {args.out}")
     return 0

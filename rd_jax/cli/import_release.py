@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pathlib
 
+from rd_jax.errors import plural
 from rd_jax.release_import import import_release
 
 
@@ -26,7 +27,7 @@ def run(args):
           f"{f', {report.frozen_values_checked:,} frozen table values checked' if report.frozen_values_checked else ''}"
           f" -> {report.workdir}")
     if report.unexpected_keys:
-        print(f"ignored {len(report.unexpected_keys)} key(s) the model does not have: "
+        print(f"ignored {plural(len(report.unexpected_keys), 'key')} the model does not have: "
               f"{', '.join(report.unexpected_keys)}")
     if report.absent_unused_keys:
         print(f"absent, set to zero (they reach no output): {', '.join(report.absent_unused_keys)}")

@@ -6,6 +6,7 @@ import pathlib
 
 from rd_jax.data import cache, labels, music
 from rd_jax.data.preprocess import preprocess
+from rd_jax.errors import plural
 
 
 def add_arguments(parser):
@@ -25,8 +26,8 @@ def add_arguments(parser):
 def run(args):
     summary = preprocess(args.aist, args.music, args.out, workers=args.workers,
                          beat_source=args.beat_source, contact_threshold_m_s=args.contact_threshold)
-    print(f"{summary['sequences']} sequences ({summary['computed_sequences']} computed, "
-          f"{summary['too_short']} too short), {summary['music']} music pieces "
+    print(f"{plural(summary['sequences'], 'sequence')} ({summary['computed_sequences']} computed, "
+          f"{summary['too_short']} too short), {plural(summary['music'], 'music piece')} "
           f"({summary['computed_music']} computed), {summary['ignored']} ignored -> "
           f"{pathlib.Path(args.out) / cache.INDEX_NAME}")
     return 0

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import time
 
-from rd_jax.errors import UserError
+from rd_jax.errors import UserError, plural
 from rd_jax.synthdance.styles import STYLE_ORDER
 
 
@@ -34,7 +34,7 @@ def run(args) -> int:
     except FileExistsError as error:
         raise UserError(f"{error}; use --overwrite or choose another --out") from None
     seconds = sum(d.duration_s for d in plan.dances)
-    print(f"wrote {len(plan.dances)} dances ({seconds / 60:.1f} min) and {len(plan.pieces)} "
-          f"music pieces of styles {' '.join(plan.styles)} to {args.out} "
+    print(f"wrote {plural(len(plan.dances), 'dance')} ({seconds / 60:.1f} min) and "
+          f"{plural(len(plan.pieces), 'music piece')} of styles {' '.join(plan.styles)} to {args.out} "
           f"in {time.perf_counter() - start:.1f} s")
     return 0

@@ -12,12 +12,13 @@ from __future__ import annotations
 import pathlib
 import pickle
 import re
+import warnings
 from typing import NamedTuple
 
 import numpy as np
 
 from rd_jax import motion, skeleton
-from rd_jax.errors import DataError
+from rd_jax.errors import DataError, plural
 from rd_jax.data import files, safe_pickle
 
 GENRES = ("BR", "PO", "LO", "MH", "LH", "HO", "WA", "KR", "JS", "JB")
@@ -175,7 +176,7 @@ def read_smpl_motion(path_or_dict, source: str | None = None) -> SmplMotion:
         record, where = load_motion_pkl(path_or_dict), str(path_or_dict)
     missing = [key for key in ("smpl_poses", "smpl_trans") if key not in record]
     if missing:
-        raise DataError(f"{where}: missing key(s) {', '.join(missing)} "
+        raise DataError(f"{where}: {plural(len(missing), 'missing key')}: {', '.join(missing)} "
                         f"(found: {', '.join(map(str, record)) or 'none'})")
     poses = np.asarray(record["smpl_poses"])
     trans = np.asarray(record["smpl_trans"])
@@ -228,20 +229,33 @@ def _read_name_list(path: pathlib.Path) -> list[str]:
     return [line.strip() for line in lines if line.strip()]
 
 
+def split_file_name(split: str) -> str:
+    """The file of a crossmodal split in `<aist>/splits/`."""
+    return f"crossmodal_{split}.txt"
+
+
 def read_split(aist_dir, split: str) -> list[str]:
     """Sequence names of `splits/crossmodal_<split>.txt` (split in train/val/test), stripped."""
     if split not in SPLITS:
         raise DataError(f"unknown split {split!r} (known: {', '.join(SPLITS)})")
-    return _read_name_list(pathlib.Path(aist_dir) / "splits" / f"crossmodal_{split}.txt")
+    return _read_name_list(pathlib.Path(aist_dir) / "splits" / split_file_name(split))
 
 
 def read_splits(aist_dir) -> dict[str, str]:
-    """name -> split for every name listed in the crossmodal split files."""
-    assignment = {}
+    """name -> split for every name listed in the crossmodal split files, in file order (train,
+    val, test). A name listed in several files belongs to the last of them, with a warning
+    naming it and the files."""
+    listed = {}
     for split in SPLITS:
-        for name in read_split(aist_dir, split):
-            assignment[name] = split
-    return assignment
+        for name in dict.fromkeys(read_split(aist_dir, split)):
+            listed.setdefault(name, []).append(split)
+    repeated = {name: splits for name, splits in listed.items() if len(splits) > 1}
+    if repeated:
+        warnings.warn(f"{plural(len(repeated), 'sequence')} listed in more than one split file of "
+                      f"{pathlib.Path(aist_dir) / 'splits'}, each kept in the last: " + "; ".join(
+                          f"{name} ({' and '.join(map(split_file_name, splits))}: {splits[-1]})"
+                          for name, splits in repeated.items()))
+    return {name: splits[-1] for name, splits in listed.items()}
 
 
 def ignore_list_path(aist_dir) -> pathlib.Path | None:

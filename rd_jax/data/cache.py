@@ -171,3 +171,29 @@ def music_entry(music_id: str, num_frames: int, duration_s: float) -> dict:
     return {"music_id": music_id, "genre": genre, "genre_index": aist.genre_index(genre),
             "num_frames": int(num_frames), "duration_s": float(duration_s),
             "file": f"music/{music_id}.npz"}
+
+
+def planned_dataset(sequences, music_durations) -> Dataset:
+    """The Dataset a cache of data not yet written would give, at its lengths with zero
+    contents: enough for a Sampler to say whether it would accept the data.
+
+    sequences: (name, split, duration_s) per sequence; music_durations: music_id -> duration_s.
+    Lengths are at the cache's 20 fps.
+    """
+    records = []
+    for name, split, duration_s in sequences:
+        num_frames = int(round(duration_s * motion.FPS))
+        entry = sequence_entry(name, split, num_frames)
+        records.append(SequenceRecord(name, split, entry["genre"], entry["genre_index"], entry["music_id"],
+                                      np.zeros((num_frames, motion.FRAME_DIM), np.float32),
+                                      np.zeros(num_frames, bool), np.zeros(num_frames, np.int32),
+                                      entry["too_short"]))
+    pieces = {}
+    for music_id, duration_s in music_durations.items():
+        num_frames = int(round(duration_s * motion.FPS))
+        entry = music_entry(music_id, num_frames, duration_s)
+        pieces[music_id] = MusicRecord(music_id, entry["genre"], entry["genre_index"],
+                                       np.zeros((num_frames, music.FEATURE_DIM), np.float32),
+                                       np.zeros(num_frames, np.int32), np.zeros(0, np.int64),
+                                       np.zeros(0, np.int64), float(duration_s))
+    return Dataset(records, pieces, stats={}, info={"beat_source": "onset"})

@@ -15,6 +15,8 @@ import re
 import secrets
 import shutil
 
+from rd_jax.errors import UserError
+
 
 def _running(pid: int) -> bool:
     """Whether process `pid` exists (assumed so where that cannot be asked)."""
@@ -41,6 +43,19 @@ def _remove_stale_temporaries(path: pathlib.Path) -> None:
             candidate.unlink(missing_ok=True)
 
 
+def check_output_file(path) -> pathlib.Path:
+    """UserError when `path` cannot be written as a file: it is a directory, or a folder above it
+    is a file (checked, not created, here; commands call it before their work, and every
+    atomic write does)."""
+    path = pathlib.Path(path)
+    if path.is_dir():
+        raise UserError(f"{path}: is a directory; give a file name")
+    existing = next(parent for parent in path.parents if parent.exists())
+    if not existing.is_dir():
+        raise UserError(f"{path}: {existing} is not a directory")
+    return path
+
+
 @contextlib.contextmanager
 def atomic_path(path, keep_suffix: bool = False):
     """Yield a temporary path next to `path`, moved onto `path` only if the block succeeds.
@@ -49,9 +64,10 @@ def atomic_path(path, keep_suffix: bool = False):
     Temporary names are `.<name>.<pid>-<random>.tmp` (plus the final suffix with
     `keep_suffix`, for tools that infer the format from it), so a killed run leaves only such
     files, and the next write of `path` removes those of writers that are gone. The file is
-    not created here, so whatever writes it gives it the usual permissions.
+    not created here, so whatever writes it gives it the usual permissions. UserError (before
+    the block runs) when `path` cannot be a file (check_output_file).
     """
-    path = pathlib.Path(path)
+    path = check_output_file(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     _remove_stale_temporaries(path)
     temporary = path.with_name(
@@ -71,9 +87,13 @@ def atomic_open(path, mode: str = "wb"):
             yield handle
 
 
-def atomic_write_json(path, obj, indent: int = 1) -> None:
+def atomic_write_text(path, text: str) -> None:
     with atomic_open(path, "w") as handle:
-        json.dump(obj, handle, indent=indent)
+        handle.write(text)
+
+
+def atomic_write_json(path, obj, indent: int = 1) -> None:
+    atomic_write_text(path, json.dumps(obj, indent=indent))
 
 
 @contextlib.contextmanager

@@ -27,9 +27,12 @@ def foot_contacts(joints, fps: float = 60.0, threshold_m_s: float = CONTACT_THRE
     """(T, 24, 3) FK joints -> (T, 2) bool contacts of the (left, right) ankle.
 
     Ankle speed per frame, Savitzky-Golay smoothed (window 9, order 2; shorter odd windows for
-    clips under 9 frames), contact where the smoothed speed is below the threshold.
+    clips under 9 frames), contact where the smoothed speed is below the threshold. A single
+    frame has no speed: no contact (as motion_beats finds no beat in a clip too short for one).
     """
     joints = np.asarray(joints, dtype=np.float64)
+    if len(joints) < 2:
+        return np.zeros((len(joints), 2), dtype=bool)
     speed = _frame_speed(joints[:, [LEFT_ANKLE, RIGHT_ANKLE]], fps)
     window = min(SAVGOL_WINDOW, len(speed) if len(speed) % 2 else len(speed) - 1)
     if window > SAVGOL_ORDER:

@@ -73,6 +73,40 @@ def _decode(path):
         return librosa.load(path, sr=None, mono=False)
 
 
+# What an audio file starts with: (bytes at offset 0, bytes at offset 8 or b"") -> its format.
+_AUDIO_SIGNATURES = ((b"RIFF", b"WAVE", "WAV"), (b"RF64", b"WAVE", "WAV"), (b"fLaC", b"", "FLAC"),
+                     (b"OggS", b"", "Ogg"), (b"ID3", b"", "MP3"), (b"FORM", b"AIFF", "AIFF"),
+                     (b"FORM", b"AIFC", "AIFF"))
+
+
+def _audio_format(header: bytes) -> str | None:
+    """The audio format a file's first 12 bytes announce (WAV, FLAC, Ogg, MP3, AIFF), else None."""
+    for start, at_eight, name in _AUDIO_SIGNATURES:
+        if header.startswith(start) and header[8:12].startswith(at_eight):
+            return name
+    if len(header) >= 2 and header[0] == 0xFF and header[1] & 0xE0 == 0xE0:
+        return "MP3"  # an MPEG audio frame without an ID3 tag
+    return None
+
+
+def _undecodable_reason(path) -> str:
+    """Why a file the decoders refused is not audio they can read, from its size and first bytes
+    (the decoders' own exceptions often carry no text)."""
+    path = pathlib.Path(path)
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as handle:
+            header = handle.read(12)
+    except OSError as error:
+        return f"cannot read the file ({error.strerror or error})"
+    if size == 0:
+        return "the file is empty (0 bytes)"
+    found = _audio_format(header)
+    if found is None:
+        return "not an audio file (unrecognised format; wav, flac, ogg and mp3 are read)"
+    return f"truncated or corrupt {found} file (it starts as {found} but does not decode)"
+
+
 def load_audio(path, min_duration_s: float = MIN_DURATION_S):
     """Read any file librosa/soundfile can decode (wav, flac, ogg, mp3; any rate, mono or
     stereo) as mono float32 at MUSIC_SR. Returns (samples (N,), MUSIC_SR).
@@ -87,8 +121,8 @@ def load_audio(path, min_duration_s: float = MIN_DURATION_S):
         raise DataError(f"{path}: audio file not found")
     try:
         samples, native_sr = _decode(path)
-    except Exception as error:  # soundfile / audioread raise assorted types
-        raise DataError(f"{path}: cannot decode audio ({type(error).__name__}: {error})") from None
+    except Exception:  # soundfile / audioread raise assorted types, often with no message
+        raise DataError(f"{path}: cannot decode audio: {_undecodable_reason(path)}") from None
     if samples.size == 0:
         raise DataError(f"{path}: audio is empty (0 samples)")
     if not np.all(np.isfinite(samples)):

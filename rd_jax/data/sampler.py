@@ -32,7 +32,7 @@ import numpy as np
 
 from rd_jax import motion
 from rd_jax.data import labels, music
-from rd_jax.errors import DataError
+from rd_jax.errors import DataError, plural
 
 VALIDATION_SEED = 0
 
@@ -127,7 +127,7 @@ class Sampler:
                 frames = min(frames, len(own[1]) if own is not None else 0)
             (usable if frames >= self.length and not record.too_short else skipped).append(record)
         if skipped:
-            warnings.warn(f"skipping {len(skipped)} sequence(s) of split {split!r} shorter than "
+            warnings.warn(f"skipping {plural(len(skipped), 'sequence')} of split {split!r} shorter than "
                           f"{self.length} frames{' (or whose music is)' if self.paired else ''}: "
                           + ", ".join(r.name for r in skipped))
         if not usable:
@@ -264,6 +264,15 @@ class Sampler:
             "has_uint32": int(state["has_uint32"]), "uinteger": int(state["uinteger"])}
         self._batches_drawn = int(state["batches_drawn"])
 
+    def check_validation_split(self, split: str = "val") -> list:
+        """The usable dances of `split` that validation_batches draws from; DataError (before
+        any batch is drawn) when the split cannot be validated on: no usable dance, or one
+        whose music exemplar, triplet or motion exemplar this sampler cannot provide."""
+        sequences = self._usable_sequences(split)
+        self._check_music_coverage(sequences)
+        self._check_other_dances(sequences, split)
+        return sequences
+
     def validation_batches(self, split: str = "val", batch_size: int | None = None):
         """Deterministic batches (fixed seed, no mirroring) over the dances of `split`.
 
@@ -275,9 +284,7 @@ class Sampler:
         The last batch may be smaller.
         """
         batch_size = batch_size or self.batch_size
-        sequences = self._usable_sequences(split)
-        self._check_music_coverage(sequences)
-        self._check_other_dances(sequences, split)
+        sequences = self.check_validation_split(split)
         rng = np.random.default_rng(VALIDATION_SEED)
         windows = [(r, start) for r in sequences for start in range(0, self._max_start(r) + 1, self.length)]
         for first in range(0, len(windows), batch_size):
@@ -287,3 +294,13 @@ class Sampler:
                 self._fill(batch, b, rng, record, start)
             yield batch
 
+
+def training_sampler(dataset, *, validation_split: str = "val", **options) -> Sampler:
+    """The Sampler of the train split (options as Sampler's) with `validation_split` checked
+    too, so that every split a training run reads is refused up front: DataError."""
+    sampler = Sampler(dataset, split="train", **options)
+    try:
+        sampler.check_validation_split(validation_split)
+    except DataError as error:
+        raise DataError(f"cannot validate on split {validation_split!r}: {error}") from None
+    return sampler

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
+from typing import NamedTuple
 
 import numpy as np
 
@@ -55,12 +56,32 @@ class StyleSeeds:
         return self.seed_frames[chosen], self.exemplar_frames[chosen]
 
 
-def choose_style(requested: str | None, preferred: str | None, available: list[str]) -> str:
-    """The genre to dance in: `requested` (a code or name) as given, else `preferred` when it is
-    `available` (has stored seeds), else the first available genre."""
+class StyleChoice(NamedTuple):
+    style: str        # genre code to dance in
+    note: str | None  # one line for the user when the song's own style was not available, else None
+
+
+def choose_style(requested: str | None, song, available: list[str], song_style: str | None = None) -> StyleChoice:
+    """The genre a song dances in: the one rule of `generate`, `demo` and rd_jax.generate.
+
+    1. `requested` (a genre code or name), when given;
+    2. else the song's own style, when `available` has it: `song_style` (a bundled clip's), else
+       the genre of the AIST++ music id the file is named after (mBR0.wav -> BR);
+    3. else the model's first style, `available[0]`, with a note that says so and how to
+       choose another.
+    song: the song's path or name. available: genre codes with stored seeds, GENRES order, not empty.
+    """
     if requested is not None:
-        return aist.parse_style(requested)
-    return preferred if preferred in available else available[0]
+        return StyleChoice(aist.parse_style(requested), None)
+    own = song_style if song_style is not None else aist.music_file_genre(song)
+    if own in available:
+        return StyleChoice(own, None)
+    first = available[0]
+    why = ("its name is not an AIST++ music id (such as mBR0.wav)" if own is None else
+           f"the model has no stored seeds of its style {own} ({aist.GENRE_NAMES[aist.genre_index(own)]})")
+    return StyleChoice(first, f"{pathlib.Path(song).name}: {why}; dancing in the model's first style, {first} "
+                              f"({aist.GENRE_NAMES[aist.genre_index(first)]}); choose another with --style "
+                              f"({', '.join(available)})")
 
 
 def _exemplar_start(num_frames: int, window: int) -> int:

@@ -23,7 +23,7 @@ import zipfile
 import numpy as np
 
 from rd_jax.data import safe_pickle
-from rd_jax.errors import TorchCheckpointError
+from rd_jax.errors import TorchCheckpointError, plural
 
 
 # torch's typed storage classes -> numpy dtype; bfloat16 is widened to float32 on reading.
@@ -62,7 +62,7 @@ def _rebuild_tensor(storage, storage_offset, size, stride, requires_grad=False, 
     last = offset + sum((n - 1) * s for n, s in zip(size, stride))
     if last >= len(values):
         raise pickle.UnpicklingError(f"a tensor view (offset {offset}, size {size}, stride {stride}) runs past "
-                                     f"its storage of {len(values)} values")
+                                     f"its storage of {plural(len(values), 'value')}")
     view = np.lib.stride_tricks.as_strided(values[offset:], size, tuple(s * values.itemsize for s in stride),
                                            writeable=False)
     return np.array(view)
@@ -92,7 +92,8 @@ def _storage_reader(archive: zipfile.ZipFile, prefix: str, byteorder: str):
             widen = dtype == "bfloat16"
             dtype = np.dtype(np.uint16 if widen else dtype).newbyteorder("<" if byteorder == "little" else ">")
             if len(raw) < int(numel) * dtype.itemsize:
-                raise pickle.UnpicklingError(f"storage {name} holds {len(raw)} bytes, {int(numel)} values of "
+                raise pickle.UnpicklingError(f"storage {name} holds {plural(len(raw), 'byte')}, "
+                                             f"{plural(int(numel), 'value')} of "
                                              f"{storage_type.name} need {int(numel) * dtype.itemsize}")
             values = np.frombuffer(raw, dtype, count=int(numel)).astype(dtype.newbyteorder("="))
             if widen:  # bfloat16 is the top half of a float32

@@ -5,6 +5,9 @@ AIST++ music id in their names:
 - `.npy` (T, 24, 3): FK joints, y up, metres, already at the protocol's fps;
 - `.npy` (T, 219) or (T, 221): our frame vectors at 20 fps (FK via rd_jax.motion);
 - `.pkl`: an AIST++ motion (60 fps unless it has an "fps" entry), FK of its SMPL poses.
+A folder counts each dance once: files named as `generate` names one dance's formats
+(NAME.npy, NAME.pkl, NAME_joints.npy) are one dance, scored from one of them (see
+one_file_per_dance).
 Music for a music id: `<music_id>.npy`, a beat one-hot at the protocol's fps (as the FACT and
 Bailando caches store them), or an audio file beat-tracked like the training data.
 """
@@ -22,11 +25,19 @@ import numpy as np
 from rd_jax import motion
 from rd_jax.data import aist, music
 from rd_jax.data.files import atomic_open
-from rd_jax.errors import UserError
+from rd_jax.errors import UserError, plural
 from rd_jax.evaluation import features, protocols
 from rd_jax.export.motion_files import read_motion
+from rd_jax.export.outputs import FORMAT_SUFFIXES
 
 MOTION_EXTENSIONS = (".npy", ".pkl")
+# Which file of a dance saved in several formats is scored, best first: frame vectors (full
+# rotations at their known 20 fps), the AIST++ pickle (stores its fps; axis-angle), joints
+# (a rate the file does not store: read at joints_fps).
+DANCE_FORMAT_PREFERENCE = ("npy", "pkl", "joints")
+# Two files of one dance must hold the same joints to this (metres): the formats `generate`
+# writes agree to float32 rounding (about 2e-7 m).
+SAME_DANCE_TOLERANCE_M = 1e-3
 # bump when feature code changes, so cached GT features are recomputed
 FEATURE_CACHE_VERSION = 1
 
@@ -53,6 +64,63 @@ def list_motion_files(directory) -> list[pathlib.Path]:
     if not files:
         raise UserError(f"{directory}: contains no .npy or .pkl motion files")
     return files
+
+
+class DanceFiles(NamedTuple):
+    """The files of a folder, one per dance, and the other files of the same dances."""
+    files: list       # [pathlib.Path] sorted, one per dance: the ones scored
+    unscored: list    # [pathlib.Path] sorted: other formats of those dances
+
+
+def dance_name(path) -> tuple[str, str]:
+    """(dance, format) of a motion file name, as rd_jax.export.outputs names them:
+    "mBR0_joints.npy" -> ("mBR0", "joints"), "mBR0.npy" -> ("mBR0", "npy")."""
+    name, joints_suffix = pathlib.Path(path).name, FORMAT_SUFFIXES["joints"]
+    if name.endswith(joints_suffix) and len(name) > len(joints_suffix):
+        return name[:-len(joints_suffix)], "joints"
+    return pathlib.Path(path).stem, pathlib.Path(path).suffix[1:]
+
+
+def one_file_per_dance(files, fps, joints_fps=None) -> DanceFiles:
+    """Group motion files by dance (dance_name) and keep one file of each, the first format of
+    DANCE_FORMAT_PREFERENCE. The other files of a dance are loaded as load_joints does (at `fps`,
+    joint files at `joints_fps`) and must hold the same joints: UserError naming both files
+    when they differ in length or by more than SAME_DANCE_TOLERANCE_M."""
+    by_dance = {}
+    for path in files:
+        dance, file_format = dance_name(path)
+        by_dance.setdefault(dance, []).append((DANCE_FORMAT_PREFERENCE.index(file_format), pathlib.Path(path)))
+    kept, unscored = [], []
+    for dance, candidates in by_dance.items():
+        candidates.sort()
+        scored = candidates[0][1]
+        if len(candidates) > 1:
+            reference = load_joints(scored, fps, joints_fps)
+            for _, other in candidates[1:]:
+                _check_same_dance(dance, scored, reference, other, load_joints(other, fps, joints_fps), fps)
+                unscored.append(other)
+        kept.append(scored)
+    return DanceFiles(sorted(kept), sorted(unscored))
+
+
+def _check_same_dance(dance, path, joints, other_path, other_joints, fps):
+    """UserError unless two files of `dance` hold the same (T, 24, 3) joints at `fps`."""
+    clash = f"{path} and {other_path} are two files of dance {dance} but hold different motions"
+    advice = "; keep one of them in the folder, or rename one"
+    if len(joints) != len(other_joints):
+        rate = (" (joint files are read at --joints-fps, default the protocol's fps)"
+                if "joints" in (dance_name(path)[1], dance_name(other_path)[1]) else "")
+        raise UserError(f"{clash}: {len(joints)} vs {len(other_joints)} frames at {fps} fps{rate}{advice}")
+    error = np.abs(joints - other_joints)
+    if error.max() > SAME_DANCE_TOLERANCE_M:
+        frame = int(np.unravel_index(np.argmax(error), error.shape)[0])
+        raise UserError(f"{clash}: joints differ by up to {error.max():.3g} m (frame {frame}; "
+                        f"tolerance {SAME_DANCE_TOLERANCE_M:g} m){advice}")
+
+
+def dances_in(directory, fps, joints_fps=None) -> DanceFiles:
+    """The motion files of a directory, one per dance (list_motion_files, one_file_per_dance)."""
+    return one_file_per_dance(list_motion_files(directory), fps, joints_fps)
 
 
 def music_id_of(path) -> str:
@@ -82,7 +150,7 @@ def load_joints(path, fps, joints_fps=None) -> np.ndarray:
     else:
         joints = _file_joints(path, fps, joints_fps)
     if len(joints) < 3:
-        raise UserError(f"{path}: only {len(joints)} frames at {fps} fps; need at least 3")
+        raise UserError(f"{path}: only {plural(len(joints), 'frame')} at {fps} fps; need at least 3")
     return np.asarray(joints, dtype=np.float32)
 
 
@@ -99,7 +167,7 @@ def crop_for_scoring(path, joints, frame_range, zero_start) -> np.ndarray:
     """The frames a protocol scores; UserError if fewer than 3 remain."""
     cropped = protocols.crop(joints, frame_range, zero_start)
     if len(cropped) < 3:
-        raise UserError(f"{path}: {len(joints)} frames leave {len(cropped)} to score in "
+        raise UserError(f"{path}: {plural(len(joints), 'frame')} leave {len(cropped)} to score in "
                         f"[{frame_range[0]}:{frame_range[1] or ''}]; need at least 3")
     return cropped
 

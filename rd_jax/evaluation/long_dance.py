@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from rd_jax import motion
+from rd_jax.errors import plural
 from rd_jax.evaluation import metrics
 
 PELVIS, NECK = 0, 12
@@ -81,7 +82,8 @@ def long_dance_measures(joints, music_beats, seed_frames: int = 40, window_s: fl
     if joints.ndim != 3 or joints.shape[1:] != (24, 3):
         raise ValueError(f"joints must be (T, 24, 3), got {joints.shape}")
     if not seed_frames < len(joints) - 1:
-        raise ValueError(f"a dance of {len(joints)} frames has no generated part after a {seed_frames}-frame seed")
+        raise ValueError(f"a dance of {plural(len(joints), 'frame')} has no generated part after a "
+                         f"{seed_frames}-frame seed")
     if not np.isfinite(joints).all():
         raise ValueError("joints contain NaN or infinite values")
     generated = joints[seed_frames:]

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from rd_jax.data import files
-from rd_jax.errors import UserError
+from rd_jax.errors import UserError, plural
 from rd_jax.evaluation import features, inputs, metrics, protocols, scoring
 from rd_jax.progress import progress_bar
 
@@ -53,7 +53,7 @@ def longterm_curve(pred_files, gt_files, protocol, interval_s, window_s) -> dict
         gt_windows.extend(window_kinetic_features(
             joints, anchor_windows(len(joints), protocol.fps, interval_s, window_s), protocol).values())
     if len(gt_windows) < 2:
-        raise UserError(f"the ground truth has {len(gt_windows)} windows of {window_s:g} s at "
+        raise UserError(f"the ground truth has {plural(len(gt_windows), 'window')} of {window_s:g} s at "
                         f"{interval_s:g} s anchors; need at least 2")
     per_anchor = {}
     for path in progress_bar(pred_files, desc="generated", unit="file"):
@@ -103,10 +103,13 @@ def plot_curve(result, path):
 
 
 def evaluate_longterm(pred_dir, gt, gt_split, protocol, interval_s: float, window_s: float) -> dict:
-    """The curve of longterm_curve for a folder of generated dances against ground truth (a
-    folder, or the AIST++ root with gt_split as in rd_jax.evaluation.scoring)."""
-    pred_files = inputs.list_motion_files(pred_dir)
-    if len(pred_files) < 2:
-        raise UserError(f"{pred_dir}: FID needs at least 2 generated files, found {len(pred_files)}")
-    gt_files = scoring.ground_truth_files(gt, gt_split, protocol)
-    return longterm_curve(pred_files, gt_files, protocol, interval_s, window_s)
+    """The curve of longterm_curve for a folder of generated dances (one file per dance, as
+    rd_jax.evaluation.scoring.evaluate reads them) against ground truth (a folder, or the
+    AIST++ root with gt_split as there), with the "inputs" record of scoring.evaluate."""
+    generated = inputs.dances_in(pred_dir, protocol.fps)
+    if len(generated.files) < 2:
+        raise UserError(f"{pred_dir}: FID needs at least 2 generated dances, found {len(generated.files)}")
+    reference = scoring.ground_truth(gt, gt_split, protocol)
+    result = longterm_curve(generated.files, reference.files, protocol, interval_s, window_s)
+    result["inputs"] = scoring.inputs_record(str(pred_dir), generated, reference)
+    return result

@@ -10,6 +10,7 @@ import dataclasses
 
 import numpy as np
 
+from rd_jax.errors import plural
 from rd_jax.evaluation import features
 
 BEAT_DIRECTIONS = ("motion", "music")
@@ -71,14 +72,16 @@ class Protocol:
         return summary
 
     def summary_line(self) -> str:
+        """The settings in one line; the GT actually used is the result's inputs (its gt_set is
+        only the one behind the protocol's published numbers)."""
         start, stop = self.score_range
         beats = (f"kinematic beats order {self.beat_order}"
                  f"{' root-relative' if self.beat_root_relative else ''}"
                  if self.beat_direction == "motion"
                  else f"mean over music beats, speed smoothed sigma {self.beat_smoothing_sigma:g}")
         return (f"protocol {self.name}: {self.fps} fps, frames [{start}:{'' if stop is None else stop}]"
-                f"{', zero start' if self.zero_start else ''}, GT {self.gt_set}, "
-                f"BeatAlign {beats}, sigma {self.beat_sigma:g} frames, kinetic {self.kinetic_variant}")
+                f"{', zero start' if self.zero_start else ''}, "
+                f"BeatAlign {beats}, sigma {plural(self.beat_sigma, 'frame')}, kinetic {self.kinetic_variant}")
 
 
 PROTOCOLS = {

@@ -24,6 +24,7 @@ import numpy as np
 
 from rd_jax import motion, skeleton
 from rd_jax.data.files import atomic_open
+from rd_jax.errors import plural
 from rd_jax.export.files import ExportError, check_frames
 
 CENTIMETRES_PER_METRE = 100.0
@@ -276,8 +277,8 @@ def read_bvh(path) -> tuple[np.ndarray, float]:
     num_channels = sum(len(joint.channels) for joint in joints)
     if num_frames < 1 or len(rows) != num_frames or any(len(row) != num_channels for row in rows):
         widths = sorted({len(row) for row in rows})
-        raise ExportError(f"{path}: header says {num_frames} frames of {num_channels} channels, "
-                          f"found {len(rows)} frame lines with {widths} values")
+        raise ExportError(f"{path}: header says {plural(num_frames, 'frame')} of {plural(num_channels, 'channel')}, "
+                          f"found {plural(len(rows), 'frame line')} with {widths} values")
     values = np.array(rows)
     if not np.isfinite(values).all():
         raise ExportError(f"{path}: frame values contain NaN or infinity")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from rd_jax import motion
-from rd_jax.errors import ExportError
+from rd_jax.errors import ExportError, plural
 
 
 def check_frames(frames, *, name: str = "frames") -> np.ndarray:
@@ -32,7 +32,7 @@ def check_frames(frames, *, name: str = "frames") -> np.ndarray:
     bad = ~np.isfinite(array)
     if bad.any():
         first = int(np.argwhere(bad.any(axis=-1))[0, 0])
-        raise ExportError(f"{name}: {int(bad.any(axis=-1).sum())} frame(s) contain NaN or infinity "
+        raise ExportError(f"{name}: NaN or infinity in {plural(int(bad.any(axis=-1).sum()), 'frame')} "
                          f"(first at frame {first})")
     return array
 

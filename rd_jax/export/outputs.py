@@ -22,7 +22,7 @@ from rd_jax import motion, skeleton
 from rd_jax.data import aist
 from rd_jax.export.bvh import write_bvh
 from rd_jax.data.files import atomic_open
-from rd_jax.errors import UserError
+from rd_jax.errors import UserError, plural
 from rd_jax.export.files import ExportError, check_frames
 from rd_jax.export.footlock import foot_lock
 from rd_jax.export.video import write_stick_figure_video
@@ -35,7 +35,8 @@ def output_paths(out_stem, formats=FORMATS) -> dict[str, Path]:
     """format -> file path for `out_stem`; ExportError for an unknown format."""
     unknown = sorted(set(formats) - set(FORMAT_SUFFIXES))
     if unknown:
-        raise ExportError(f"unknown output format(s) {', '.join(unknown)} (known: {', '.join(FORMATS)})")
+        raise ExportError(f"{plural(len(unknown), 'unknown output format')}: {', '.join(unknown)} "
+                          f"(known: {', '.join(FORMATS)})")
     stem = Path(out_stem)
     return {name: stem.with_name(stem.name + FORMAT_SUFFIXES[name]) for name in FORMATS if name in formats}
 

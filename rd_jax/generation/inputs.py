@@ -13,7 +13,7 @@ import numpy as np
 
 from rd_jax import motion, skeleton
 from rd_jax.data import labels, music
-from rd_jax.errors import UserError
+from rd_jax.errors import UserError, plural
 
 # Largest entry-wise distance of a stored 3x3 block from the nearest rotation that still counts
 # as a rotation matrix (float32 files written by this project are within 1e-6).
@@ -30,22 +30,31 @@ def _check_rotations(path, pose):
                         f"{deviation[frame]:.3g} from the nearest rotation); is this a frame-vector file?")
 
 
+def _labelling_rate(pose, fps: float) -> tuple[np.ndarray, float, int]:
+    """(T, 219) frame vectors at `fps` -> (frames, their rate, step to 20 fps): a whole multiple of
+    20 fps is kept (contacts are labelled there, as in training, then every step-th frame
+    kept), any other rate is interpolated to 20 fps (step 1)."""
+    ratio = fps / motion.FPS
+    if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+        return motion.resample(pose, fps, motion.FPS), float(motion.FPS), 1  # the caller projects rotations back
+    return pose, fps, int(round(ratio))
+
+
 def seed_frames_at_20fps(pose, fps: float, contact_threshold_m_s: float = labels.CONTACT_THRESHOLD_M_S):
     """(T, 219) frame vectors at `fps` -> (T20, 221) float32 at 20 fps with foot contacts.
 
     Rotation blocks are projected onto the nearest rotation, so the clip is exactly what the
     rollout would feed back.
     """
-    pose = np.asarray(pose, dtype=np.float64)
-    ratio = fps / motion.FPS
-    if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
-        pose = motion.resample(pose, fps, motion.FPS)  # rotations are projected back below
-        fps = motion.FPS
+    return _labelled(*_labelling_rate(np.asarray(pose, dtype=np.float64), fps), contact_threshold_m_s)
+
+
+def _labelled(pose, fps: float, step: int, contact_threshold_m_s: float) -> np.ndarray:
+    """Frame vectors at a labelling rate (_labelling_rate) -> (T20, 221) float32 with contacts."""
     root, rotations, _ = motion.unpack_frames(pose)
     rotations = skeleton.orthonormalize(rotations)
     joints = skeleton.forward_kinematics(rotations, root)
     contacts, _ = labels.sequence_labels(joints, fps, contact_threshold_m_s)
-    step = int(round(fps / motion.FPS))
     frames = motion.pack_frames(root[::step], rotations[::step], contacts.astype(np.float64))
     return frames.astype(np.float32)
 
@@ -55,14 +64,17 @@ def seed_clip(pose, fps: float, name, contact_threshold_m_s: float = labels.CONT
     """(T, 219) finite frame vectors at `fps` -> (T20, 221) float32 frames at 20 fps, T20 >= min_frames.
 
     Raises UserError naming `name` (the file) when the blocks are not rotations or the clip
-    has fewer than `min_frames` frames at 20 fps.
+    has fewer than `min_frames` frames at 20 fps (checked before any labelling, which needs
+    a few frames).
     """
     _check_rotations(name, pose)
-    frames = seed_frames_at_20fps(pose, fps, contact_threshold_m_s)
-    if len(frames) < min_frames:
-        raise UserError(f"{name}: seed motion has {len(frames)} frames at {motion.FPS} fps "
-                        f"({len(pose)} at {fps:g} fps); at least {min_frames} are needed")
-    return frames
+    at_labelling_rate, labelling_fps, step = _labelling_rate(np.asarray(pose, dtype=np.float64), fps)
+    frames_at_20fps = -(-len(at_labelling_rate) // step)
+    if frames_at_20fps < min_frames:
+        source = "" if fps == motion.FPS else f" ({len(pose)} at {fps:g} fps)"
+        raise UserError(f"{name}: seed motion has {plural(frames_at_20fps, 'frame')} at {motion.FPS} fps{source}; "
+                        f"at least {min_frames} are needed")
+    return _labelled(at_labelling_rate, labelling_fps, step, contact_threshold_m_s)
 
 
 def seed_windows(frames, count: int, window: int = motion.WINDOW) -> np.ndarray:

@@ -16,6 +16,7 @@ import re
 
 import numpy as np
 
+from rd_jax.errors import plural
 from rd_jax.model.attention import sinusoidal_positions
 from rd_jax.model.config import ModelConfig, get_config
 
@@ -188,7 +189,7 @@ def check_frozen_table(key: str, table: np.ndarray, rows_needed: int):
     """ReleaseLayoutError unless a checkpoint's frozen sinusoid table is the one the model computes."""
     expected = sinusoidal_positions(len(table), table.shape[1], zero_first_row=True)
     if len(table) < rows_needed:
-        raise ReleaseLayoutError(f"{key} has {len(table)} rows, the model needs {rows_needed}")
+        raise ReleaseLayoutError(f"{key} has {plural(len(table), 'row')}, the model needs {rows_needed}")
     deviation = float(np.abs(table.astype(np.float64) - expected).max())
     if deviation > 1e-6:
         raise ReleaseLayoutError(f"{key} differs from the release's sinusoid table by up to {deviation:.3g}")

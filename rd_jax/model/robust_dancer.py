@@ -11,6 +11,7 @@ import jax
 import numpy as np
 
 from rd_jax import motion
+from rd_jax.errors import plural
 from rd_jax.model import conditioning
 from rd_jax.model.config import ModelConfig
 from rd_jax.model.encoders import motion_style_encoder, music_style_encoder, pool_style
@@ -59,7 +60,7 @@ class RobustDancer(nn.Module):
             if history is None or history_mask is None:
                 raise ValueError("this model uses the long-history encoder: pass history and history_mask")
             if history.shape[1] < c.key_window + c.predict:
-                raise ValueError(f"history has {history.shape[1]} frames; at least "
+                raise ValueError(f"history has {plural(history.shape[1], 'frame')}; at least "
                                  f"{c.key_window + c.predict} are needed for one key")
             keys, values = self.history_keys(history), self.history_frame_values(history)
             if c.history_query == "history":

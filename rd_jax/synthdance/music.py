@@ -144,23 +144,16 @@ def synthesize_piece(style: MusicStyle, bpm: float, duration_s: float, first_bea
         basses[offset] = np.tanh(style.distortion * bass) / np.tanh(style.distortion) if style.distortion else bass
     for bar in range(num_bars):
         chord_offset = style.progression[bar % len(style.progression)]
-        chord, bass = chords[chord_offset], basses[chord_offset]
+        # (steps it plays on, sound, gain, louder on the beat?), mixed in this order
+        voices = ((style.kick, kick, 0.9, True), (style.snare, snare, 0.9, False),
+                  (style.clap, clap, 0.7, False), (style.hat, hat, 0.12, True),
+                  (style.open_hat, open_hat, 0.06, False), (style.bass_steps, basses[chord_offset], 0.3, False),
+                  (style.chord_steps, chords[chord_offset], 0.08, False))
         for step in range(STEPS_PER_BAR):
             at = first_beat_s + (bar * STEPS_PER_BAR + step) * step_s
             accent = 1.0 if step % STEPS_PER_BEAT == 0 else 0.6
-            if step in style.kick:
-                _place(track, kick, at, sr, 0.9 * accent)
-            if step in style.snare:
-                _place(track, snare, at, sr, 0.9)
-            if step in style.clap:
-                _place(track, clap, at, sr, 0.7)
-            if step in style.hat:
-                _place(track, hat, at, sr, 0.12 * accent)
-            if step in style.open_hat:
-                _place(track, open_hat, at, sr, 0.06)
-            if step in style.bass_steps:
-                _place(track, bass, at, sr, 0.3)
-            if step in style.chord_steps:
-                _place(track, chord, at, sr, 0.08)
+            for steps, sound, gain, accented in voices:
+                if step in steps:
+                    _place(track, sound, at, sr, gain * accent if accented else gain)
     track *= 0.9 / max(np.max(np.abs(track)), 1e-9)
     return track.astype(np.float32), beat_times(bpm, first_beat_s, duration_s)

@@ -27,11 +27,13 @@ import os
 import pathlib
 import shutil
 import tempfile
+import warnings
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from rd_jax.data import aist
+from rd_jax.errors import DataError
 from rd_jax.progress import progress_bar
 from rd_jax.synthdance import moves
 from rd_jax.synthdance.music import AUDIO_SR, beat_times, synthesize_piece
@@ -44,6 +46,11 @@ TEST_UNPAIRED_SECONDS = 24.0    # long enough for the 22 s robustdancer scoring 
 DANCERS_PER_STYLE = 3
 POSE_JITTER_RAD = 0.015         # per repeat of a phrase: repeats are close, not identical
 MAX_FIRST_BEAT_S = 0.5
+# Dances per style besides the two test dances, at least: a val dance and a paired and an
+# unpaired training dance. Any --minutes that asks for fewer plans this smallest world.
+MIN_OTHER_DANCES = 3
+# How many more dances per style size_warning tries when looking for a trainable world.
+TRAINABLE_SEARCH = 20
 
 
 @dataclass(frozen=True)
@@ -84,6 +91,21 @@ def _rng(seed: int, *keys: int) -> np.random.Generator:
     return np.random.default_rng([seed, *keys])
 
 
+def _requested_other_dances(minutes_per_style: float) -> int:
+    """Dances per style besides its two test dances that `minutes_per_style` asks for."""
+    return int(round((minutes_per_style * 60 - 2 * TEST_UNPAIRED_SECONDS) / np.mean(DANCE_SECONDS)))
+
+
+def _other_dances(minutes_per_style: float) -> int:
+    """Dances per style besides its two test dances: as asked, at least MIN_OTHER_DANCES."""
+    return max(MIN_OTHER_DANCES, _requested_other_dances(minutes_per_style))
+
+
+def _minutes_for(other_dances: int) -> float:
+    """The --minutes per style that plans `other_dances` dances besides the two test dances."""
+    return (2 * TEST_UNPAIRED_SECONDS + other_dances * float(np.mean(DANCE_SECONDS))) / 60
+
+
 def plan_world(num_styles: int = 4, minutes_per_style: float = 2.5, seed: int = 0) -> WorldPlan:
     """Decide every piece and dance (names, splits, tempi, lengths) without rendering any."""
     if not 1 <= num_styles <= len(STYLE_ORDER):
@@ -107,8 +129,7 @@ def plan_world(num_styles: int = 4, minutes_per_style: float = 2.5, seed: int = 
         test_piece = next(p for p in style_pieces if p.split == "test")
         train_pieces = [p for p in style_pieces if p.split == "train"]
         roles = [("test", True, test_piece), ("test", False, test_piece)]
-        # at least one val dance and one paired and one unpaired training dance per style
-        others = max(3, int(round((minutes_per_style * 60 - 2 * TEST_UNPAIRED_SECONDS) / np.mean(DANCE_SECONDS))))
+        others = _other_dances(minutes_per_style)
         val_count = 2 if others >= 5 else 1
         paired_train = min(len(train_pieces), max(1, (others - val_count) // 3))
         # val: one unpaired dance, plus a paired one when there are enough dances
@@ -133,6 +154,44 @@ def plan_world(num_styles: int = 4, minutes_per_style: float = 2.5, seed: int = 
             dances.append(DancePlan(name, code, split, paired, piece.music_id, bpm, first_beat,
                                     round(duration, 3), dancer, choreography))
     return WorldPlan(seed, codes, tuple(pieces), tuple(dances))
+
+
+def training_refusal(plan: WorldPlan) -> str | None:
+    """Why `train` would refuse this world, or None: the training Sampler's checks (unpaired,
+    its default window and history) on the planned train and val splits and music."""
+    from rd_jax.data.cache import planned_dataset
+    from rd_jax.data.sampler import training_sampler
+
+    dataset = planned_dataset([(d.name, d.split, d.duration_s) for d in plan.dances],
+                              {p.music_id: p.duration_s for p in plan.pieces})
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # short sequences: `train` says which it skips
+            training_sampler(dataset, batch_size=1, seed=0)
+    except DataError as error:
+        return str(error)
+    return None
+
+
+def size_warning(plan: WorldPlan, minutes_per_style: float) -> str | None:
+    """What is wrong with the size of `plan`, planned for `minutes_per_style`, in one line, or
+    None: minutes below the smallest world (which is planned instead), or a world `train`
+    would refuse, with the --minutes of the next larger world of its seed that it accepts."""
+    problems = []
+    if _requested_other_dances(minutes_per_style) < MIN_OTHER_DANCES:
+        problems.append(f"--minutes {minutes_per_style:g} is below the smallest SynthDance world, about "
+                        f"{_minutes_for(MIN_OTHER_DANCES):g} minutes per style (2 test dances and "
+                        f"{MIN_OTHER_DANCES} others), which is written instead")
+    refusal = training_refusal(plan)
+    if refusal is not None:
+        others = _other_dances(minutes_per_style)
+        trainable = next((more for more in range(others + 1, others + 1 + TRAINABLE_SEARCH)
+                          if training_refusal(plan_world(len(plan.styles), _minutes_for(more), plan.seed)) is None),
+                         None)
+        advice = ("" if trainable is None else
+                  f"; --minutes {_minutes_for(trainable):g} gives a world it accepts with seed {plan.seed}")
+        problems.append(f"`train` will refuse this world ({refusal}){advice}")
+    return "; ".join(problems) or None
 
 
 @dataclass(frozen=True)
@@ -264,7 +323,8 @@ def write_world(out_dir, num_styles: int = 4, minutes_per_style: float = 2.5, se
 
     Everything is written to a temporary sibling directory that replaces `out_dir` only when
     complete, so an interrupted run leaves no half-written dataset. An existing non-empty
-    `out_dir` is an error unless `overwrite`.
+    `out_dir` is an error unless `overwrite`. A world smaller than asked for, or one `train`
+    would refuse, gives a warning first (size_warning).
     """
     out_dir = pathlib.Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
@@ -272,6 +332,9 @@ def write_world(out_dir, num_styles: int = 4, minutes_per_style: float = 2.5, se
     if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
         raise FileExistsError(f"{out_dir}: directory is not empty (pass overwrite to replace it)")
     plan = plan_world(num_styles, minutes_per_style, seed)
+    problem = size_warning(plan, minutes_per_style)
+    if problem is not None:
+        warnings.warn(problem)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     staging = pathlib.Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:

@@ -6,6 +6,7 @@ import jax.numpy as jnp
 
 from rd_jax import motion
 from rd_jax.data.sampler import empty_batch
+from rd_jax.errors import plural
 from rd_jax.model import losses
 from rd_jax.model.config import ModelConfig
 from rd_jax.model.robust_dancer import RobustDancer, feedback_frames
@@ -63,7 +64,8 @@ def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, str
     """
     window, predict = model.config.window, model.config.predict
     if not 1 <= stride <= predict or steps % stride:
-        raise ValueError(f"self-fed stride must be in 1..{predict} and divide the {steps} steps, got {stride}")
+        raise ValueError(f"self-fed stride must be in 1..{predict} and divide the {plural(steps, 'step')}, "
+                         f"got {stride}")
     # Style and history keys/values do not change between the steps: computed once.
     context = model.apply(variables, batch["music_exemplar"], batch["motion_exemplar"], batch["history"],
                           batch["history_mask"], method=RobustDancer.context)

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from rd_jax.errors import UserError
+from rd_jax.errors import UserError, plural
 
 DATA_AXIS = "data"
 
@@ -80,7 +80,7 @@ def batch_sharded(mesh: Mesh) -> NamedSharding:
 
 def check_batch_size(batch_size: int, mesh: Mesh):
     if batch_size % mesh.size:
-        raise UserError(f"batch size {batch_size} is not divisible by the {mesh.size} devices "
+        raise UserError(f"batch size {batch_size} is not divisible by the {plural(mesh.size, 'device')} "
                          f"of the data-parallel mesh")
 
 

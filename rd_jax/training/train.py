@@ -8,9 +8,11 @@ uninterrupted run bit for bit.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import pathlib
+import shutil
 from typing import Sequence
 
 import jax
@@ -24,11 +26,6 @@ from rd_jax.errors import CheckpointError, UserError
 from rd_jax.model.robust_dancer import RobustDancer, init_params as init_model_params
 from rd_jax.progress import progress_bar
 from rd_jax.training import checkpoint, config as config_lib, objective, parallel, state as state_lib
-
-
-def _write_atomically(path: pathlib.Path, text: str):
-    with files.atomic_open(path, "w") as handle:
-        handle.write(text)
 
 
 class MetricsLog:
@@ -46,7 +43,7 @@ class MetricsLog:
                     continue
                 if record.get("step", 0) <= resume_step:
                     kept.append(line + "\n")
-        _write_atomically(path, "".join(kept))
+        files.atomic_write_text(path, "".join(kept))
         self._file = open(path, "a")
         self._tensorboard = _tensorboard_writer(path.parent)
 
@@ -106,12 +103,29 @@ def evaluate(eval_step, params, sampler, data_config, mesh) -> dict:
 
 
 def make_sampler(dataset, config: config_lib.TrainConfig):
-    from rd_jax.data.sampler import Sampler
+    """The training split's Sampler, the validation split checked too (sampler.training_sampler):
+    a split the run cannot use fails here, before any compilation."""
+    from rd_jax.data.sampler import training_sampler
     c = config.model
-    return Sampler(dataset, split="train", batch_size=config.batch_size, seed=config.seed,
-                   paired=config.data.paired, history_frames=config.data.history_frames,
-                   mirror=config.data.mirror, window=c.window, predict=c.predict + config.self_fed_steps,
-                   beat_cap=c.beat_cap)
+    return training_sampler(dataset, validation_split=config.data.validation_split, batch_size=config.batch_size,
+                            seed=config.seed, paired=config.data.paired, history_frames=config.data.history_frames,
+                            mirror=config.data.mirror, window=c.window, predict=c.predict + config.self_fed_steps,
+                            beat_cap=c.beat_cap)
+
+
+@contextlib.contextmanager
+def _removed_if_refused(workdir: pathlib.Path):
+    """Create `workdir` for the setup in the block; when the block refuses the run (a
+    UserError) and the workdir, or a folder above it, did not exist before, remove what was
+    created, so a refused run leaves nothing behind. A pre-existing workdir is never removed."""
+    created = next((folder for folder in reversed((workdir, *workdir.parents)) if not folder.exists()), None)
+    workdir.mkdir(parents=True, exist_ok=True)
+    try:
+        yield
+    except UserError:
+        if created is not None:
+            shutil.rmtree(created, ignore_errors=True)
+        raise
 
 
 def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
@@ -125,7 +139,6 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     if (workdir / workdir_lib.IMPORTED_MARKER).exists():
         raise CheckpointError(f"{workdir} holds an imported model, not a training run; fine-tune it "
                               f"in a new workdir with --init-from {workdir}")
-    workdir.mkdir(parents=True, exist_ok=True)
     config = config_lib.with_feature_statistics(config, dataset.stats)
     config_dict = config.to_dict()
     check_workdir_config(workdir, config_dict)
@@ -133,6 +146,7 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
 
     mesh = parallel.make_mesh(devices)
     parallel.check_batch_size(config.batch_size, mesh)
+    sampler = make_sampler(dataset, config)
     if primary:
         tqdm.tqdm.write(f"training on {mesh.size} {mesh.devices.flat[0].platform} device(s) "
                         f"in {jax.process_count()} process(es)")
@@ -143,17 +157,17 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
                                      self_fed_stride=config.self_fed_stride)
     optimizer = state_lib.make_optimizer(config)
     schedule = state_lib.learning_rate_schedule(config)
-    sampler = make_sampler(dataset, config)
 
     init_rng, base_rng = jax.random.split(jax.random.key(config.seed))
     init_params = lambda rng: init_model_params(model, rng, config.data.history_frames)
     abstract_params = jax.eval_shape(init_params, init_rng)
     abstract_opt_state = jax.eval_shape(optimizer.init, abstract_params)
 
-    manager = workdir_lib.open_manager(workdir, config.keep_checkpoints)
-    restored = checkpoint.restore_latest(manager, abstract_params, abstract_opt_state, config_dict, replicated)
-    if restored is None and config.init_from:
-        start = initial_params(config.init_from, abstract_params)
+    with _removed_if_refused(workdir):  # the refusals that need the workdir: its checkpoints, --init-from
+        manager = workdir_lib.open_manager(workdir, config.keep_checkpoints)
+        restored = checkpoint.restore_latest(manager, abstract_params, abstract_opt_state, config_dict, replicated)
+        start = initial_params(config.init_from, abstract_params) if restored is None and config.init_from else None
+    if start is not None:
         create = lambda params: state_lib.create_train_state(params, optimizer)
         train_state = jax.jit(create, out_shardings=replicated)(start)
     elif restored is None:
@@ -169,7 +183,7 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
         tqdm.tqdm.write(f"resumed from step {start_step}")
     base_rng = jax.device_put(base_rng, replicated)
     if primary:
-        _write_atomically(workdir / workdir_lib.CONFIG_FILE, json.dumps(config_dict, indent=2) + "\n")
+        files.atomic_write_text(workdir / workdir_lib.CONFIG_FILE, json.dumps(config_dict, indent=2) + "\n")
         if not (workdir / seeds.STYLE_SEEDS_FILE).exists():
             # Lets `generate` condition on a genre without the training data at hand.
             seeds.save_style_seeds(dataset, workdir / seeds.STYLE_SEEDS_FILE, window=config.model.window)
