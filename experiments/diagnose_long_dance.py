@@ -1,7 +1,8 @@
-"""Why long dances fail: three measurements on a trained model, its training cache and songs.
+"""Why long dances fail: five measurements on a trained model, its training cache and songs.
 
     .venv/bin/python experiments/diagnose_long_dance.py --model WORKDIR --cache CACHE
-        --music SONG [--music ...] [--seconds 120] [--json OUT.json]
+        --music SONG [--music ...] [--seconds 120] [--beat-seconds 60] [--only beats|dynamics]
+        [--json OUT.json]
 
 1. Music domain gap: each song's music features standardised with the model's training
    statistics (mean |z| and the share of |z| > 3; the training music's own values beside), and
@@ -16,6 +17,16 @@
    relative to uniform attention (1 = uniform, i.e. unused), and the attention mass on the 5 %
    of keys whose 10-frame window is closest (L2, standardised) to the query's window, against
    the 5 % a uniform attention puts there: repeated phrases are where it should look.
+4. Does the dance follow its beat context? Per song, 4 dances of --beat-seconds (the stored
+   seeds of the song's style, the model's rollout defaults) with the song's beat_track beats as
+   the beat context, and 4 with those beats moved by half a beat period. Each dance's BeatAlign
+   (rd_jax.evaluation.long_dance) of its generated frames against both beat sets: a model that
+   follows its context scores higher against the beats it was given, whichever they are.
+5. Does the model predict the data's motion? Teacher-forced on 3 training batches of 64 (the
+   data's own window, the dance read as recorded and with the sampler's time_warp of 0.25):
+   the rotation MSE of its 7 predicted frames against repeating the window's last frame, and
+   the MSE of its frame-to-frame changes (rd_jax.model.losses.velocity_loss) against
+   predicting no change at all.
 """
 from __future__ import annotations
 
@@ -30,9 +41,14 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # run from anywhere
 
+import rd_jax  # noqa: E402
 from rd_jax import motion  # noqa: E402
+from rd_jax.evaluation import long_dance  # noqa: E402
 from rd_jax.data import files, music  # noqa: E402
 from rd_jax.data.cache import load_cache  # noqa: E402
+from rd_jax.data.sampler import Sampler  # noqa: E402
+from rd_jax.model import losses  # noqa: E402
+from rd_jax.training import objective  # noqa: E402
 from rd_jax.data import seeds  # noqa: E402
 from rd_jax.generation import inputs, rollout  # noqa: E402
 from rd_jax.model import RobustDancer, conditioning  # noqa: E402
@@ -114,22 +130,84 @@ def history_use(config, params, model, dataset, start: int = 160, every: int = 2
             "mass_on_nearest_5pct_mean": float(np.mean(masses)), "uniform_mass_on_nearest_5pct": 0.05}
 
 
+def beat_following(model_dir, songs, seconds: float, samples: int = 4) -> dict:
+    model = rd_jax.load_model(model_dir, "latest")
+    report = {"seconds": seconds, "samples": samples, "songs": {}}
+    for path in songs:
+        song = rd_jax.music_features(path)
+        beats = song.beat_frames
+        half = int(round(np.median(np.diff(beats)) / 2))
+        contexts = {"song_beats": beats, "half_period_later": beats + half}
+        scores = {}
+        for given, context in contexts.items():
+            dances = rd_jax.generate(model, song._replace(beat_frames=context), seconds=seconds, samples=samples,
+                                     beats="beat_track", progress=False)
+            length = dances.joints.shape[1]
+            scores[given] = {}
+            for scored, events in contexts.items():
+                generated = events[(events >= model.config.window) & (events < length)] - model.config.window
+                scores[given][scored] = float(np.mean([long_dance.beat_alignment(j[model.config.window:], generated)
+                                                       for j in dances.joints]))
+        report["songs"][path.name] = {
+            "beat_align": scores,
+            # > 0 when the dances score higher against the beats they were given than against the others
+            "margin_for_the_given_beats": float(np.mean([scores[g][g] - scores[g][o] for g, o in
+                                                         (("song_beats", "half_period_later"),
+                                                          ("half_period_later", "song_beats"))]))}
+    return report
+
+
+def one_step_dynamics(config, params, model, dataset, history_frames: int = 120) -> dict:
+    report = {}
+    for warp in (0.0, 0.25):
+        sampler = Sampler(dataset, batch_size=64, seed=1, history_frames=history_frames, time_warp=warp,
+                          window=config.window, predict=config.predict, beat_cap=config.beat_cap)
+        sums = np.zeros(4)
+        for _ in range(3):
+            batch = sampler.next_batch()
+            prediction, _, terms = objective.evaluate_batch(model, {"params": params}, batch)
+            target = batch["motion"][:, config.window:]
+            last = batch["motion"][:, config.window - 1]
+            unchanged = np.repeat(last[:, None], config.predict, axis=1)
+            sums += [float(terms["rotation"]), float(np.mean(np.square(target - unchanged)[..., motion.ROTATIONS])),
+                     float(losses.velocity_loss(prediction, target, last)),
+                     float(losses.velocity_loss(unchanged, target, last))]
+        mean = sums / 3
+        report[f"time_warp_{warp:g}"] = {"rotation_mse": mean[0], "rotation_mse_repeating_the_last_frame": mean[1],
+                                         "velocity_mse": mean[2], "velocity_mse_of_no_change": mean[3]}
+    return report
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--model", type=pathlib.Path, required=True)
     parser.add_argument("--cache", type=pathlib.Path, required=True)
     parser.add_argument("--music", type=pathlib.Path, action="append", default=[])
     parser.add_argument("--seconds", type=float, default=120.0)
+    parser.add_argument("--beat-seconds", type=float, default=60.0, help="length of measurement 4's dances")
+    parser.add_argument("--only", choices=("beats", "dynamics"), help="measurement 4 or 5 only")
     parser.add_argument("--json", type=pathlib.Path)
     args = parser.parse_args(argv)
     loaded = load_checkpoint_for_inference(args.model, "latest")
     config, model = loaded.model_config, RobustDancer(loaded.model_config)
     dataset = load_cache(args.cache, beat_cap=config.beat_cap)
+    if args.only:
+        report = {"model": str(args.model), "step": loaded.step}
+        if args.only == "beats":
+            report["beat_following"] = beat_following(args.model, args.music, args.beat_seconds)
+        else:
+            report["one_step_dynamics"] = one_step_dynamics(config, loaded.params, model, dataset)
+        print(json.dumps(report, indent=1))
+        if args.json is not None:
+            files.atomic_write_json(args.json, report)
+        return 0
     stored = seeds.load_style_seeds(args.model / seeds.STYLE_SEEDS_FILE)
     report = {"model": str(args.model), "step": loaded.step,
               "music_gap": music_gap(config, dataset, args.music),
               "input_drift": input_drift(config, loaded.params, model, dataset, stored, args.music, args.seconds),
-              "history_use": history_use(config, loaded.params, model, dataset) if config.use_long_history else None}
+              "history_use": history_use(config, loaded.params, model, dataset) if config.use_long_history else None,
+              "beat_following": beat_following(args.model, args.music, args.beat_seconds),
+              "one_step_dynamics": one_step_dynamics(config, loaded.params, model, dataset)}
     print(json.dumps(report, indent=1))
     if args.json is not None:
         files.atomic_write_json(args.json, report)

@@ -256,3 +256,59 @@ def test_validation_batches_are_deterministic_and_cover_the_split(dataset):
     b = make(dataset, batch_size=4)
     list(b.validation_batches("val"))
     chex.assert_trees_all_equal(a.next_batch(), b.next_batch())
+
+
+def test_time_warp_reads_the_dance_at_a_tempo_that_changes_at_every_beat(dataset):
+    """A dance whose root x is its frame index (beats every 10 frames, contacts switching every 10
+    frames): a warped window's root x is the source time it was read at."""
+    sampler = make(dataset, time_warp=0.25)
+    length = 400
+    t = np.arange(length, dtype=np.float32)
+    root = np.stack([t, np.ones_like(t), np.zeros_like(t)], axis=1)
+    rotations = np.broadcast_to(np.eye(3, dtype=np.float32), (length, 24, 3, 3))
+    contacts = np.stack([(t // 10) % 2, 1 - (t // 10) % 2], axis=1)
+    from rd_jax import motion
+    record = dataclasses.make_dataclass("Record", ["frames", "motion_beats"])(
+        motion.pack_frames(root, rotations, contacts).astype(np.float32), t % 10 == 5)
+    rng = np.random.default_rng(3)
+    gaps = []
+    for _ in range(20):
+        frames, beats = sampler._warped_window(rng, record)
+        chex.assert_shape([frames, beats], [(47, 221), (47,)])
+        source = frames[:, 0].astype(np.float64)
+        rates = np.diff(source)
+        assert (rates > np.exp(-0.25) - 1e-4).all() and (rates < np.exp(0.25) + 1e-4).all(), rates
+        np.testing.assert_allclose(frames[:, 3:219], np.tile(np.eye(3).ravel(), 24)[None].repeat(47, 0), atol=1e-6)
+        np.testing.assert_array_equal(frames[:, 219:], contacts[np.round(source).astype(int)])
+        # a beat (countdown 0) wherever the window passes a source beat, within half a frame of it
+        zeros = np.flatnonzero(beats == 0)
+        np.testing.assert_allclose(source[zeros] % 10, 5, atol=0.5 * np.exp(0.25) + 1e-4)
+        half = 0.5 * np.exp(0.25)
+        inner = np.count_nonzero((np.arange(400) % 10 == 5) & (np.arange(400) > source[0] + half) & (np.arange(400) < source[-1] - half))
+        outer = np.count_nonzero((np.arange(400) % 10 == 5) & (np.arange(400) >= source[0] - half) & (np.arange(400) <= source[-1] + half))
+        assert inner <= len(zeros) <= outer
+        # frames-to-next-beat counts down to those beats (after the last, to one beyond the window)
+        np.testing.assert_array_equal(beats[:zeros[-1] + 1], music.frames_to_next_beat(zeros, zeros[-1] + 1))
+        assert (beats[zeros[-1] + 1:] >= 47 - np.arange(zeros[-1] + 1, 47)).all()
+        gaps.extend(np.diff(zeros))
+    # the tempo moves both ways: beat gaps of 10 source frames last from 8 to 12 frames
+    assert min(gaps) <= 8 and max(gaps) >= 12 and 10 in gaps, sorted(gaps)
+
+
+def test_time_warp_is_for_unpaired_training_batches_only(dataset):
+    with pytest.raises(DataError, match="unpaired training only"):
+        make(dataset, paired=True, time_warp=0.2)
+    with pytest.raises(DataError, match="time_warp must be in"):
+        make(dataset, time_warp=-0.1)
+    plain, warped = make(dataset), make(dataset, time_warp=0.2)
+    assert "time_warp" not in plain.config and warped.config["time_warp"] == 0.2
+    # validation windows are read as recorded
+    for a, b in zip(plain.validation_batches("val"), warped.validation_batches("val")):
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key])
+    train_motion = {r.name: r.frames for r in dataset.split("train") if not r.too_short}
+    batch = warped.next_batch()
+    assert sum(find_window(m, train_motion) is not None for m in batch["motion"]) < 16
+    from rd_jax.training import train
+    config = train.build_config("tiny", ["data.time_warp=0.2"])
+    assert train.make_sampler(dataset, config).config["time_warp"] == 0.2

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rd_jax.model.losses import LossWeights, reconstruction_losses, total_loss, triplet_loss
+from rd_jax.model.losses import LossWeights, reconstruction_losses, total_loss, triplet_loss, velocity_loss
 
 
 def frames_with(root, rotation, contact, shape=(2, 7)):
@@ -56,3 +56,27 @@ def test_total_loss_weights_the_terms_as_in_the_paper():
     np.testing.assert_allclose(terms["total"], loss)
     weights = LossWeights(rotation=0.0, root=1.0, contact=0.0, triplet=0.0)
     np.testing.assert_allclose(total_loss(prediction, target, anchor, positive, negative, weights)[0], 1.0)
+
+
+def test_velocity_loss_compares_frame_changes_from_the_windows_last_frame():
+    rng = np.random.default_rng(0)
+    prediction, target = rng.normal(size=(2, 7, 221)), rng.normal(size=(2, 7, 221))
+    previous = rng.normal(size=(2, 221))
+    predicted = np.diff(np.concatenate([previous[:, None], prediction], axis=1), axis=1)
+    actual = np.diff(np.concatenate([previous[:, None], target], axis=1), axis=1)
+    expected = np.mean(np.square(predicted - actual)[..., :219])  # contacts left out
+    np.testing.assert_allclose(velocity_loss(jnp.asarray(prediction), jnp.asarray(target), jnp.asarray(previous)),
+                               expected, rtol=1e-5)
+    # a prediction off by a constant everywhere pays only at its first frame
+    shifted = target + 0.5
+    np.testing.assert_allclose(velocity_loss(jnp.asarray(shifted), jnp.asarray(target), jnp.asarray(previous)),
+                               0.25 / 7, rtol=1e-5)
+    anchor, positive, negative = jnp.zeros((2, 4)), jnp.ones((2, 4)), jnp.ones((2, 4)) * 2
+    plain_loss, plain = total_loss(prediction, target, anchor, positive, negative)
+    assert "velocity" not in plain  # weight 0: not computed, the paper's loss
+    weights = LossWeights(velocity=10.0)
+    loss, terms = total_loss(prediction, target, anchor, positive, negative, weights, previous=previous)
+    np.testing.assert_allclose(terms["velocity"], expected, rtol=1e-5)
+    np.testing.assert_allclose(loss, plain_loss + 10.0 * expected, rtol=1e-5)
+    with pytest.raises(ValueError, match="last frame"):
+        total_loss(prediction, target, anchor, positive, negative, weights)

@@ -63,6 +63,40 @@ def test_loss_is_teacher_forced_reconstruction_plus_triplet_on_music_style():
     assert float(noisy_1) != float(noisy_2)
 
 
+def test_velocity_weight_adds_the_frame_change_error_from_the_windows_last_frame():
+    model, params, batch = one_layer_model_and_batch(np.random.default_rng(1), batch_size=2)
+    plain = objective.make_loss_fn(model)
+    weighted = objective.make_loss_fn(model, losses.LossWeights(velocity=3.0))
+    (plain_loss, plain_terms), (loss, terms), (prediction, _, _) = jax.jit(
+        lambda: (plain(params, batch, jax.random.key(0), True), weighted(params, batch, jax.random.key(0), True),
+                 objective.evaluate_batch(model, {"params": params}, batch)))()
+    expected = losses.velocity_loss(prediction, batch["motion"][:, 40:], batch["motion"][:, 39])
+    assert "velocity" not in plain_terms
+    np.testing.assert_allclose(terms["velocity"], expected, rtol=1e-5)
+    np.testing.assert_allclose(loss, plain_loss + 3.0 * expected, rtol=1e-5)
+
+
+def test_teacher_forced_weight_adds_the_prediction_from_the_datas_own_window():
+    import pytest
+
+    steps = 3
+    model, params, batch = one_layer_model_and_batch(np.random.default_rng(2), batch_size=2, self_fed_steps=steps)
+    self_fed = objective.make_loss_fn(model, self_fed_steps=steps)
+    both = objective.make_loss_fn(model, self_fed_steps=steps, teacher_forced_weight=2.0)
+    data_batch = dict(batch, motion=batch["motion"][:, steps:], beats=batch["beats"][:, steps:])
+    (self_fed_loss, self_fed_terms), (loss, terms), (prediction, _, _) = jax.jit(
+        lambda: (self_fed(params, batch, jax.random.key(0), True), both(params, batch, jax.random.key(0), True),
+                 objective.evaluate_batch(model, {"params": params}, data_batch)))()
+    expected, _ = losses.pose_loss(prediction, data_batch["motion"][:, 40:], losses.LossWeights())
+    np.testing.assert_allclose(terms["teacher_forced"], expected, rtol=1e-5)
+    np.testing.assert_allclose(loss, self_fed_loss + 2.0 * expected, rtol=1e-5)
+    # the data's window, not the self-fed one: another prediction
+    assert abs(float(terms["teacher_forced"]) - float(self_fed_terms["rotation"] + 0.2 * self_fed_terms["root"]
+                                                       + 0.02 * self_fed_terms["contact"])) > 1e-4
+    with pytest.raises(ValueError, match="needs self_fed_steps"):
+        config_lib.apply_overrides(config_lib.get_preset("tiny"), ["teacher_forced_weight=1.0"])
+
+
 def test_input_noise_perturbs_pose_values_only_and_is_keyed():
     window = np.zeros((4, 40, 221), np.float32)
     window[..., 219:] = 1.0

@@ -15,6 +15,12 @@ One sample for a dance d of style s (W = window, N = predict, L = W + N, H = his
   style            the genre index s
 With `mirror`, each sample is mirrored with probability 0.5: its motion, motion exemplar and
 history together (beats and music are unchanged by a reflection).
+With `time_warp` = a > 0 (unpaired only; training batches, not validation), the L frames are
+read from the dance played at a tempo that changes at every motion beat: each interval between
+two beats lasts its length divided by exp(u), u ~ U(-a, a), drawn per sample and interval, the
+frames interpolated in between (rotations projected back onto rotations, contacts of the nearer
+frame) and the beats moved with it. The dance's past then no longer tells when its next accent
+comes; only its frames-to-next-beat do, which a rollout takes from the music.
 
 Exemplar, positive and negative music come from the pieces of the split's dances (paired
 exemplars and beats from the dance's own piece, wherever it is in the cache). Sequences flagged too short in the cache or
@@ -64,13 +70,22 @@ class Sampler:
 
     def __init__(self, dataset, *, split: str = "train", batch_size: int, seed: int,
                  paired: bool = False, history_frames: int = 120, mirror: bool = True,
-                 window: int = motion.WINDOW, predict: int = motion.PREDICT, beat_cap: int = motion.BEAT_CAP):
+                 window: int = motion.WINDOW, predict: int = motion.PREDICT, beat_cap: int = motion.BEAT_CAP,
+                 time_warp: float = 0.0):
         if batch_size < 1 or window < 1 or predict < 1 or history_frames < 1 or beat_cap < 1:
             raise DataError("batch_size, window, predict, history_frames and beat_cap must be >= 1")
+        if not 0.0 <= time_warp < 1.0:
+            raise DataError(f"time_warp must be in [0, 1) (the largest |log tempo ratio|), got {time_warp}")
+        if time_warp and paired:
+            raise DataError("time_warp applies to unpaired training only: a paired dance's beats come from "
+                            "its music, which a warp of the dance would leave behind")
         self.dataset = dataset
         self.config = {"split": split, "batch_size": int(batch_size), "paired": bool(paired),
                        "history_frames": int(history_frames), "mirror": bool(mirror),
                        "window": int(window), "predict": int(predict), "beat_cap": int(beat_cap)}
+        if time_warp:  # only then, so that earlier runs' sampler states still restore
+            self.config["time_warp"] = float(time_warp)
+        self.time_warp = float(time_warp)
         self.window, self.length = window, window + predict
         self.history_frames, self.beat_cap = history_frames, beat_cap
         self.batch_size, self.paired, self.mirror = batch_size, paired, mirror
@@ -186,16 +201,21 @@ class Sampler:
         start = rng.integers(0, len(array) - length + 1)
         return array[start:start + length]
 
-    def _fill(self, batch, b, rng, record, start):
-        """Write sample b: dance `record` with its L-frame window starting at `start`."""
+    def _fill(self, batch, b, rng, record, start, warped=None):
+        """Write sample b: dance `record` with its L-frame window starting at `start`, or the
+        (frames, frames-to-next-beat) of `warped` (_warped_window) in its place."""
         stop = start + self.length
-        batch["motion"][b] = record.frames[start:stop]
+        if warped is not None:
+            batch["motion"][b], batch["beats"][b] = warped
+        else:
+            batch["motion"][b] = record.frames[start:stop]
         if self.paired:
             _, own_features, own_beats = self._all_music[record.music_id]
             batch["beats"][b] = own_beats[start:stop]
             batch["music_exemplar"][b] = own_features[start:start + self.window]
         else:
-            batch["beats"][b] = self._frames_to_next_motion_beat(record)[start:stop]
+            if warped is None:
+                batch["beats"][b] = self._frames_to_next_motion_beat(record)[start:stop]
             exemplar_ids = self._exemplar_candidates(record)
             batch["music_exemplar"][b] = self._window(
                 rng, self._music[exemplar_ids[rng.integers(len(exemplar_ids))]][1], self.window)
@@ -212,6 +232,34 @@ class Sampler:
         batch["history"][b, :valid] = self._window(rng, history_source, valid)
         batch["history_mask"][b, :valid] = True
         batch["style"][b] = record.genre_index
+
+    def _warped_window(self, rng, record):
+        """(L, 221) frames and (L,) int32 frames-to-next-beat of `record` at a tempo that
+        changes at every motion beat (see the module docstring), or None when the dance has
+        fewer than two beats or its warped length is under L frames."""
+        beats = np.flatnonzero(record.motion_beats)
+        last = len(record.frames) - 1
+        if len(beats) < 2:
+            return None
+        rates = np.exp(rng.uniform(-self.time_warp, self.time_warp, len(beats) - 1))
+        warped_beats = beats[0] + np.concatenate([[0.0], np.cumsum(np.diff(beats) / rates)])
+        # the knots map warped time to the dance's time; before the first and after the last beat at tempo 1
+        warped_knots = np.concatenate([[0.0], warped_beats, [warped_beats[-1] + last - beats[-1]]])
+        source_knots = np.concatenate([[0.0], beats, [last]]).astype(np.float64)
+        span = int(np.floor(warped_knots[-1])) + 1
+        if span < self.length:
+            return None
+        start = int(rng.integers(0, span - self.length + 1))
+        source = np.interp(start + np.arange(self.length), warped_knots, source_knots)
+        lower = np.minimum(np.floor(source).astype(np.int64), last)
+        upper = np.minimum(lower + 1, last)
+        weight = (source - lower)[:, None]
+        frames = (1.0 - weight) * record.frames[lower] + weight * record.frames[upper]
+        frames = motion.rigid_frames(frames)
+        nearer = np.where(weight[:, 0] < 0.5, lower, upper)
+        frames[:, motion.CONTACTS] = record.frames[nearer, motion.CONTACTS]
+        moved = np.round(warped_beats).astype(np.int64) - start
+        return frames.astype(np.float32), music.frames_to_next_beat(moved[moved >= 0], self.length, self.beat_cap)
 
     def _frames_to_next_motion_beat(self, record):
         if record.name not in self._motion_beats:
@@ -240,7 +288,8 @@ class Sampler:
         for b in range(self.batch_size):
             record = self._sequences[rng.integers(len(self._sequences))]
             start = int(rng.integers(0, self._max_start(record) + 1))
-            self._fill(batch, b, rng, record, start)
+            warped = self._warped_window(rng, record) if self.time_warp else None
+            self._fill(batch, b, rng, record, start, warped)
         flips = rng.random(self.batch_size) < 0.5 if self.mirror else np.zeros(self.batch_size, bool)
         self._batches_drawn += 1
         return self._mirror(batch, flips)

@@ -1,6 +1,8 @@
 """Training losses (SPEC §3): weighted reconstruction MSEs and a triplet loss on music style.
 
-total = 1 · MSE(rotations) + 0.2 · MSE(root) + 0.02 · MSE(contacts) + 0.1 · triplet(margin 3).
+total = 1 · MSE(rotations) + 0.2 · MSE(root) + 0.02 · MSE(contacts) + 0.1 · triplet(margin 3),
+plus, as an option (weight 0 in the paper), a velocity term: the MSE of the pose's frame-to-frame
+changes, the first from the window's last frame.
 """
 from __future__ import annotations
 
@@ -20,6 +22,9 @@ class LossWeights:
     margin: float = 3.0
     # Added to each difference before its norm, as torch's pairwise_distance does (the release: 1e-6).
     triplet_eps: float = 0.0
+    # Weight of velocity_loss (0: not computed, as the paper). Frame changes are where a dance's
+    # timing is: the rotation MSE barely changes when a predicted accent comes a few frames late.
+    velocity: float = 0.0
 
 
 def reconstruction_losses(prediction, target) -> dict:
@@ -34,6 +39,16 @@ def reconstruction_losses(prediction, target) -> dict:
     return {"rotation": jnp.mean(error[..., motion.ROTATIONS]),
             "root": jnp.mean(error[..., motion.ROOT]),
             "contact": jnp.mean(error[..., motion.CONTACTS])}
+
+
+def velocity_loss(prediction, target, previous):
+    """(B, n, 221) predicted and target frames, (B, 221) the input window's last frame -> the
+    MSE over batch, frames and the 219 pose channels of the frame-to-frame changes (the first
+    from `previous`), predicted against target."""
+    previous = previous[:, None].astype(jnp.float32)
+    predicted = jnp.diff(jnp.concatenate([previous, prediction.astype(jnp.float32)], axis=1), axis=1)
+    actual = jnp.diff(jnp.concatenate([previous, target.astype(jnp.float32)], axis=1), axis=1)
+    return jnp.mean(jnp.square(predicted - actual)[..., :motion.POSE_DIM])
 
 
 def euclidean_distance(a, b, eps: float = 0.0):
@@ -53,17 +68,31 @@ def triplet_loss(anchor, positive, negative, margin: float = 3.0, eps: float = 0
         euclidean_distance(anchor, positive, eps) - euclidean_distance(anchor, negative, eps) + margin, 0.0))
 
 
+def pose_loss(prediction, target, weights: LossWeights = LossWeights(), previous=None):
+    """-> (the weighted sum of the pose terms, {"rotation", "root", "contact"[, "velocity"]}):
+    total_loss without the triplet term (see there)."""
+    terms = reconstruction_losses(prediction, target)
+    total = weights.rotation * terms["rotation"] + weights.root * terms["root"] + weights.contact * terms["contact"]
+    if weights.velocity:
+        if previous is None:
+            raise ValueError("the velocity loss needs the input window's last frame (previous)")
+        terms["velocity"] = velocity_loss(prediction, target, previous)
+        total = total + weights.velocity * terms["velocity"]
+    return total, terms
+
+
 def total_loss(prediction, target, anchor_style, positive_style, negative_style,
-               weights: LossWeights = LossWeights()):
-    """-> (scalar loss, {"rotation", "root", "contact", "triplet", "total"} terms).
+               weights: LossWeights = LossWeights(), previous=None):
+    """-> (scalar loss, {"rotation", "root", "contact", "triplet", "total"} terms, and
+    "velocity" when weights.velocity > 0).
 
     prediction/target (B, n, 221); the three style vectors (B, d) are the music style of the
-    music exemplar, of a same-style window (positive) and of another style's window (negative).
+    music exemplar, of a same-style window (positive) and of another style's window (negative);
+    previous (B, 221), the input window's last frame, is needed for the velocity term.
     """
-    terms = reconstruction_losses(prediction, target)
+    pose, terms = pose_loss(prediction, target, weights, previous)
     terms["triplet"] = triplet_loss(anchor_style, positive_style, negative_style, weights.margin,
                                     weights.triplet_eps)
-    total = (weights.rotation * terms["rotation"] + weights.root * terms["root"]
-             + weights.contact * terms["contact"] + weights.triplet * terms["triplet"])
+    total = pose + weights.triplet * terms["triplet"]
     terms["total"] = total
     return total, terms

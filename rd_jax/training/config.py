@@ -28,6 +28,9 @@ class DataConfig:
     # the model config, so the checkpoint carries them to generation.
     normalize_motion: bool = False
     normalize_music: bool = False
+    # Largest |log tempo ratio| of the per-beat tempo changes of training windows (unpaired only;
+    # rd_jax.data.sampler): 0 reads the dances as recorded, as the paper.
+    time_warp: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,6 +62,10 @@ class TrainConfig:
     # Frames kept from each self-fed model call (1..predict, dividing self_fed_steps): a longer
     # self-fed horizon at the same cost (see rd_jax.training.objective.self_fed_window).
     self_fed_stride: int = 1
+    # With self_fed_steps: weight of the same prediction made from the data's own window (the
+    # frames the self-fed ones replace), added to the loss, so the model also learns the data's
+    # frame-to-frame dynamics; 0 = only the self-fed prediction.
+    teacher_forced_weight: float = 0.0
     # A workdir whose best checkpoint's parameters start the run instead of a fresh
     # initialisation (fine-tuning, e.g. an imported release); "" = none. Its model config is the
     # run's (see rd_jax.training.train.build_config).
@@ -75,6 +82,9 @@ class TrainConfig:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.self_fed_steps < 0:
             raise ValueError(f"self_fed_steps must be at least 0, got {self.self_fed_steps}")
+        if self.teacher_forced_weight < 0 or (self.teacher_forced_weight and not self.self_fed_steps):
+            raise ValueError("teacher_forced_weight must be >= 0 and needs self_fed_steps > 0 (without them "
+                             f"the loss is teacher-forced already), got {self.teacher_forced_weight}")
         if not 1 <= self.self_fed_stride <= self.model.predict or self.self_fed_steps % self.self_fed_stride:
             raise ValueError(f"self_fed_stride must be in 1..{self.model.predict} and divide self_fed_steps "
                              f"({self.self_fed_steps}), got {self.self_fed_stride}")

@@ -81,7 +81,7 @@ def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, str
 
 def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossWeights(),
                  input_noise: float = 0.0, self_fed_steps: int = 0, height_noise: float = 0.0,
-                 self_fed_stride: int = 1):
+                 self_fed_stride: int = 1, teacher_forced_weight: float = 0.0):
     """loss_fn(params, batch, rng, deterministic) -> (total loss, {"rotation", "root",
     "contact", "triplet"}): prediction of frames W+K..W+K+n-1 from the window of frames
     K..W+K-1, plus the triplet loss on the music style of the exemplar vs. the
@@ -92,8 +92,10 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
     targets stay the data's, so the model learns to steer its own slightly wrong frames back
     to the dance instead of compounding them, which is what the autoregressive rollout needs
     (scheduled sampling / auto-conditioning); `self_fed_stride` frames per model call (see
-    self_fed_window). When not deterministic, the input frames also get `input_noise` (see noisy_window) and
-    `height_noise` (see height_shifted_window).
+    self_fed_window). With `teacher_forced_weight` w > 0 (and K > 0) the loss adds w times the
+    pose terms of the same targets predicted from the data's window (frames K..W+K-1), reported
+    as "teacher_forced". When not deterministic, the input frames also get `input_noise` (see
+    noisy_window) and `height_noise` (see height_shifted_window).
     """
     window, predict = model.config.window, model.config.predict
 
@@ -102,6 +104,7 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
         generation_rng, style_rng, noise_rng = jax.random.split(rng, 3)
         height_rng = jax.random.fold_in(noise_rng, 1)
         inputs = _model_inputs(batch, window)
+        data_window = batch["motion"][:, self_fed_steps:self_fed_steps + window]
         if self_fed_steps:
             inputs["motion_window"] = self_fed_window(model, variables, batch, self_fed_steps,
                                                        self_fed_stride)
@@ -109,10 +112,17 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
         if not deterministic:
             inputs["motion_window"] = height_shifted_window(
                 noisy_window(inputs["motion_window"], noise_rng, input_noise), height_rng, height_noise)
+            data_window = height_shifted_window(noisy_window(data_window, noise_rng, input_noise), height_rng,
+                                                height_noise)
         targets = batch["motion"][:, window + self_fed_steps:window + self_fed_steps + predict]
         _, loss, terms = _predict_and_score(model, variables, inputs, batch, targets, weights, deterministic,
                                             {"dropout": generation_rng}, {"dropout": style_rng})
         terms.pop("total")
+        if teacher_forced_weight:
+            outputs = model.apply(variables, **dict(inputs, motion_window=data_window), deterministic=deterministic,
+                                  rngs={"dropout": jax.random.fold_in(generation_rng, 1)})
+            terms["teacher_forced"], _ = losses.pose_loss(outputs["prediction"], targets, weights, data_window[:, -1])
+            loss = loss + teacher_forced_weight * terms["teacher_forced"]
         return loss, terms
 
     return loss_fn
@@ -128,7 +138,7 @@ def _predict_and_score(model, variables, inputs, batch, targets, weights, determ
         deterministic, method=RobustDancer.encode_music_style, rngs=style_rngs)
     positive, negative = jnp.split(contrast, 2)
     loss, terms = losses.total_loss(outputs["prediction"], targets, outputs["music_style"], positive, negative,
-                                    weights)
+                                    weights, previous=inputs["motion_window"][:, -1])
     return outputs["prediction"], loss, terms
 
 

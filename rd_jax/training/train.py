@@ -110,7 +110,7 @@ def make_sampler(dataset, config: config_lib.TrainConfig):
     return training_sampler(dataset, validation_split=config.data.validation_split, batch_size=config.batch_size,
                             seed=config.seed, paired=config.data.paired, history_frames=config.data.history_frames,
                             mirror=config.data.mirror, window=c.window, predict=c.predict + config.self_fed_steps,
-                            beat_cap=c.beat_cap)
+                            beat_cap=c.beat_cap, time_warp=config.data.time_warp)
 
 
 @contextlib.contextmanager
@@ -154,7 +154,8 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     model = RobustDancer(config.model)
     loss_fn = objective.make_loss_fn(model, config.loss, input_noise=config.input_noise,
                                      self_fed_steps=config.self_fed_steps, height_noise=config.height_noise,
-                                     self_fed_stride=config.self_fed_stride)
+                                     self_fed_stride=config.self_fed_stride,
+                                     teacher_forced_weight=config.teacher_forced_weight)
     optimizer = state_lib.make_optimizer(config)
     schedule = state_lib.learning_rate_schedule(config)
 
