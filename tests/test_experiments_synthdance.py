@@ -160,3 +160,25 @@ def test_run_all_rebundles_a_new_training_of_the_same_length(tiny_checkpoint, tm
     manager.close()
     assert not bundle_model.holds(other, out)
     assert not bundle_model.holds(tiny_checkpoint, tmp_path / "no_bundle_yet")
+
+
+def test_the_bundle_carries_the_runs_latest_rollout_defaults(tiny_checkpoint, tmp_path):
+    """rollout is resumable: a run resumed with other rollout defaults has them in its config.json
+    only, and generation reads them from there; so does its bundle."""
+    import json
+    import shutil
+
+    import bundle_model
+    from rd_jax import workdir
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_checkpoint, run)
+    config = json.loads((run / "config.json").read_text())
+    config["steps"] = workdir.load_checkpoint_for_inference(run, "latest").step
+    config["rollout"] = {**config["rollout"], "dropout_sampling": True, "sampling_dropout": 0.25}
+    (run / "config.json").write_text(json.dumps(config))
+    assert workdir.load_checkpoint_for_inference(run, "latest").config["rollout"]["sampling_dropout"] == 0.25
+    out = bundle_model.bundle(run, tmp_path / "bundle")
+    bundled = workdir.load_checkpoint_for_inference(out, "latest").config
+    assert bundled["rollout"]["sampling_dropout"] == 0.25 and bundled["rollout"]["dropout_sampling"]
+    assert json.loads((out / "config.json").read_text())["rollout"] == config["rollout"]

@@ -56,6 +56,8 @@ def bundle(run: pathlib.Path, out: pathlib.Path = BUNDLE) -> pathlib.Path:
     run_config = json.loads((run / "config.json").read_text())
     step = run_config["steps"]
     params, saved_config, step = workdir_lib.load_params(run, str(step))
+    if "rollout" in run_config:  # resumable: the run's latest rollout defaults, as generation reads them
+        saved_config = {**saved_config, "rollout": run_config["rollout"]}
     temporary = out.with_name(out.name + ".tmp")
     shutil.rmtree(temporary, ignore_errors=True)
     temporary.mkdir(parents=True)
