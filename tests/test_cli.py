@@ -60,3 +60,33 @@ def test_interrupt_is_one_line_and_exit_status_130(tmp_path):
     assert "Traceback" not in err
     assert [line for line in err.splitlines() if line.strip() and not line.startswith("synthdance:")] == ["interrupted"]
     assert out == "" and list(tmp_path.iterdir()) == []
+
+
+def test_an_interrupt_swallowed_by_a_gc_callback_still_stops_the_command(monkeypatch, capsys):
+    """Ctrl-C that lands in a garbage-collector callback (JAX registers one) is printed as
+    "Exception ignored" and dropped by Python; the command must still stop: one line, 130."""
+    import gc
+
+    from rd_jax import cli
+    from rd_jax.cli import demo
+
+    def interrupted_once(phase, info):
+        gc.callbacks.remove(interrupted_once)
+        raise KeyboardInterrupt
+
+    def work(args):
+        gc.callbacks.append(interrupted_once)
+        gc.collect()
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:  # the command's work, which the interrupt must stop
+            time.sleep(0.01)
+        return 0
+
+    monkeypatch.setattr(demo, "run", work)
+    started = time.monotonic()
+    assert cli.main(["demo"]) == cli.INTERRUPTED
+    assert time.monotonic() - started < 5
+    assert interrupted_once not in gc.callbacks
+    err = capsys.readouterr().err
+    assert "Exception ignored" not in err and "Traceback" not in err
+    assert err.strip().splitlines() == ["interrupted"]

@@ -281,3 +281,43 @@ def test_import_is_atomic_when_a_late_step_fails(state, dims_file, tmp_path, mon
     with pytest.raises(OSError, match="disk full"):
         import_release(DATA / "state_dict_small.pt", tmp_path / "w", dims=DIMS)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_without_torch_an_imported_model_dances_in_an_mp4(aist_tree, aist_cache, dims_file, tmp_path):
+    """The whole path a user without torch takes: import the .pt, then `demo --model`; any
+    `import torch` on the way fails (a finder that refuses it, first on sys.meta_path)."""
+    import subprocess
+    import sys
+
+    import imageio_ffmpeg
+
+    without_torch = ("import sys\n"
+                     "class NoTorch:\n"
+                     "    def find_spec(self, name, path=None, target=None):\n"
+                     "        if name.split('.')[0] == 'torch':\n"
+                     "            raise ImportError('torch is not installed')\n"
+                     "sys.meta_path.insert(0, NoTorch())\n"
+                     "from rd_jax.cli import run\n"
+                     "run()\n")
+
+    def rd_jax(*args):
+        return subprocess.run([sys.executable, "-c", without_torch, *map(str, args)], capture_output=True, text=True,
+                              timeout=600)
+
+    refused = subprocess.run([sys.executable, "-c", without_torch.replace("from rd_jax.cli import run\nrun()", "import torch")],
+                             capture_output=True, text=True)
+    assert refused.returncode == 1 and "torch is not installed" in refused.stderr  # the block works
+    imported = tmp_path / "imported"
+    result = rd_jax("import-release", DATA / "state_dict_small.pt", "--out", imported, "--dims", dims_file,
+                    "--seeds-from", aist_cache)
+    assert result.returncode == 0, result.stderr
+    out = tmp_path / "dance"
+    result = rd_jax("demo", "--model", imported, "--music", aist_tree.music_dir / "mPO1.wav", "--seconds", 3,
+                    "--out", out)
+    assert result.returncode == 0, result.stderr
+    assert "in style PO (Pop)" in result.stdout
+    frame_count, seconds = imageio_ffmpeg.count_frames_and_secs(str(out / "mPO1.mp4"))
+    assert frame_count == 3 * motion.FPS and abs(seconds - 3) < 0.1
+    dance = np.load(out / "mPO1_joints.npy")
+    assert dance.shape == (3 * motion.FPS, 24, 3) and np.isfinite(dance).all()
+    assert np.abs(np.diff(dance[40:], axis=0)).max() > 1e-4  # it moves after the seed

@@ -154,3 +154,52 @@ def test_rollout_of_a_conditioned_model_equals_step_by_step_calls(song):
 from rd_jax.generation import rollout as rollout_module
 from rd_jax.generation.rollout import _chunk_program, constrain_frames, rollout
 from rd_jax.model import RobustDancer
+
+
+def test_music_window_of_step_t_is_the_paired_exemplar_of_targets_from_t(aist_cache, monkeypatch):
+    """One music window convention in training, validation and generation: a prediction of
+    frames from t on is conditioned on the music of its input frames, [t − 40, t) (as the
+    release). The windows the rollout encodes are recorded and compared with the paired
+    sampler's exemplars of windows of the same piece whose targets start at t."""
+    from rd_jax.data.cache import load_cache
+    from rd_jax.data.sampler import Sampler
+
+    dataset = load_cache(aist_cache)
+    piece = dataset.music["mBR0"]
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="skipping 1 sequence")
+        sampler = Sampler(dataset, batch_size=16, seed=0, paired=True, mirror=False)
+    exemplars = {}  # first target frame t -> music exemplar, for the windows of mBR0's dances
+    for split, batches in (("train", [sampler.next_batch() for _ in range(4)]),
+                           ("val", sampler.validation_batches("val"))):
+        dances = [r for r in dataset.split(split) if r.music_id == "mBR0" and not r.too_short]
+        for batch in batches:
+            for b in range(len(batch["motion"])):
+                for record in dances:
+                    match = np.flatnonzero((record.frames == batch["motion"][b, 0]).all(axis=1))
+                    if len(match):
+                        exemplars[int(match[0]) + 40] = batch["music_exemplar"][b]
+    assert len(exemplars) >= 4 and 87 in exemplars  # training windows and validation's second
+
+    encoded = []  # (1, 40, 32) per step, in step order
+    encode = RobustDancer.music_style_term
+
+    def recording_encode(module, music_window, deterministic=True):
+        jax.debug.callback(lambda window: encoded.append(np.asarray(window)), music_window, ordered=True)
+        return encode(module, music_window, deterministic)
+
+    monkeypatch.setattr(RobustDancer, "music_style_term", recording_encode)
+    # A fresh program cache, so the rollout is traced with the recording encoder.
+    monkeypatch.setattr(rollout_module, "_chunk_program", functools.lru_cache(_chunk_program.__wrapped__))
+    model, params = small_model()
+    last = max(exemplars)
+    rng = np.random.default_rng(0)
+    rollout(model, params, seed_frames=np.asarray(motion.rigid_frames(rng.normal(size=(1, 40, 221)).astype(np.float32))),
+            music_features=piece.features[None], frames_to_next_beat=piece.frames_to_next_beat[None],
+            motion_exemplar=rng.normal(size=(1, 40, 221)).astype(np.float32), num_frames=last + 1,
+            chunk_steps=last - 39)
+    assert len(encoded) == last - 39  # one window per step t = 40 .. last
+    for t in range(40, last + 1):
+        np.testing.assert_array_equal(encoded[t - 40][0], piece.features[t - 40:t])
+    for t, exemplar in exemplars.items():
+        np.testing.assert_array_equal(encoded[t - 40][0], exemplar, err_msg=f"t = {t}")

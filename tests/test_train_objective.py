@@ -148,8 +148,9 @@ def test_self_fed_loss_predicts_the_data_from_the_models_own_recent_frames():
                                  encode(p, batch["music_positive"]), encode(p, batch["music_negative"]))[0]
 
     loss_fn = objective.make_loss_fn(model, self_fed_steps=steps)
-    loss, grads = jax.value_and_grad(lambda p: loss_fn(p, batch, jax.random.key(0), True)[0])(params)
-    expected, expected_grads = jax.value_and_grad(reference)(params)
+    # jitted: differentiated op by op, the self-fed loop alone took over a minute
+    loss, grads = jax.jit(jax.value_and_grad(lambda p: loss_fn(p, batch, jax.random.key(0), True)[0]))(params)
+    expected, expected_grads = jax.jit(jax.value_and_grad(reference))(params)
     np.testing.assert_allclose(loss, expected, rtol=1e-5)
     for got, want in zip(jax.tree.leaves(grads), jax.tree.leaves(expected_grads)):
         np.testing.assert_allclose(got, want, rtol=1e-3, atol=1e-6)

@@ -9,11 +9,14 @@ from below are printed as one `warning:` line each.
 """
 from __future__ import annotations
 
+import _thread
 import argparse
+import contextlib
 import importlib
 import os
 import pathlib
 import sys
+import threading
 import warnings
 
 from rd_jax.errors import UserError
@@ -52,6 +55,35 @@ def _print_warning(message, category, filename, lineno, file=None, line=None):
     print(f"warning: {message}", file=sys.stderr if file is None else file)
 
 
+@contextlib.contextmanager
+def interrupts_never_swallowed():
+    """Deliver again a Ctrl-C that Python could not raise where it landed.
+
+    Python raises KeyboardInterrupt at whatever bytecode runs when SIGINT arrives; inside a
+    garbage-collector callback (JAX registers one) or a __del__ it is printed as "Exception
+    ignored in ..." and dropped, and the command would run on to its end. Here such an
+    interrupt is not printed but raised again in the main thread 50 ms later.
+    """
+    previous, deliveries = sys.unraisablehook, []
+
+    def hook(unraisable):
+        if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
+            # A moment later, so that it is not raised in this hook (and dropped) again.
+            deliveries.append(threading.Timer(0.05, _thread.interrupt_main))
+            deliveries[-1].daemon = True
+            deliveries[-1].start()
+        else:
+            previous(unraisable)
+
+    sys.unraisablehook = hook
+    try:
+        yield
+    finally:
+        sys.unraisablehook = previous
+        for delivery in deliveries:  # so it is raised here, inside main's try, at the latest
+            delivery.join()
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
@@ -60,7 +92,7 @@ def main(argv=None) -> int:
         return 2
     name, rest = argv[0], argv[1:]
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), interrupts_never_swallowed():
             warnings.showwarning = _print_warning
             module = importlib.import_module(COMMANDS[name][0])
             command_parser = argparse.ArgumentParser(prog=f"{program_name()} {name}",
