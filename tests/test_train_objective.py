@@ -137,8 +137,8 @@ def test_self_fed_loss_predicts_the_data_from_the_models_own_recent_frames():
         predicted = call(params, window, batch["beats"][:, k:k + 47])
         window = np.concatenate([window[:, 1:], np.asarray(motion.rigid_frames(predicted[:, :1]))], axis=1)
     np.testing.assert_array_equal(window[:, :40 - steps], batch["motion"][:, steps:40])
-    np.testing.assert_allclose(objective.self_fed_window(model, variables, batch, steps), window,
-                               rtol=1e-5, atol=1e-5)
+    generated = jax.jit(lambda v: objective.self_fed_window(model, v, batch, steps))(variables)
+    np.testing.assert_allclose(generated, window, rtol=1e-5, atol=1e-5)
 
     encode = lambda p, music: model.apply({"params": p}, music, True, method=RobustDancer.encode_music_style)
 
@@ -148,16 +148,15 @@ def test_self_fed_loss_predicts_the_data_from_the_models_own_recent_frames():
                                  encode(p, batch["music_positive"]), encode(p, batch["music_negative"]))[0]
 
     loss_fn = objective.make_loss_fn(model, self_fed_steps=steps)
-    # jitted: differentiated op by op, the self-fed loop alone took over a minute
+    # everything jitted: run op by op, the self-fed loop and its gradient took over a minute
     loss, grads = jax.jit(jax.value_and_grad(lambda p: loss_fn(p, batch, jax.random.key(0), True)[0]))(params)
     expected, expected_grads = jax.jit(jax.value_and_grad(reference))(params)
     np.testing.assert_allclose(loss, expected, rtol=1e-5)
     for got, want in zip(jax.tree.leaves(grads), jax.tree.leaves(expected_grads)):
         np.testing.assert_allclose(got, want, rtol=1e-3, atol=1e-6)
     # teacher forcing on the same batch differs: the window really is the model's own
-    teacher_forced = objective.make_loss_fn(model)(params, dict(batch, motion=batch["motion"][:, steps:],
-                                                               beats=batch["beats"][:, steps:]),
-                                                   jax.random.key(0), True)[0]
+    teacher_forced = jax.jit(objective.make_loss_fn(model), static_argnums=3)(
+        params, dict(batch, motion=batch["motion"][:, steps:], beats=batch["beats"][:, steps:]), jax.random.key(0), True)[0]
     assert abs(float(teacher_forced) - float(loss)) > 1e-4
 
 
