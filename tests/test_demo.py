@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 import soundfile
 
-import rd_jax
 from rd_jax import api, bundled, cli, motion
 from rd_jax.data import aist, music, seeds
 from rd_jax.export import FORMATS, output_paths
@@ -201,9 +200,9 @@ def test_demo_runs_the_bundled_model_by_default(tmp_path, private_tempdir, capsy
     beats = reference_music_beats(bundled.MUSIC_DIR / "loop_safari.flac", SECONDS, tmp_path)
     assert printed_beat_align(stdout) == pytest.approx(reference_beat_align(joints, beats), abs=5e-4)
     assert list(private_tempdir.iterdir()) == []
-    # The demo is the Python API on the looped clip: the same dance (to the files' float rounding).
+    # The demo is the Python API (rd_jax.generate) on the looped clip: the same dance (to the files' float rounding).
     looped, _ = music.write_looped_audio(bundled.MUSIC_DIR / "loop_safari.flac", float(SECONDS), tmp_path)
-    dances = rd_jax.generate(rd_jax.load_model("bundled"), looped, seconds=float(SECONDS), style="HO", progress=False)
+    dances = api.generate(api.load_model("bundled"), looped, seconds=float(SECONDS), style="HO", progress=False)
     np.testing.assert_allclose(np.load(out / "loop_safari.npy"), dances.frames[0], atol=1e-5)
 
 

@@ -4,7 +4,10 @@ exit 2, no workdir left)."""
 import json
 import pathlib
 import re
+import subprocess
+import sys
 
+import imageio_ffmpeg
 import jax
 import numpy as np
 import pytest
@@ -286,26 +289,21 @@ def test_import_is_atomic_when_a_late_step_fails(state, dims_file, tmp_path, mon
 def test_without_torch_an_imported_model_dances_in_an_mp4(aist_tree, aist_cache, dims_file, tmp_path):
     """The whole path a user without torch takes: import the .pt, then `demo --model`; any
     `import torch` on the way fails (a finder that refuses it, first on sys.meta_path)."""
-    import subprocess
-    import sys
+    no_torch = ("import sys\n"
+                "class NoTorch:\n"
+                "    def find_spec(self, name, path=None, target=None):\n"
+                "        if name.split('.')[0] == 'torch':\n"
+                "            raise ImportError('torch is not installed')\n"
+                "sys.meta_path.insert(0, NoTorch())\n")
 
-    import imageio_ffmpeg
-
-    without_torch = ("import sys\n"
-                     "class NoTorch:\n"
-                     "    def find_spec(self, name, path=None, target=None):\n"
-                     "        if name.split('.')[0] == 'torch':\n"
-                     "            raise ImportError('torch is not installed')\n"
-                     "sys.meta_path.insert(0, NoTorch())\n"
-                     "from rd_jax.cli import run\n"
-                     "run()\n")
+    def python(code, *args):
+        return subprocess.run([sys.executable, "-c", no_torch + code, *map(str, args)], capture_output=True,
+                              text=True, timeout=600)
 
     def rd_jax(*args):
-        return subprocess.run([sys.executable, "-c", without_torch, *map(str, args)], capture_output=True, text=True,
-                              timeout=600)
+        return python("from rd_jax.cli import run\nrun()\n", *args)
 
-    refused = subprocess.run([sys.executable, "-c", without_torch.replace("from rd_jax.cli import run\nrun()", "import torch")],
-                             capture_output=True, text=True)
+    refused = python("import torch\n")
     assert refused.returncode == 1 and "torch is not installed" in refused.stderr  # the block works
     imported = tmp_path / "imported"
     result = rd_jax("import-release", DATA / "state_dict_small.pt", "--out", imported, "--dims", dims_file,

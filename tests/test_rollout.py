@@ -151,10 +151,6 @@ def test_rollout_of_a_conditioned_model_equals_step_by_step_calls(song):
     np.testing.assert_allclose(frames, reference_rollout(call, params, x, SONG_FRAMES), rtol=1e-4, atol=1e-4)
 
 
-from rd_jax.generation import rollout as rollout_module
-from rd_jax.generation.rollout import _chunk_program, constrain_frames, rollout
-from rd_jax.model import RobustDancer
-
 
 def test_music_window_of_step_t_is_the_paired_exemplar_of_targets_from_t(aist_cache, monkeypatch):
     """One music window convention in training, validation and generation: a prediction of
