@@ -26,7 +26,11 @@
    data's own window, the dance read as recorded and with the sampler's time_warp of 0.25):
    the rotation MSE of its 7 predicted frames against repeating the window's last frame, and
    the MSE of its frame-to-frame changes (rd_jax.model.losses.velocity_loss) against
-   predicting no change at all.
+   predicting no change at all; and how much it moves (rd_jax.model.losses.body_speed: the mean
+   norm of the rotation changes per frame) against the data, teacher-forced and after the
+   model has generated the window's last 84 frames itself, 7 per call, as the `synthdance`
+   preset's training does (objective.self_fed_window): a ratio under 1 is motion the MSE's
+   averaging takes away, and fed back that loss compounds.
 """
 from __future__ import annotations
 
@@ -157,24 +161,38 @@ def beat_following(model_dir, songs, seconds: float, samples: int = 4) -> dict:
     return report
 
 
-def one_step_dynamics(config, params, model, dataset, history_frames: int = 120) -> dict:
+def one_step_dynamics(config, params, model, dataset, history_frames: int = 120, self_fed: int = 84,
+                      stride: int = 7) -> dict:
     report = {}
+    variables = {"params": params}
     for warp in (0.0, 0.25):
         sampler = Sampler(dataset, batch_size=64, seed=1, history_frames=history_frames, time_warp=warp,
-                          window=config.window, predict=config.predict, beat_cap=config.beat_cap)
-        sums = np.zeros(4)
+                          window=config.window, predict=config.predict + self_fed, beat_cap=config.beat_cap)
+        sums = np.zeros(8)
         for _ in range(3):
             batch = sampler.next_batch()
-            prediction, _, terms = objective.evaluate_batch(model, {"params": params}, batch)
-            target = batch["motion"][:, config.window:]
-            last = batch["motion"][:, config.window - 1]
+            # The teacher-forced measures on the batch's first W + n frames.
+            first = dict(batch, motion=batch["motion"][:, :config.window + config.predict],
+                         beats=batch["beats"][:, :config.window + config.predict])
+            prediction, _, terms = objective.evaluate_batch(model, variables, first)
+            target = first["motion"][:, config.window:]
+            last = first["motion"][:, config.window - 1]
             unchanged = np.repeat(last[:, None], config.predict, axis=1)
+            own = objective.self_fed_window(model, variables, batch, self_fed, stride)
+            data = batch["motion"][:, self_fed:self_fed + config.window]
             sums += [float(terms["rotation"]), float(np.mean(np.square(target - unchanged)[..., motion.ROTATIONS])),
                      float(losses.velocity_loss(prediction, target, last)),
-                     float(losses.velocity_loss(unchanged, target, last))]
+                     float(losses.velocity_loss(unchanged, target, last)),
+                     float(jnp.mean(losses.body_speed(prediction, last))),
+                     float(jnp.mean(losses.body_speed(target, last))),
+                     float(jnp.mean(losses.body_speed(own[:, 1:], own[:, 0]))),
+                     float(jnp.mean(losses.body_speed(data[:, 1:], data[:, 0])))]
         mean = sums / 3
-        report[f"time_warp_{warp:g}"] = {"rotation_mse": mean[0], "rotation_mse_repeating_the_last_frame": mean[1],
-                                         "velocity_mse": mean[2], "velocity_mse_of_no_change": mean[3]}
+        report[f"time_warp_{warp:g}"] = {
+            "rotation_mse": mean[0], "rotation_mse_repeating_the_last_frame": mean[1],
+            "velocity_mse": mean[2], "velocity_mse_of_no_change": mean[3],
+            "body_speed_predicted": mean[4], "body_speed_of_the_targets": mean[5],
+            f"body_speed_of_{self_fed}_self_fed_frames": mean[6], "body_speed_of_the_data_in_their_place": mean[7]}
     return report
 
 

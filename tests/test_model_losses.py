@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rd_jax.model.losses import LossWeights, reconstruction_losses, total_loss, triplet_loss, velocity_loss
+from rd_jax.model.losses import (LossWeights, reconstruction_losses, speed_loss, total_loss, triplet_loss,
+                                 velocity_loss)
 
 
 def frames_with(root, rotation, contact, shape=(2, 7)):
@@ -80,3 +81,33 @@ def test_velocity_loss_compares_frame_changes_from_the_windows_last_frame():
     np.testing.assert_allclose(loss, plain_loss + 10.0 * expected, rtol=1e-5)
     with pytest.raises(ValueError, match="last frame"):
         total_loss(prediction, target, anchor, positive, negative, weights)
+
+
+def test_speed_loss_asks_for_the_targets_amount_of_body_motion_whatever_its_phase():
+    rng = np.random.default_rng(4)
+    previous = rng.normal(size=(3, 221))
+    target = previous[:, None] + np.cumsum(rng.normal(size=(3, 7, 221)), axis=1)
+    changes = np.diff(np.concatenate([previous[:, None], target], axis=1), axis=1)
+    target_speed = np.linalg.norm(changes[..., 3:219], axis=-1).mean(axis=1)  # (3,) per sample
+    loss = lambda p: float(speed_loss(jnp.asarray(p), jnp.asarray(target), jnp.asarray(previous)))
+    # half the motion (the MSE's damped average) pays for the half it lacks
+    damped = previous[:, None] + 0.5 * (target - previous[:, None])
+    np.testing.assert_allclose(loss(damped), np.mean(np.square(0.5 * target_speed)), rtol=1e-5)
+    assert loss(np.repeat(previous[:, None], 7, axis=1)) == pytest.approx(np.mean(target_speed ** 2), rel=1e-5)
+    # the same changes in another order (another phase) move as much: free, though the MSE is not
+    reordered = previous[:, None] + np.cumsum(changes[:, ::-1], axis=1)
+    assert loss(reordered) == pytest.approx(0.0, abs=1e-8)
+    assert float(reconstruction_losses(jnp.asarray(reordered), jnp.asarray(target))["rotation"]) > 1.0
+    # only the 216 rotation channels count, not the root or the contacts
+    elsewhere = target.copy()
+    elsewhere[..., :3] += rng.normal(size=(3, 7, 3))
+    elsewhere[..., 219:] += 1.0
+    assert loss(elsewhere) == pytest.approx(0.0, abs=1e-8)
+    anchor, positive, negative = jnp.zeros((3, 4)), jnp.ones((3, 4)), jnp.ones((3, 4)) * 2
+    plain_loss, plain = total_loss(damped, target, anchor, positive, negative)
+    assert "speed" not in plain  # weight 0: not computed, the paper's loss
+    weighted, terms = total_loss(damped, target, anchor, positive, negative, LossWeights(speed=4.0), previous=previous)
+    np.testing.assert_allclose(terms["speed"], loss(damped), rtol=1e-5)
+    np.testing.assert_allclose(weighted, plain_loss + 4.0 * loss(damped), rtol=1e-5)
+    with pytest.raises(ValueError, match="last frame"):
+        total_loss(damped, target, anchor, positive, negative, LossWeights(speed=4.0))

@@ -76,6 +76,19 @@ def test_velocity_weight_adds_the_frame_change_error_from_the_windows_last_frame
     np.testing.assert_allclose(loss, plain_loss + 3.0 * expected, rtol=1e-5)
 
 
+def test_speed_weight_adds_the_body_speed_error_from_the_windows_last_frame():
+    model, params, batch = one_layer_model_and_batch(np.random.default_rng(2), batch_size=2)
+    plain = objective.make_loss_fn(model)
+    weighted = objective.make_loss_fn(model, losses.LossWeights(speed=5.0))
+    (plain_loss, plain_terms), (loss, terms), (prediction, _, _) = jax.jit(
+        lambda: (plain(params, batch, jax.random.key(0), True), weighted(params, batch, jax.random.key(0), True),
+                 objective.evaluate_batch(model, {"params": params}, batch)))()
+    expected = losses.speed_loss(prediction, batch["motion"][:, 40:], batch["motion"][:, 39])
+    assert "speed" not in plain_terms and float(expected) > 0
+    np.testing.assert_allclose(terms["speed"], expected, rtol=1e-5)
+    np.testing.assert_allclose(loss, plain_loss + 5.0 * expected, rtol=1e-5)
+
+
 def test_teacher_forced_weight_adds_the_prediction_from_the_datas_own_window():
     import pytest
 

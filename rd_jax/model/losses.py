@@ -1,8 +1,9 @@
 """Training losses (SPEC §3): weighted reconstruction MSEs and a triplet loss on music style.
 
 total = 1 · MSE(rotations) + 0.2 · MSE(root) + 0.02 · MSE(contacts) + 0.1 · triplet(margin 3),
-plus, as an option (weight 0 in the paper), a velocity term: the MSE of the pose's frame-to-frame
-changes, the first from the window's last frame.
+plus, as options (weight 0 in the paper), a velocity term: the MSE of the pose's frame-to-frame
+changes, the first from the window's last frame, and a body-speed term: the squared difference of
+predicted and target mean rotation-change magnitudes.
 """
 from __future__ import annotations
 
@@ -25,6 +26,11 @@ class LossWeights:
     # Weight of velocity_loss (0: not computed, as the paper). Frame changes are where a dance's
     # timing is: the rotation MSE barely changes when a predicted accent comes a few frames late.
     velocity: float = 0.0
+    # Weight of speed_loss (0: not computed, as the paper). The MSE's best guess of an uncertain
+    # future is the average of the dances it could be, which moves less than any of them; fed
+    # back frame after frame that damping compounds to a standstill. This term asks the
+    # prediction to move as much as the target, whatever its phase.
+    speed: float = 0.0
 
 
 def reconstruction_losses(prediction, target) -> dict:
@@ -51,6 +57,21 @@ def velocity_loss(prediction, target, previous):
     return jnp.mean(jnp.square(predicted - actual)[..., :motion.POSE_DIM])
 
 
+def body_speed(frames, previous):
+    """(B, n, 221) frames, (B, 221) the frame before them -> (B,) the mean over the n frames of
+    the Euclidean norm of each frame-to-frame change of the 216 rotation channels (the first
+    from `previous`): how much the body moves, not where it is."""
+    frames = jnp.concatenate([previous[:, None].astype(jnp.float32), frames.astype(jnp.float32)], axis=1)
+    changes = jnp.diff(frames, axis=1)[..., motion.ROTATIONS]
+    return jnp.mean(euclidean_distance(changes, jnp.zeros_like(changes)), axis=1)
+
+
+def speed_loss(prediction, target, previous):
+    """(B, n, 221) predicted and target frames, (B, 221) the input window's last frame -> the
+    mean over the batch of (body_speed(prediction) − body_speed(target))²."""
+    return jnp.mean(jnp.square(body_speed(prediction, previous) - body_speed(target, previous)))
+
+
 def euclidean_distance(a, b, eps: float = 0.0):
     """(..., d), (..., d) -> (...) L2 norm of a − b + eps, with a zero (not NaN) gradient at 0."""
     difference = a - b
@@ -69,7 +90,7 @@ def triplet_loss(anchor, positive, negative, margin: float = 3.0, eps: float = 0
 
 
 def pose_loss(prediction, target, weights: LossWeights = LossWeights(), previous=None):
-    """-> (the weighted sum of the pose terms, {"rotation", "root", "contact"[, "velocity"]}):
+    """-> (the weighted sum of the pose terms, {"rotation", "root", "contact"[, "velocity"][, "speed"]}):
     total_loss without the triplet term (see there)."""
     terms = reconstruction_losses(prediction, target)
     total = weights.rotation * terms["rotation"] + weights.root * terms["root"] + weights.contact * terms["contact"]
@@ -78,17 +99,22 @@ def pose_loss(prediction, target, weights: LossWeights = LossWeights(), previous
             raise ValueError("the velocity loss needs the input window's last frame (previous)")
         terms["velocity"] = velocity_loss(prediction, target, previous)
         total = total + weights.velocity * terms["velocity"]
+    if weights.speed:
+        if previous is None:
+            raise ValueError("the speed loss needs the input window's last frame (previous)")
+        terms["speed"] = speed_loss(prediction, target, previous)
+        total = total + weights.speed * terms["speed"]
     return total, terms
 
 
 def total_loss(prediction, target, anchor_style, positive_style, negative_style,
                weights: LossWeights = LossWeights(), previous=None):
     """-> (scalar loss, {"rotation", "root", "contact", "triplet", "total"} terms, and
-    "velocity" when weights.velocity > 0).
+    "velocity" / "speed" when weights.velocity / weights.speed > 0).
 
     prediction/target (B, n, 221); the three style vectors (B, d) are the music style of the
     music exemplar, of a same-style window (positive) and of another style's window (negative);
-    previous (B, 221), the input window's last frame, is needed for the velocity term.
+    previous (B, 221), the input window's last frame, is needed for the velocity and speed terms.
     """
     pose, terms = pose_loss(prediction, target, weights, previous)
     terms["triplet"] = triplet_loss(anchor_style, positive_style, negative_style, weights.margin,
