@@ -106,6 +106,18 @@ def test_beat_alignment_on_and_off_the_beat():
     assert other != on["beat_align_shifted"]
 
 
+def test_beat_alignment_by_lag_peaks_at_the_dances_delay():
+    """Speed minima 3 frames after every beat: BeatAlign against the beats moved 3 frames later
+    is the highest of all the lags, and equals the score of beats put there by hand."""
+    period = 12
+    joints = pulsing(40 + 800, period=period, phase=3)
+    beats = np.arange(0, len(joints), period)
+    by_lag = long_dance.long_dance_measures(joints, beats)["beat_align_by_lag"]
+    assert list(by_lag) == [str(lag) for lag in range(-6, 7)]
+    assert max(by_lag, key=by_lag.get) == "3" and by_lag["3"] > 0.95 and by_lag["0"] < 0.2
+    assert by_lag["3"] == long_dance.long_dance_measures(joints, beats + 3)["beat_align"]
+
+
 def test_shifted_beats_move_by_a_fraction_of_the_period():
     np.testing.assert_array_equal(long_dance.shifted_beats([0, 10, 20, 30], 35, 0.5), [5, 15, 25])
 

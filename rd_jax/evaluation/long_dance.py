@@ -13,7 +13,9 @@ whose first `seed_frames` frames are the seed; everything is measured on the gen
   root-relative summed joint speed is the strict minimum of the 7 frames around them,
   sigma 1 frame) against the song's beats, and against the same beats shifted by a random
   0.2-0.8 of the beat period (seeded, `shifts` draws averaged): a dance on the beat scores
-  clearly above its shifted score, one that ignores the beat scores about the same.
+  clearly above its shifted score, one that ignores the beat scores about the same; and
+  against the song's beats moved by each of LAGS frames (`beat_align_by_lag`), so a dance that
+  follows the beat a fixed number of frames late or early shows where its peak is.
 `passes(measures)` checks them against TARGETS (issue 10's bar for a dance that holds).
 """
 from __future__ import annotations
@@ -28,6 +30,7 @@ PELVIS, NECK = 0, 12
 BEAT_ORDER = 3        # strict minimum of the 7 frames t-3 .. t+3
 BEAT_SIGMA = 1.0      # frames at 20 fps
 SHIFT_RANGE = (0.2, 0.8)
+LAGS = tuple(range(-6, 7))  # frames the beats are moved by (later when positive)
 
 TARGETS = {
     "window_speed_min_m_s": 0.15,      # every window at least this fast ...
@@ -115,6 +118,7 @@ def long_dance_measures(joints, music_beats, seed_frames: int = 40, window_s: fl
         "sink_below_floor_m": float(max(0.0, seed_floor - lowest.min())),
         "beat_align": beat_alignment(generated, beats),
         "beat_align_shifted": float(np.mean(shifted)),
+        "beat_align_by_lag": {str(lag): beat_alignment(generated, beats + lag) for lag in LAGS},
         "music_beats": int(len(beats)),
     }
 
