@@ -63,6 +63,21 @@ def test_travel_from_where_the_seed_ended_max_and_final():
     assert not long_dance.passes(m)["travel"]
 
 
+def test_foot_slide_of_a_figure_gliding_on_its_feet_and_of_one_walking_in_place():
+    """A standing figure carried along at 0.5 m/s slides its feet on the floor at 0.5 m/s; the
+    same figure standing still, or lifting its feet while it moves, slides none."""
+    frames = 40 + 200
+    gliding = standing(frames)
+    gliding[..., 0] += 0.5 / FPS * np.arange(frames)[:, None]
+    slide, share = long_dance.foot_slide(gliding)
+    assert slide == pytest.approx(0.5, rel=1e-6) and share == 1.0
+    assert long_dance.long_dance_measures(gliding, [])["foot_slide_m_s"] == pytest.approx(0.5, rel=1e-6)
+    assert long_dance.foot_slide(standing(frames)) == (0.0, 1.0)
+    lifted = gliding.copy()
+    lifted[:, 10:12, 1] += 0.1  # both feet above the lowest joint (the ankles are lower now)
+    assert long_dance.foot_slide(lifted) == (0.0, 0.0)
+
+
 def test_tilt_pelvis_height_and_sinking_of_a_figure_lying_down():
     joints = standing(40 + 200, height=1.0)
     lie = skeleton.axis_angle_to_matrix(np.array([np.pi / 2, 0.0, 0.0]))  # pitched forward 90 degrees

@@ -7,6 +7,9 @@ whose first `seed_frames` frames are the seed; everything is measured on the gen
   that freezes while its root glides on shows as falling windows;
 - travel: the horizontal distance of the root joint from where the seed left it (max, final);
 - torso tilt: the angle of the pelvis-to-neck line from vertical (degrees; median, max);
+- foot slide: the mean horizontal speed (m/s) of a foot over the steps it starts and ends within
+  FLOOR_CONTACT_M of the lowest joint (a foot on the floor should stand still: sliding feet are
+  how a root glides away), with the share of steps a foot is that low;
 - pelvis height above the lowest joint (its 5th percentile: a figure lying on the floor has
   its pelvis near the lowest joint) and how far the lowest joint sinks below the seed's floor;
 - beat alignment: BeatAlign (SPEC §5, robustdancer: kinematic beats are the frames whose
@@ -27,6 +30,8 @@ from rd_jax.errors import plural
 from rd_jax.evaluation import metrics
 
 PELVIS, NECK = 0, 12
+FEET = (10, 11)       # left, right foot (toe-base) joints of the SMPL skeleton
+FLOOR_CONTACT_M = 0.03
 BEAT_ORDER = 3        # strict minimum of the 7 frames t-3 .. t+3
 BEAT_SIGMA = 1.0      # frames at 20 fps
 SHIFT_RANGE = (0.2, 0.8)
@@ -77,6 +82,18 @@ def beat_alignment(joints, beat_frames) -> float:
                                      BEAT_SIGMA)
 
 
+def foot_slide(joints) -> tuple[float, float]:
+    """(T, 24, 3) joints at 20 fps -> (mean horizontal speed m/s of the feet over the steps they
+    start and end within FLOOR_CONTACT_M of that frame's lowest joint, 0 when there is none;
+    the share of foot-steps that are so)."""
+    joints = np.asarray(joints, np.float64)
+    feet = joints[:, list(FEET)]
+    low = feet[..., 1] - joints[:, :, 1].min(axis=1, keepdims=True) < FLOOR_CONTACT_M  # (T, 2)
+    on_floor = low[1:] & low[:-1]
+    speed = np.linalg.norm(np.diff(feet[..., [0, 2]], axis=0), axis=-1) * motion.FPS  # (T-1, 2)
+    return (float(speed[on_floor].mean()) if on_floor.any() else 0.0), float(on_floor.mean())
+
+
 def long_dance_measures(joints, music_beats, seed_frames: int = 40, window_s: float = 20.0,
                         shifts: int = 8, seed: int = 0) -> dict:
     """(T, 24, 3) joints at 20 fps (seed first) and the song's beat frames (M,) at 20 fps over
@@ -100,6 +117,7 @@ def long_dance_measures(joints, music_beats, seed_frames: int = 40, window_s: fl
     tilt = torso_tilt_deg(generated)
     lowest = generated[:, :, 1].min(axis=1)
     seed_floor = joints[:seed_frames, :, 1].min()
+    slide, on_floor = foot_slide(joints[seed_frames - 1:])
     rng = np.random.default_rng(seed)
     fractions = rng.uniform(*SHIFT_RANGE, size=shifts)
     shifted = [beat_alignment(generated, shifted_beats(beats, len(generated), f)) for f in fractions]
@@ -114,6 +132,8 @@ def long_dance_measures(joints, music_beats, seed_frames: int = 40, window_s: fl
         "travel_final_m": float(distance[-1]),
         "torso_tilt_median_deg": float(np.median(tilt)),
         "torso_tilt_max_deg": float(tilt.max()),
+        "foot_slide_m_s": slide,
+        "foot_on_floor_share": on_floor,
         "pelvis_height_p5_m": float(np.percentile(generated[:, PELVIS, 1] - lowest, 5)),
         "sink_below_floor_m": float(max(0.0, seed_floor - lowest.min())),
         "beat_align": beat_alignment(generated, beats),
