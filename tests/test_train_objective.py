@@ -2,6 +2,7 @@
 import chex
 import jax
 import numpy as np
+import pytest
 
 from rd_jax import motion
 from rd_jax.model import losses
@@ -63,34 +64,23 @@ def test_loss_is_teacher_forced_reconstruction_plus_triplet_on_music_style():
     assert float(noisy_1) != float(noisy_2)
 
 
-def test_velocity_weight_adds_the_frame_change_error_from_the_windows_last_frame():
+@pytest.mark.parametrize("term, loss_of", [("velocity", losses.velocity_loss), ("speed", losses.speed_loss)])
+def test_a_motion_term_weight_adds_its_error_from_the_windows_last_frame(term, loss_of):
+    """loss.velocity (frame changes) and loss.speed (how much the body moves) are scored from
+    the input window's last frame; weight 0 leaves them out, as the paper."""
     model, params, batch = one_layer_model_and_batch(np.random.default_rng(1), batch_size=2)
     plain = objective.make_loss_fn(model)
-    weighted = objective.make_loss_fn(model, losses.LossWeights(velocity=3.0))
+    weighted = objective.make_loss_fn(model, losses.LossWeights(**{term: 3.0}))
     (plain_loss, plain_terms), (loss, terms), (prediction, _, _) = jax.jit(
         lambda: (plain(params, batch, jax.random.key(0), True), weighted(params, batch, jax.random.key(0), True),
                  objective.evaluate_batch(model, {"params": params}, batch)))()
-    expected = losses.velocity_loss(prediction, batch["motion"][:, 40:], batch["motion"][:, 39])
-    assert "velocity" not in plain_terms
-    np.testing.assert_allclose(terms["velocity"], expected, rtol=1e-5)
+    expected = loss_of(prediction, batch["motion"][:, 40:], batch["motion"][:, 39])
+    assert term not in plain_terms and float(expected) > 0
+    np.testing.assert_allclose(terms[term], expected, rtol=1e-5)
     np.testing.assert_allclose(loss, plain_loss + 3.0 * expected, rtol=1e-5)
 
 
-def test_speed_weight_adds_the_body_speed_error_from_the_windows_last_frame():
-    model, params, batch = one_layer_model_and_batch(np.random.default_rng(2), batch_size=2)
-    plain = objective.make_loss_fn(model)
-    weighted = objective.make_loss_fn(model, losses.LossWeights(speed=5.0))
-    (plain_loss, plain_terms), (loss, terms), (prediction, _, _) = jax.jit(
-        lambda: (plain(params, batch, jax.random.key(0), True), weighted(params, batch, jax.random.key(0), True),
-                 objective.evaluate_batch(model, {"params": params}, batch)))()
-    expected = losses.speed_loss(prediction, batch["motion"][:, 40:], batch["motion"][:, 39])
-    assert "speed" not in plain_terms and float(expected) > 0
-    np.testing.assert_allclose(terms["speed"], expected, rtol=1e-5)
-    np.testing.assert_allclose(loss, plain_loss + 5.0 * expected, rtol=1e-5)
-
-
 def test_teacher_forced_weight_adds_the_prediction_from_the_datas_own_window():
-    import pytest
 
     steps = 3
     model, params, batch = one_layer_model_and_batch(np.random.default_rng(2), batch_size=2, self_fed_steps=steps)
@@ -176,7 +166,6 @@ def test_self_fed_loss_predicts_the_data_from_the_models_own_recent_frames():
 def test_self_fed_stride_keeps_several_predicted_frames_per_call():
     """stride s: K / s model calls, each appending its first s predicted frames (a Python loop
     reference)."""
-    import pytest
 
     from rd_jax import motion
 
