@@ -75,11 +75,17 @@ def shifted_beats(beat_frames, num_frames: int, fraction: float) -> np.ndarray:
 
 def beat_alignment(joints, beat_frames) -> float:
     """BeatAlign of (T, 24, 3) joints against beat frames (indices into T), robustdancer style."""
-    onehot = np.zeros(len(joints), bool)
+    return _alignment_of_kinematic_beats(metrics.kinematic_beats(joints, BEAT_ORDER, root_relative=True),
+                                         beat_frames)
+
+
+def _alignment_of_kinematic_beats(kinematic_beats, beat_frames) -> float:
+    """beat_alignment from the dance's (T,) kinematic-beat one-hot, found once for every beat set
+    a dance is scored against."""
+    onehot = np.zeros(len(kinematic_beats), bool)
     beats = np.asarray(beat_frames, np.int64)
-    onehot[beats[(beats >= 0) & (beats < len(joints))]] = True
-    return metrics.beat_align_motion(onehot, metrics.kinematic_beats(joints, BEAT_ORDER, root_relative=True),
-                                     BEAT_SIGMA)
+    onehot[beats[(beats >= 0) & (beats < len(kinematic_beats))]] = True
+    return metrics.beat_align_motion(onehot, kinematic_beats, BEAT_SIGMA)
 
 
 def foot_slide(joints) -> tuple[float, float]:
@@ -120,7 +126,8 @@ def long_dance_measures(joints, music_beats, seed_frames: int = 40, window_s: fl
     slide, on_floor = foot_slide(joints[seed_frames - 1:])
     rng = np.random.default_rng(seed)
     fractions = rng.uniform(*SHIFT_RANGE, size=shifts)
-    shifted = [beat_alignment(generated, shifted_beats(beats, len(generated), f)) for f in fractions]
+    kinematic = metrics.kinematic_beats(generated, BEAT_ORDER, root_relative=True)
+    shifted = [_alignment_of_kinematic_beats(kinematic, shifted_beats(beats, len(generated), f)) for f in fractions]
     return {
         "seconds": len(joints) / motion.FPS,
         "window_s": window_s,
@@ -136,9 +143,9 @@ def long_dance_measures(joints, music_beats, seed_frames: int = 40, window_s: fl
         "foot_on_floor_share": on_floor,
         "pelvis_height_p5_m": float(np.percentile(generated[:, PELVIS, 1] - lowest, 5)),
         "sink_below_floor_m": float(max(0.0, seed_floor - lowest.min())),
-        "beat_align": beat_alignment(generated, beats),
+        "beat_align": _alignment_of_kinematic_beats(kinematic, beats),
         "beat_align_shifted": float(np.mean(shifted)),
-        "beat_align_by_lag": {str(lag): beat_alignment(generated, beats + lag) for lag in LAGS},
+        "beat_align_by_lag": {str(lag): _alignment_of_kinematic_beats(kinematic, beats + lag) for lag in LAGS},
         "music_beats": int(len(beats)),
     }
 

@@ -47,22 +47,26 @@ def reconstruction_losses(prediction, target) -> dict:
             "contact": jnp.mean(error[..., motion.CONTACTS])}
 
 
+def frame_changes(frames, previous):
+    """(B, n, 221) frames, (B, 221) the frame before them -> (B, n, 221) float32 frame-to-frame
+    changes, the first from `previous`."""
+    previous = previous[:, None].astype(jnp.float32)
+    return jnp.diff(jnp.concatenate([previous, frames.astype(jnp.float32)], axis=1), axis=1)
+
+
 def velocity_loss(prediction, target, previous):
     """(B, n, 221) predicted and target frames, (B, 221) the input window's last frame -> the
-    MSE over batch, frames and the 219 pose channels of the frame-to-frame changes (the first
-    from `previous`), predicted against target."""
-    previous = previous[:, None].astype(jnp.float32)
-    predicted = jnp.diff(jnp.concatenate([previous, prediction.astype(jnp.float32)], axis=1), axis=1)
-    actual = jnp.diff(jnp.concatenate([previous, target.astype(jnp.float32)], axis=1), axis=1)
-    return jnp.mean(jnp.square(predicted - actual)[..., :motion.POSE_DIM])
+    MSE over batch, frames and the 219 pose channels of the frame_changes, predicted against
+    target."""
+    error = frame_changes(prediction, previous) - frame_changes(target, previous)
+    return jnp.mean(jnp.square(error)[..., :motion.POSE_DIM])
 
 
 def body_speed(frames, previous):
     """(B, n, 221) frames, (B, 221) the frame before them -> (B,) the mean over the n frames of
     the Euclidean norm of each frame-to-frame change of the 216 rotation channels (the first
     from `previous`): how much the body moves, not where it is."""
-    frames = jnp.concatenate([previous[:, None].astype(jnp.float32), frames.astype(jnp.float32)], axis=1)
-    changes = jnp.diff(frames, axis=1)[..., motion.ROTATIONS]
+    changes = frame_changes(frames, previous)[..., motion.ROTATIONS]
     return jnp.mean(euclidean_distance(changes, jnp.zeros_like(changes)), axis=1)
 
 
@@ -94,16 +98,13 @@ def pose_loss(prediction, target, weights: LossWeights = LossWeights(), previous
     total_loss without the triplet term (see there)."""
     terms = reconstruction_losses(prediction, target)
     total = weights.rotation * terms["rotation"] + weights.root * terms["root"] + weights.contact * terms["contact"]
-    if weights.velocity:
-        if previous is None:
-            raise ValueError("the velocity loss needs the input window's last frame (previous)")
-        terms["velocity"] = velocity_loss(prediction, target, previous)
-        total = total + weights.velocity * terms["velocity"]
-    if weights.speed:
-        if previous is None:
-            raise ValueError("the speed loss needs the input window's last frame (previous)")
-        terms["speed"] = speed_loss(prediction, target, previous)
-        total = total + weights.speed * terms["speed"]
+    for name, term_loss in (("velocity", velocity_loss), ("speed", speed_loss)):
+        weight = getattr(weights, name)
+        if weight:
+            if previous is None:
+                raise ValueError(f"the {name} loss needs the input window's last frame (previous)")
+            terms[name] = term_loss(prediction, target, previous)
+            total = total + weight * terms[name]
     return total, terms
 
 
