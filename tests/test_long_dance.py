@@ -63,6 +63,18 @@ def test_travel_from_where_the_seed_ended_max_and_final():
     assert not long_dance.passes(m)["travel"]
 
 
+def test_velocity_coherence_tells_a_swing_from_a_tremble():
+    """The same arm speed as a smooth swing (consecutive velocities nearly parallel) and as a
+    tremble (reversing every frame)."""
+    smooth = pulsing(40 + 400, period=20)
+    assert long_dance.velocity_coherence(smooth) > 0.9
+    trembling = standing(40 + 400)
+    trembling[:, 16:, 1] += 0.01 * (-1.0) ** np.arange(len(trembling))[:, None]
+    assert long_dance.velocity_coherence(trembling) == pytest.approx(-1.0)
+    assert long_dance.long_dance_measures(trembling, [])["velocity_coherence"] == pytest.approx(-1.0)
+    assert long_dance.velocity_coherence(standing(50)) == 0.0
+
+
 def test_foot_slide_of_a_figure_gliding_on_its_feet_and_of_one_walking_in_place():
     """A standing figure carried along at 0.5 m/s slides its feet on the floor at 0.5 m/s; the
     same figure standing still, or lifting its feet while it moves, slides none."""

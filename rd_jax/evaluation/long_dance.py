@@ -5,6 +5,9 @@ whose first `seed_frames` frames are the seed; everything is measured on the gen
 [seed_frames, T):
 - body speed: the mean root-relative joint speed (m/s) of every full `window_s` window, so a body
   that freezes while its root glides on shows as falling windows;
+- smoothness: the speed-weighted cosine between consecutive frame-to-frame velocities of the
+  root-relative joints (`velocity_coherence`; 0.91 over a SynthDance seed's own frames, near 0
+  or below for a body that trembles: its speed is then jitter, not dance);
 - travel: the horizontal distance of the root joint from where the seed left it (max, final);
 - torso tilt: the angle of the pelvis-to-neck line from vertical (degrees; median, max);
 - foot slide: the mean horizontal speed (m/s) of a foot over the steps it starts and ends within
@@ -88,6 +91,16 @@ def _alignment_of_kinematic_beats(kinematic_beats, beat_frames) -> float:
     return metrics.beat_align_motion(onehot, kinematic_beats, BEAT_SIGMA)
 
 
+def velocity_coherence(joints) -> float:
+    """(T, 24, 3) joints -> Σ v_t · v_t+1 / Σ |v_t| |v_t+1| over frames and joints, v the
+    root-relative joint velocities: the cosine between consecutive velocities, weighted by how
+    fast the joint moves (1: smooth, -1: back and forth every frame; 0 for a still body)."""
+    relative = np.asarray(joints, np.float64) - np.asarray(joints, np.float64)[:, :1]
+    velocity = np.diff(relative, axis=0)
+    norms = np.sum(np.linalg.norm(velocity[1:], axis=-1) * np.linalg.norm(velocity[:-1], axis=-1))
+    return float(np.sum(velocity[1:] * velocity[:-1]) / norms) if norms > 0 else 0.0
+
+
 def foot_slide(joints) -> tuple[float, float]:
     """(T, 24, 3) joints at 20 fps -> (mean horizontal speed m/s of the feet over the steps they
     start and end within FLOOR_CONTACT_M of that frame's lowest joint, 0 when there is none;
@@ -134,6 +147,7 @@ def long_dance_measures(joints, music_beats, seed_frames: int = 40, window_s: fl
         "window_speed_m_s": [float(s) for s in speeds],
         "window_speed_min_m_s": float(speeds.min()),
         "window_speed_min_ratio": float(speeds.min() / speeds[0]) if speeds[0] > 0 else 0.0,
+        "velocity_coherence": velocity_coherence(joints[seed_frames - 1:]),
         "seed_speed_m_s": float(window_speeds(joints[:seed_frames], seed_frames)[0]),
         "travel_max_m": float(distance.max()),
         "travel_final_m": float(distance[-1]),
