@@ -72,6 +72,15 @@ def test_velocity_loss_compares_frame_changes_from_the_windows_last_frame():
     shifted = target + 0.5
     np.testing.assert_allclose(velocity_loss(jnp.asarray(shifted), jnp.asarray(target), jnp.asarray(previous)),
                                0.25 / 7, rtol=1e-5)
+    # from the data's own frame before the targets: the target's motion, wherever the prediction
+    # starts; a prediction that moves as the data does from its own (self-fed) frame pays nothing
+    data_previous = rng.normal(size=(2, 221))
+    continuing = previous[:, None] + (target - data_previous[:, None])
+    np.testing.assert_allclose(velocity_loss(jnp.asarray(continuing), jnp.asarray(target), jnp.asarray(previous),
+                                             jnp.asarray(data_previous)), 0.0, atol=1e-10)
+    assert float(velocity_loss(jnp.asarray(continuing), jnp.asarray(target), jnp.asarray(previous))) > 0.1
+    assert float(speed_loss(jnp.asarray(continuing), jnp.asarray(target), jnp.asarray(previous),
+                            jnp.asarray(data_previous))) == pytest.approx(0.0, abs=1e-8)
     anchor, positive, negative = jnp.zeros((2, 4)), jnp.ones((2, 4)), jnp.ones((2, 4)) * 2
     plain_loss, plain = total_loss(prediction, target, anchor, positive, negative)
     assert "velocity" not in plain  # weight 0: not computed, the paper's loss

@@ -80,6 +80,35 @@ def test_a_motion_term_weight_adds_its_error_from_the_windows_last_frame(term, l
     np.testing.assert_allclose(loss, plain_loss + 3.0 * expected, rtol=1e-5)
 
 
+def test_self_fed_motion_terms_score_the_datas_own_frame_changes():
+    """With a self-fed window the velocity and speed terms compare the prediction's changes from
+    the model's last frame with the data's changes from the data's frame before the targets:
+    the data's motion, not a jump from the model's frame back to the data."""
+    steps = 3
+    model, params, batch = one_layer_model_and_batch(np.random.default_rng(5), batch_size=2, self_fed_steps=steps)
+    weights = losses.LossWeights(velocity=3.0, speed=2.0)
+    plain = objective.make_loss_fn(model, self_fed_steps=steps)
+    weighted = objective.make_loss_fn(model, weights, self_fed_steps=steps)
+
+    def run():
+        window = objective.self_fed_window(model, {"params": params}, batch, steps)
+        prediction = model.apply({"params": params}, window, batch["beats"][:, steps:steps + 47],
+                                 batch["music_exemplar"], batch["motion_exemplar"], batch["history"],
+                                 batch["history_mask"])["prediction"]
+        return (plain(params, batch, jax.random.key(0), True), weighted(params, batch, jax.random.key(0), True),
+                window, prediction)
+
+    (plain_loss, _), (loss, terms), window, prediction = jax.jit(run)()
+    targets, data_previous = batch["motion"][:, 40 + steps:], batch["motion"][:, 39 + steps]
+    expected = {name: loss_of(prediction, targets, window[:, -1], data_previous)
+                for name, loss_of in (("velocity", losses.velocity_loss), ("speed", losses.speed_loss))}
+    for name in expected:
+        np.testing.assert_allclose(terms[name], expected[name], rtol=1e-4)
+    np.testing.assert_allclose(loss, plain_loss + 3.0 * expected["velocity"] + 2.0 * expected["speed"], rtol=1e-5)
+    from_window = losses.velocity_loss(prediction, targets, window[:, -1])
+    assert abs(float(from_window) - float(expected["velocity"])) > 1e-3  # the data's frame, not the window's
+
+
 def test_teacher_forced_weight_adds_the_prediction_from_the_datas_own_window():
 
     steps = 3

@@ -54,11 +54,12 @@ def frame_changes(frames, previous):
     return jnp.diff(jnp.concatenate([previous, frames.astype(jnp.float32)], axis=1), axis=1)
 
 
-def velocity_loss(prediction, target, previous):
-    """(B, n, 221) predicted and target frames, (B, 221) the input window's last frame -> the
-    MSE over batch, frames and the 219 pose channels of the frame_changes, predicted against
-    target."""
-    error = frame_changes(prediction, previous) - frame_changes(target, previous)
+def velocity_loss(prediction, target, previous, target_previous=None):
+    """(B, n, 221) predicted and target frames, (B, 221) the input window's last frame and the
+    data's frame before the targets (default: the same) -> the MSE over batch, frames and the
+    219 pose channels of the frame_changes, predicted against target."""
+    target_previous = previous if target_previous is None else target_previous
+    error = frame_changes(prediction, previous) - frame_changes(target, target_previous)
     return jnp.mean(jnp.square(error)[..., :motion.POSE_DIM])
 
 
@@ -70,10 +71,12 @@ def body_speed(frames, previous):
     return jnp.mean(euclidean_distance(changes, jnp.zeros_like(changes)), axis=1)
 
 
-def speed_loss(prediction, target, previous):
-    """(B, n, 221) predicted and target frames, (B, 221) the input window's last frame -> the
-    mean over the batch of (body_speed(prediction) − body_speed(target))²."""
-    return jnp.mean(jnp.square(body_speed(prediction, previous) - body_speed(target, previous)))
+def speed_loss(prediction, target, previous, target_previous=None):
+    """(B, n, 221) predicted and target frames, (B, 221) the input window's last frame and the
+    data's frame before the targets (default: the same) -> the mean over the batch of
+    (body_speed(prediction) − body_speed(target))²."""
+    target_previous = previous if target_previous is None else target_previous
+    return jnp.mean(jnp.square(body_speed(prediction, previous) - body_speed(target, target_previous)))
 
 
 def euclidean_distance(a, b, eps: float = 0.0):
@@ -93,7 +96,7 @@ def triplet_loss(anchor, positive, negative, margin: float = 3.0, eps: float = 0
         euclidean_distance(anchor, positive, eps) - euclidean_distance(anchor, negative, eps) + margin, 0.0))
 
 
-def pose_loss(prediction, target, weights: LossWeights = LossWeights(), previous=None):
+def pose_loss(prediction, target, weights: LossWeights = LossWeights(), previous=None, target_previous=None):
     """-> (the weighted sum of the pose terms, {"rotation", "root", "contact"[, "velocity"][, "speed"]}):
     total_loss without the triplet term (see there)."""
     terms = reconstruction_losses(prediction, target)
@@ -103,21 +106,25 @@ def pose_loss(prediction, target, weights: LossWeights = LossWeights(), previous
         if weight:
             if previous is None:
                 raise ValueError(f"the {name} loss needs the input window's last frame (previous)")
-            terms[name] = term_loss(prediction, target, previous)
+            terms[name] = term_loss(prediction, target, previous, target_previous)
             total = total + weight * terms[name]
     return total, terms
 
 
 def total_loss(prediction, target, anchor_style, positive_style, negative_style,
-               weights: LossWeights = LossWeights(), previous=None):
+               weights: LossWeights = LossWeights(), previous=None, target_previous=None):
     """-> (scalar loss, {"rotation", "root", "contact", "triplet", "total"} terms, and
     "velocity" / "speed" when weights.velocity / weights.speed > 0).
 
     prediction/target (B, n, 221); the three style vectors (B, d) are the music style of the
     music exemplar, of a same-style window (positive) and of another style's window (negative);
-    previous (B, 221), the input window's last frame, is needed for the velocity and speed terms.
+    previous (B, 221), the input window's last frame, is needed for the velocity and speed terms;
+    the target's frame changes start from target_previous (B, 221), the data's frame before the
+    targets, where that is not the window's (a self-fed or noisy window: the data moves on from
+    its own frame, and scoring its changes from the model's frame would ask the first predicted
+    frame to jump back to the data, which the one-frame-a-step rollout turns into trembling).
     """
-    pose, terms = pose_loss(prediction, target, weights, previous)
+    pose, terms = pose_loss(prediction, target, weights, previous, target_previous)
     terms["triplet"] = triplet_loss(anchor_style, positive_style, negative_style, weights.margin,
                                     weights.triplet_eps)
     total = pose + weights.triplet * terms["triplet"]

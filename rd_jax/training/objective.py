@@ -115,22 +115,26 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
             data_window = height_shifted_window(noisy_window(data_window, noise_rng, input_noise), height_rng,
                                                 height_noise)
         targets = batch["motion"][:, window + self_fed_steps:window + self_fed_steps + predict]
+        data_previous = batch["motion"][:, window + self_fed_steps - 1]  # clean: the data's own motion
         _, loss, terms = _predict_and_score(model, variables, inputs, batch, targets, weights, deterministic,
-                                            {"dropout": generation_rng}, {"dropout": style_rng})
+                                            {"dropout": generation_rng}, {"dropout": style_rng}, data_previous)
         terms.pop("total")
         if teacher_forced_weight:
             outputs = model.apply(variables, **dict(inputs, motion_window=data_window), deterministic=deterministic,
                                   rngs={"dropout": jax.random.fold_in(generation_rng, 1)})
-            terms["teacher_forced"], _ = losses.pose_loss(outputs["prediction"], targets, weights, data_window[:, -1])
+            terms["teacher_forced"], _ = losses.pose_loss(outputs["prediction"], targets, weights, data_window[:, -1],
+                                                          data_previous)
             loss = loss + teacher_forced_weight * terms["teacher_forced"]
         return loss, terms
 
     return loss_fn
 
 
-def _predict_and_score(model, variables, inputs, batch, targets, weights, deterministic, rngs, style_rngs):
-    """-> (prediction (B, n, 221), total loss, terms) of the model on `inputs` against `targets`,
-    with the triplet loss on the batch's music exemplar, positive and negative windows."""
+def _predict_and_score(model, variables, inputs, batch, targets, weights, deterministic, rngs, style_rngs,
+                       target_previous=None):
+    """-> (prediction (B, n, 221), total loss, terms) of the model on `inputs` against `targets`
+    (whose frame changes start from target_previous, default the window's last frame), with the
+    triplet loss on the batch's music exemplar, positive and negative windows."""
     outputs = model.apply(variables, **inputs, deterministic=deterministic, rngs=rngs)
     # Positive and negative windows share one encoder pass: half the kernel launches.
     contrast = model.apply(
@@ -138,7 +142,7 @@ def _predict_and_score(model, variables, inputs, batch, targets, weights, determ
         deterministic, method=RobustDancer.encode_music_style, rngs=style_rngs)
     positive, negative = jnp.split(contrast, 2)
     loss, terms = losses.total_loss(outputs["prediction"], targets, outputs["music_style"], positive, negative,
-                                    weights, previous=inputs["motion_window"][:, -1])
+                                    weights, previous=inputs["motion_window"][:, -1], target_previous=target_previous)
     return outputs["prediction"], loss, terms
 
 
