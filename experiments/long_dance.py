@@ -3,7 +3,7 @@ long-dance measure (rd_jax.evaluation.long_dance) with its pass/fail against iss
 
     .venv/bin/python experiments/long_dance.py --music SONG[:GENRE] [--music ...] [--seconds 288]
         [--model WORKDIR] [--out runs/long_dance] [--video] [--json OUT.json]
-        [--beats onset|beat_track] [--[no-]ground] [--[no-]plant-feet] [--[no-]dropout-sampling]
+        [--beats onset|beat_track] [--[no-]ground] [--[no-]plant-feet] [--[no-]plant-floor-feet] [--[no-]dropout-sampling]
 
 For each song the demo's own code (rd_jax.cli.demo.make_demo) loops or cuts it to --seconds,
 generates with the model (default: the bundled one) in the demo's style choice (GENRE, else
@@ -64,7 +64,7 @@ def parse_song(text: str):
     return (pathlib.Path(path), genre) if sep and len(genre) <= 12 and "/" not in genre else (pathlib.Path(text), None)
 
 
-ROLLOUT_ARGUMENTS = ("beats", "ground", "plant_feet", "dropout_sampling", "sampling_dropout", "joint_limits", "upright")
+ROLLOUT_ARGUMENTS = ("beats", "ground", "plant_feet", "plant_floor_feet", "dropout_sampling", "sampling_dropout", "joint_limits", "upright")
 
 
 def measure_song(model: pathlib.Path, path: pathlib.Path, genre, seconds: float, out: pathlib.Path,

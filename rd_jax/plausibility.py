@@ -13,6 +13,8 @@ from rd_jax import skeleton
 
 PELVIS, NECK = 0, 12
 ANKLES = (7, 8)  # left, right: the joints whose contacts are channels 219 and 220 (SPEC §1.2)
+FEET = (10, 11)  # left, right foot (toe-base) joints
+FLOOR_CONTACT_M = 0.03  # a foot this close to the frame's lowest joint stands on the floor
 HORIZONTAL = (0, 2)  # x and z; y is up
 CONTACT_THRESHOLD = 0.5
 
@@ -33,6 +35,13 @@ def planted_shift(ankles_before, ankles_after, contacts_before, contacts_after,
     step = (ankles_after - ankles_before)[..., list(HORIZONTAL)]  # (..., 2 feet, 2 axes)
     count = xp.maximum(planted.sum(axis=-1, keepdims=True), 1.0)
     return -(step * planted[..., None]).sum(axis=-2) / count
+
+
+def feet_on_floor(joints):
+    """(..., 24, 3) joints -> (..., 2) 1.0 where the left / right foot is within FLOOR_CONTACT_M of
+    the frame's lowest joint, else 0.0: a contact read from the geometry, not predicted."""
+    height = joints[..., list(FEET), 1] - joints[..., 1].min(axis=-1, keepdims=True)
+    return (height < FLOOR_CONTACT_M).astype(joints.dtype)
 
 
 def floor_shift(joints, floor):

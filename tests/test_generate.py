@@ -237,10 +237,10 @@ def test_rollout_settings_are_the_checkpoints_with_the_given_flags_applied():
     base = ["--checkpoint", "x", "--music", "y.wav"]
     model = types.SimpleNamespace(rollout=RolloutConfig(beat_source="beat_track", ground=True, upright_deg=12.0))
     assert generate.rollout_settings(parser.parse_args(base), model) == model.rollout
-    flags = parser.parse_args(base + ["--beats", "onset", "--no-ground", "--plant-feet", "--upright", "0",
+    flags = parser.parse_args(base + ["--beats", "onset", "--no-ground", "--plant-feet", "--plant-floor-feet", "--upright", "0",
                                       "--joint-limits", "2.5", "--dropout-sampling", "--sampling-dropout", "0.05"])
     assert generate.rollout_settings(flags, model) == RolloutConfig(
-        beat_source="onset", ground=False, plant_feet=True, upright_deg=0.0, joint_limit_sigmas=2.5,
+        beat_source="onset", ground=False, plant_feet=True, plant_floor_feet=True, upright_deg=0.0, joint_limit_sigmas=2.5,
         dropout_sampling=True, sampling_dropout=0.05)
     from rd_jax.errors import UserError
     with pytest.raises(UserError, match="upright_deg"):

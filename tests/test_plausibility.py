@@ -53,6 +53,32 @@ def test_constrain_frames_grounds_and_plants_each_new_frame():
     np.testing.assert_array_equal(np.asarray(unchanged)[0], new)
 
 
+def test_plant_floor_feet_stops_feet_on_the_floor_whatever_the_predicted_contacts():
+    """A rest pose stands on both feet (the toes are the lowest joints); with contacts predicted
+    0 a glide of 0.1 m per frame is undone by plant_floor_feet only; with one leg raised (its
+    foot off the floor) the standing foot alone decides the shift."""
+    joints = motion.frames_to_joints(rest_frame().astype(np.float64))
+    np.testing.assert_array_equal(plausibility.feet_on_floor(joints), [1.0, 1.0])
+    previous = rest_frame(contacts=(0.0, 0.0))
+    floor = motion.frames_to_joints(previous)[:, 1].min()
+    new = np.stack([rest_frame(root=(0.1, 1.0, 0.0), contacts=(0.0, 0.0)),
+                    rest_frame(root=(0.2, 1.0, 0.1), contacts=(0.0, 0.0))])
+    constrain = lambda frames, **flags: np.asarray(constrain_frames(
+        jnp.asarray(frames[None]), jnp.asarray(previous[None]), jnp.asarray([floor]), ground=True, **flags))[0]
+    np.testing.assert_allclose(constrain(new, plant_feet=True)[:, [0, 2]], new[:, [0, 2]], atol=1e-6)  # glides
+    planted = constrain(new, plant_feet=False, plant_floor_feet=True)
+    np.testing.assert_allclose(planted[:, :3], np.broadcast_to(previous[:3], (2, 3)), atol=1e-6)
+    np.testing.assert_array_equal(planted[:, 3:], new[:, 3:])
+    # the right hip bent forward 0.8 rad lifts the right foot: only the left one is on the floor
+    raised = new.copy()
+    raised[:, 3 + 9 * 2:3 + 9 * 3] = skeleton.axis_angle_to_matrix(np.array([-0.8, 0.0, 0.0])).ravel()
+    raised_joints = motion.frames_to_joints(raised[0].astype(np.float64))
+    np.testing.assert_array_equal(plausibility.feet_on_floor(raised_joints), [1.0, 0.0])
+    out = constrain(raised, plant_feet=False, plant_floor_feet=True)
+    left_toes = motion.frames_to_joints(out)[:, plausibility.FEET[0]]
+    np.testing.assert_allclose(left_toes[1, [0, 2]], left_toes[0, [0, 2]], atol=1e-6)  # the standing foot stays
+
+
 def test_upright_rotation_brings_a_lean_back_to_the_limit_about_the_pelvis():
     lean = rest_frame()
     lean[3:12] = skeleton.axis_angle_to_matrix(np.array([0.0, 0.0, np.radians(60.0)])).ravel()

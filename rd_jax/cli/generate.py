@@ -61,7 +61,7 @@ def add_arguments(parser):
 
 
 def add_rollout_arguments(parser):
-    """--beats, --ground / --plant-feet / --dropout-sampling (each with a --no- form),
+    """--beats, --ground / --plant-feet / --plant-floor-feet / --dropout-sampling (each with a --no- form),
     --sampling-dropout RATE, --upright DEG and --joint-limits SIGMAS: RolloutConfig fields,
     default the checkpoint's."""
     parser.add_argument("--beats", choices=music.BEAT_SOURCES,
@@ -69,6 +69,7 @@ def add_rollout_arguments(parser):
                              "config; onset, as the paper, unless its preset says otherwise)")
     for name, text in (("ground", "keep the lowest joint on the seed's floor at every step"),
                        ("plant-feet", "stop a foot with predicted contact from sliding at every step"),
+                       ("plant-floor-feet", "stop a foot on the floor (within 3 cm) from sliding at every step"),
                        ("dropout-sampling", "sample with dropout on (a stochastic rollout)")):
         parser.add_argument(f"--{name}", action=argparse.BooleanOptionalAction, default=None,
                             help=f"{text} (default: the checkpoint's rollout config)")
@@ -86,6 +87,7 @@ def add_rollout_arguments(parser):
 def rollout_settings(args, model: api.Model):
     """The model's RolloutConfig with the flags that were given applied."""
     given = {"beat_source": args.beats, "ground": args.ground, "plant_feet": args.plant_feet,
+             "plant_floor_feet": args.plant_floor_feet,
              "dropout_sampling": args.dropout_sampling, "upright_deg": args.upright,
              "joint_limit_sigmas": args.joint_limits, "sampling_dropout": args.sampling_dropout}
     try:

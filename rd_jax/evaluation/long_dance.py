@@ -28,13 +28,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from rd_jax import motion
+from rd_jax import motion, plausibility
 from rd_jax.errors import plural
 from rd_jax.evaluation import metrics
 
 PELVIS, NECK = 0, 12
-FEET = (10, 11)       # left, right foot (toe-base) joints of the SMPL skeleton
-FLOOR_CONTACT_M = 0.03
+FEET, FLOOR_CONTACT_M = plausibility.FEET, plausibility.FLOOR_CONTACT_M
 BEAT_ORDER = 3        # strict minimum of the 7 frames t-3 .. t+3
 BEAT_SIGMA = 1.0      # frames at 20 fps
 SHIFT_RANGE = (0.2, 0.8)

@@ -16,6 +16,7 @@ one compiled program; the scan runs in chunks of `chunk_steps` steps between whi
 bar advances.
 
 Optional physical constraints (RolloutConfig.joint_limit_sigmas / upright_deg / plant_feet /
+plant_floor_feet /
 ground) correct each new frame before it is stored and fed back: every joint stays within the
 training data's range of its rotation, the torso leans at most upright_deg, a planted
 foot does not slide (rd_jax.plausibility.planted_shift against the previous frame) and the
@@ -38,14 +39,15 @@ from rd_jax.progress import progress_bar
 
 
 def constrain_frames(new_frames, previous_frame, floor, *, ground: bool, plant_feet: bool,
-                     upright_deg: float = 0.0, limits=None):
+                     upright_deg: float = 0.0, limits=None, plant_floor_feet: bool = False):
     """(B, S, 221) new frames after (B, 221) the previous one -> the frames corrected one by one
     (rd_jax.plausibility): with `limits` ((24, 3, 3) mean rotations, (24,) max angles) every
     joint turned back within its limit; with `upright_deg` > 0 the global orientation turned about the pelvis
     so the torso leans at most that far from vertical; with `plant_feet` the root shifted
-    horizontally so planted feet stay put; with `ground` shifted vertically so the lowest joint
+    horizontally so feet with predicted contact stay put, with `plant_floor_feet` so do feet on
+    the floor (plausibility.feet_on_floor) in both frames, by their toes; with `ground` shifted vertically so the lowest joint
     is at (B,) `floor`. Contacts are unchanged, and the body's joint angles too except for limits."""
-    if not (ground or plant_feet or upright_deg > 0 or limits is not None):
+    if not (ground or plant_feet or plant_floor_feet or upright_deg > 0 or limits is not None):
         return new_frames
     corrected = []
     for s in range(new_frames.shape[1]):
@@ -58,10 +60,15 @@ def constrain_frames(new_frames, previous_frame, floor, *, ground: bool, plant_f
             orientation = plausibility.upright_rotation(joints, upright_deg) @ frame[:, 3:12].reshape(-1, 3, 3)
             frame = frame.at[:, 3:12].set(orientation.reshape(-1, 9))
             joints = motion.frames_to_joints(frame)
-        if plant_feet:
-            before = motion.frames_to_joints(previous_frame)[:, list(plausibility.ANKLES)]
-            shift = plausibility.planted_shift(before, joints[:, list(plausibility.ANKLES)],
-                                               previous_frame[:, motion.CONTACTS], frame[:, motion.CONTACTS])
+        if plant_feet or plant_floor_feet:
+            joints_before = motion.frames_to_joints(previous_frame)
+            contacts = [f[:, motion.CONTACTS] if plant_feet else jnp.zeros_like(f[:, motion.CONTACTS])
+                        for f in (previous_frame, frame)]
+            if plant_floor_feet:
+                contacts = [jnp.maximum(c, plausibility.feet_on_floor(j)) for c, j in zip(contacts, (joints_before, joints))]
+            # the toes when the floor decides: a foot rolling on its toes keeps them, not its ankle, in place
+            feet = list(plausibility.FEET if plant_floor_feet else plausibility.ANKLES)
+            shift = plausibility.planted_shift(joints_before[:, feet], joints[:, feet], *contacts)
             frame = frame.at[:, list(plausibility.HORIZONTAL)].add(shift)
             joints = joints.at[..., list(plausibility.HORIZONTAL)].add(shift[:, None])
         if ground:
@@ -84,7 +91,8 @@ def buffer_capacity(steps: int, window: int, stride: int) -> int:
 @functools.lru_cache(maxsize=32)
 def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochastic: bool, fixed_music: bool,
                    ground: bool = False, plant_feet: bool = False, upright_deg: float = 0.0,
-                   joint_limit_sigmas: float = 0.0, sampling_dropout: float | None = None):
+                   joint_limit_sigmas: float = 0.0, sampling_dropout: float | None = None,
+                   plant_floor_feet: bool = False):
     """jit of one chunk of `chunk_steps` steps: (params, state, inputs, first_t) -> state."""
     # the dropout rate is no parameter: sampling may use another rate than training did
     model = RobustDancer(config if sampling_dropout is None else dataclasses.replace(config, dropout=sampling_dropout))
@@ -120,7 +128,7 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
         new_frames = feedback_frames(config, predicted[:, :stride]).astype(frames.dtype)
         previous = jax.lax.dynamic_index_in_dim(frames, t - 1, axis=1, keepdims=False)
         new_frames = constrain_frames(new_frames, previous, inputs["floor"], ground=ground, plant_feet=plant_feet,
-                                      upright_deg=upright_deg, limits=limits)
+                                      upright_deg=upright_deg, limits=limits, plant_floor_feet=plant_floor_feet)
         frames = jax.lax.dynamic_update_slice_in_dim(frames, new_frames, t, axis=1)
         if config.use_long_history:
             # The keys whose window [j, j + m) ends in a new frame: j = t − m + 1 … t + stride − m.
@@ -198,7 +206,7 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
                     motion_exemplar, num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None,
                     chunk_steps: int = 100, ground: bool = False, plant_feet: bool = False,
                     upright_deg: float = 0.0, joint_limit_sigmas: float = 0.0,
-                    sampling_dropout: float | None = None) -> RolloutRun:
+                    sampling_dropout: float | None = None, plant_floor_feet: bool = False) -> RolloutRun:
     """Validate the inputs, pad them to the bucketed capacity and build the initial state.
 
     Arguments as for `rollout`.
@@ -241,7 +249,7 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
               "floor": jnp.asarray(floor, jnp.float32), "rng": jax.random.key(0) if rng is None else rng, **terms}
     chunk_starts = tuple(w + chunk * chunk_steps * stride for chunk in range(bucket_steps // chunk_steps))
     program = _chunk_program(config, stride, chunk_steps, rng is not None, fixed_music, ground, plant_feet,
-                             float(upright_deg), float(joint_limit_sigmas), sampling_dropout)
+                             float(upright_deg), float(joint_limit_sigmas), sampling_dropout, bool(plant_floor_feet))
     return RolloutRun(program, state, inputs,
                       chunk_starts, steps, lengths)
 
@@ -250,7 +258,7 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
             num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None, chunk_steps: int = 100,
             ground: bool = False, plant_feet: bool = False, upright_deg: float = 0.0,
             joint_limit_sigmas: float = 0.0, sampling_dropout: float | None = None,
-            progress: bool = False) -> np.ndarray:
+            plant_floor_feet: bool = False, progress: bool = False) -> np.ndarray:
     """Generate B dances (B songs, or B samples of one song with its inputs repeated) at once.
 
     Args:
@@ -266,7 +274,7 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
       music_exemplar: (B, 40, 32) fixed music exemplar; None = the music [t − 40, t) of each
         step's input frames.
       chunk_steps: bucket size (steps) of the compiled program; one progress update per chunk.
-      ground, plant_feet, upright_deg, joint_limit_sigmas: the physical constraints of the module
+      ground, plant_feet, plant_floor_feet, upright_deg, joint_limit_sigmas: the physical constraints of the module
         docstring (RolloutConfig).
       sampling_dropout: the dropout rate when sampling with `rng` (None: the model's own).
       progress: show a progress bar (on a terminal).
@@ -276,7 +284,8 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
     run = prepare_rollout(model, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
                           num_frames, stride=stride, rng=rng, music_exemplar=music_exemplar, chunk_steps=chunk_steps,
                           ground=ground, plant_feet=plant_feet, upright_deg=upright_deg,
-                          joint_limit_sigmas=joint_limit_sigmas, sampling_dropout=sampling_dropout)
+                          joint_limit_sigmas=joint_limit_sigmas, sampling_dropout=sampling_dropout,
+                          plant_floor_feet=plant_floor_feet)
     state = run.state
     with progress_bar(total=run.steps, enabled=progress, desc="rollout", unit="step") as bar:
         for chunk, first_t in enumerate(run.chunk_starts):

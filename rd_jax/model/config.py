@@ -192,6 +192,9 @@ class RolloutConfig:
     plant_feet: shift the new frame's root horizontally so a foot whose predicted contact holds
       over the step does not slide (rd_jax.plausibility.planted_shift): no gliding on a
       planted foot.
+    plant_floor_feet: the same for a foot whose toes are on the floor (within 3 cm of the
+      lowest joint) in the previous and the new frame, whatever its predicted contact, holding
+      the toes in place: a model that predicts contacts poorly glides on feet that stand.
     upright_deg: where the pelvis-to-neck line of a new frame leans more than this from
       vertical, turn its global orientation about the pelvis back to this lean (a dancer keeps
       balance; 0 = off).
@@ -206,6 +209,7 @@ class RolloutConfig:
     beat_source: str = "onset"
     ground: bool = False
     plant_feet: bool = False
+    plant_floor_feet: bool = False
     upright_deg: float = 0.0
     joint_limit_sigmas: float = 0.0
     dropout_sampling: bool = False
