@@ -43,7 +43,8 @@ def tiny_checkpoint(aist_cache, tmp_path_factory):
     from rd_jax.training import config, train
 
     workdir = tmp_path_factory.mktemp("tiny_run")
-    run_config = config.apply_overrides(config.get_preset("tiny"), ["steps=20", "log_every=10"])
+    run_config = config.apply_overrides(config.get_preset("tiny"), ["steps=20", "log_every=10", "eval_every=20",
+                                                                    "checkpoint_every=20", "learning_rate=1e-3"])
     train.train_and_evaluate(run_config, workdir, load_cache(aist_cache))
     return workdir
 
