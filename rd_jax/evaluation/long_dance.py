@@ -11,7 +11,7 @@ whose first `seed_frames` frames are the seed; everything is measured on the gen
 - travel: the horizontal distance of the root joint from where the seed left it (max, final);
 - torso tilt: the angle of the pelvis-to-neck line from vertical (degrees; median, max);
 - foot slide: the mean horizontal speed (m/s) of a foot over the steps it starts and ends within
-  FLOOR_CONTACT_M of the lowest joint (a foot on the floor should stand still: sliding feet are
+  3 cm of the lowest joint (plausibility.feet_on_floor) (a foot on the floor should stand still: sliding feet are
   how a root glides away), with the share of steps a foot is that low;
 - pelvis height above the lowest joint (its 5th percentile: a figure lying on the floor has
   its pelvis near the lowest joint) and how far the lowest joint sinks below the seed's floor;
@@ -33,7 +33,6 @@ from rd_jax.errors import plural
 from rd_jax.evaluation import metrics
 
 PELVIS, NECK = 0, 12
-FEET, FLOOR_CONTACT_M = plausibility.FEET, plausibility.FLOOR_CONTACT_M
 BEAT_ORDER = 3        # strict minimum of the 7 frames t-3 .. t+3
 BEAT_SIGMA = 1.0      # frames at 20 fps
 SHIFT_RANGE = (0.2, 0.8)
@@ -102,11 +101,11 @@ def velocity_coherence(joints) -> float:
 
 def foot_slide(joints) -> tuple[float, float]:
     """(T, 24, 3) joints at 20 fps -> (mean horizontal speed m/s of the feet over the steps they
-    start and end within FLOOR_CONTACT_M of that frame's lowest joint, 0 when there is none;
+    start and end on the floor (plausibility.feet_on_floor), 0 when there is none;
     the share of foot-steps that are so)."""
     joints = np.asarray(joints, np.float64)
-    feet = joints[:, list(FEET)]
-    low = feet[..., 1] - joints[:, :, 1].min(axis=1, keepdims=True) < FLOOR_CONTACT_M  # (T, 2)
+    feet = joints[:, list(plausibility.FEET)]
+    low = plausibility.feet_on_floor(joints) > 0  # (T, 2)
     on_floor = low[1:] & low[:-1]
     speed = np.linalg.norm(np.diff(feet[..., [0, 2]], axis=0), axis=-1) * motion.FPS  # (T-1, 2)
     return (float(speed[on_floor].mean()) if on_floor.any() else 0.0), float(on_floor.mean())

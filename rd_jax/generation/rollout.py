@@ -16,8 +16,7 @@ one compiled program; the scan runs in chunks of `chunk_steps` steps between whi
 bar advances.
 
 Optional physical constraints (RolloutConfig.joint_limit_sigmas / upright_deg / plant_feet /
-plant_floor_feet /
-ground) correct each new frame before it is stored and fed back: every joint stays within the
+plant_floor_feet / ground) correct each new frame before it is stored and fed back: every joint stays within the
 training data's range of its rotation, the torso leans at most upright_deg, a planted
 foot does not slide (rd_jax.plausibility.planted_shift against the previous frame) and the
 lowest joint is on the seed's floor (its lowest joint).
@@ -62,8 +61,7 @@ def constrain_frames(new_frames, previous_frame, floor, *, ground: bool, plant_f
             joints = motion.frames_to_joints(frame)
         if plant_feet or plant_floor_feet:
             joints_before = motion.frames_to_joints(previous_frame)
-            contacts = [f[:, motion.CONTACTS] if plant_feet else jnp.zeros_like(f[:, motion.CONTACTS])
-                        for f in (previous_frame, frame)]
+            contacts = [f[:, motion.CONTACTS] * plant_feet for f in (previous_frame, frame)]  # 0: the floor decides
             if plant_floor_feet:
                 contacts = [jnp.maximum(c, plausibility.feet_on_floor(j)) for c, j in zip(contacts, (joints_before, joints))]
             # the toes when the floor decides: a foot rolling on its toes keeps them, not its ankle, in place
