@@ -296,10 +296,7 @@ def _roll_out(model: Model, songs: list[_Song], samples: int, key, settings: Rol
         frames_to_next_beat[rows, :song.num_frames] = song.conditioning.frames_to_next_beat
     return rollout.rollout(model.module, {"params": model.params}, np.concatenate([song.seed_frames for song in songs]),
                            features, frames_to_next_beat, np.concatenate([song.motion_exemplars for song in songs]),
-                           lengths, rng=key, ground=settings.ground, plant_feet=settings.plant_feet,
-                           plant_floor_feet=settings.plant_floor_feet,
-                           upright_deg=settings.upright_deg, joint_limit_sigmas=settings.joint_limit_sigmas,
-                           sampling_dropout=settings.sampling_dropout or None, progress=progress)
+                           lengths, rng=key, settings=settings, progress=progress)
 
 
 def check_save(out_dir, formats=FORMATS):

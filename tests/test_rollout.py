@@ -9,6 +9,7 @@ key per new frame and runs in bucketed jitted chunks; both must agree to float t
 Keys built during the rollout (j ≥ 31) first become usable at t = 48 (their 7 value frames must
 exist), so every comparison runs past that point.
 """
+import dataclasses
 import functools
 import warnings
 
@@ -22,6 +23,7 @@ from rd_jax import motion
 from rd_jax.generation import rollout as rollout_module
 from rd_jax.generation.rollout import _chunk_program, constrain_frames, rollout
 from rd_jax.model import RobustDancer
+from rd_jax.model.config import RolloutConfig
 
 SONG_FRAMES = 49
 BATCH = 2
@@ -112,6 +114,31 @@ def test_stride_and_fixed_music_exemplar(song):
     np.testing.assert_allclose(frames, expected, rtol=1e-4, atol=1e-4)
 
 
+def test_rollout_settings_constrain_every_frame_as_step_by_step_calls_with_the_same_constraints(song):
+    """RolloutConfig's constraints reach each step: the rollout equals the reference whose every
+    step is corrected by constrain_frames with the same flags, and differs from an unconstrained
+    rollout; the fields the program does not read (beat source, dropout sampling) share its
+    compilation."""
+    model, params, inputs, call = song
+    x = one(inputs, 0)
+    settings = RolloutConfig(ground=True, plant_feet=True, upright_deg=10.0)
+    floor = motion.frames_to_joints(x["seed_frames"].astype(np.float64))[..., 1].min(axis=(1, 2))
+    constrain = lambda new, previous: constrain_frames(new, previous, floor.astype(np.float32), ground=True,
+                                                       plant_feet=True, upright_deg=10.0)
+    frames = rollout(model, params, **x, num_frames=SONG_FRAMES, chunk_steps=CHUNK, settings=settings)
+    np.testing.assert_allclose(frames, reference_rollout(call, params, x, SONG_FRAMES, constrain=constrain),
+                               rtol=1e-4, atol=1e-4)
+    lowest = motion.frames_to_joints(frames[0, 40:].astype(np.float64))[..., 1].min(axis=1)
+    np.testing.assert_allclose(lowest, floor[0], atol=1e-4)  # on the seed's floor
+    free = rollout(model, params, **x, num_frames=SONG_FRAMES, chunk_steps=CHUNK)
+    assert np.abs(free[0, 40:] - frames[0, 40:]).max() > 1e-2
+    program = _chunk_program(model.config, 1, CHUNK, False, False, settings)
+    compiled = program._cache_size()
+    rollout(model, params, **x, num_frames=SONG_FRAMES, chunk_steps=CHUNK,
+            settings=dataclasses.replace(settings, beat_source="beat_track", dropout_sampling=True))
+    assert program._cache_size() == compiled
+
+
 def test_dropout_sampling_is_reproducible_per_key(song):
     model, params, inputs, _ = song
     x = one(inputs, 0)
@@ -120,6 +147,12 @@ def test_dropout_sampling_is_reproducible_per_key(song):
     np.testing.assert_array_equal(sample(jax.random.key(1)), first)
     assert np.abs(sample(jax.random.key(2)) - first).max() > 1e-4
     assert np.abs(sample(None) - first).max() > 1e-4
+    # the rate comes from the settings (0: the model's own rate)
+    own_rate = dataclasses.replace(model.config, dropout=0.3)
+    at_rate = lambda rate: rollout(RobustDancer(own_rate), params, **x, num_frames=44, rng=jax.random.key(1),
+                                   chunk_steps=CHUNK, settings=RolloutConfig(sampling_dropout=rate))
+    np.testing.assert_array_equal(at_rate(0.3), at_rate(0.0))
+    assert np.abs(at_rate(0.05) - at_rate(0.3)).max() > 1e-4
 
 
 def test_bad_inputs_are_rejected_with_the_reason(song):

@@ -33,6 +33,7 @@ import numpy as np
 
 from rd_jax import motion, plausibility
 from rd_jax.model import ModelConfig, RobustDancer
+from rd_jax.model.config import RolloutConfig
 from rd_jax.model.robust_dancer import feedback_frames
 from rd_jax.progress import progress_bar
 
@@ -88,18 +89,17 @@ def buffer_capacity(steps: int, window: int, stride: int) -> int:
 
 @functools.lru_cache(maxsize=32)
 def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochastic: bool, fixed_music: bool,
-                   ground: bool = False, plant_feet: bool = False, upright_deg: float = 0.0,
-                   joint_limit_sigmas: float = 0.0, sampling_dropout: float | None = None,
-                   plant_floor_feet: bool = False):
+                   settings: RolloutConfig = RolloutConfig()):
     """jit of one chunk of `chunk_steps` steps: (params, state, inputs, first_t) -> state."""
     # the dropout rate is no parameter: sampling may use another rate than training did
-    model = RobustDancer(config if sampling_dropout is None else dataclasses.replace(config, dropout=sampling_dropout))
+    model = RobustDancer(dataclasses.replace(config, dropout=settings.sampling_dropout)
+                         if settings.sampling_dropout else config)
     limits = None
-    if joint_limit_sigmas > 0:
+    if settings.joint_limit_sigmas > 0:
         if not config.motion_std:
             raise ValueError("joint limits need the model's motion statistics (data.normalize_motion)")
         limits = tuple(jnp.asarray(a, jnp.float32) for a in
-                       plausibility.joint_limits(config.motion_mean, config.motion_std, joint_limit_sigmas))
+                       plausibility.joint_limits(config.motion_mean, config.motion_std, settings.joint_limit_sigmas))
     w, m, n = config.window, config.key_window, config.predict
 
     def apply(params, method, *args, rng=None):
@@ -125,8 +125,9 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
         predicted = apply(params, RobustDancer.predict, window, beats, context, rng=rng)
         new_frames = feedback_frames(config, predicted[:, :stride]).astype(frames.dtype)
         previous = jax.lax.dynamic_index_in_dim(frames, t - 1, axis=1, keepdims=False)
-        new_frames = constrain_frames(new_frames, previous, inputs["floor"], ground=ground, plant_feet=plant_feet,
-                                      upright_deg=upright_deg, limits=limits, plant_floor_feet=plant_floor_feet)
+        new_frames = constrain_frames(new_frames, previous, inputs["floor"], ground=settings.ground,
+                                      plant_feet=settings.plant_feet, upright_deg=settings.upright_deg,
+                                      limits=limits, plant_floor_feet=settings.plant_floor_feet)
         frames = jax.lax.dynamic_update_slice_in_dim(frames, new_frames, t, axis=1)
         if config.use_long_history:
             # The keys whose window [j, j + m) ends in a new frame: j = t − m + 1 … t + stride − m.
@@ -202,9 +203,7 @@ class RolloutRun(NamedTuple):
 
 def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat,
                     motion_exemplar, num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None,
-                    chunk_steps: int = 100, ground: bool = False, plant_feet: bool = False,
-                    upright_deg: float = 0.0, joint_limit_sigmas: float = 0.0,
-                    sampling_dropout: float | None = None, plant_floor_feet: bool = False) -> RolloutRun:
+                    chunk_steps: int = 100, settings: RolloutConfig = RolloutConfig()) -> RolloutRun:
     """Validate the inputs, pad them to the bucketed capacity and build the initial state.
 
     Arguments as for `rollout`.
@@ -246,17 +245,16 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
     inputs = {"beats": jnp.asarray(beats_padded), "music": jnp.asarray(music_padded),
               "floor": jnp.asarray(floor, jnp.float32), "rng": jax.random.key(0) if rng is None else rng, **terms}
     chunk_starts = tuple(w + chunk * chunk_steps * stride for chunk in range(bucket_steps // chunk_steps))
-    program = _chunk_program(config, stride, chunk_steps, rng is not None, fixed_music, ground, plant_feet,
-                             float(upright_deg), float(joint_limit_sigmas), sampling_dropout, bool(plant_floor_feet))
+    # the fields the program does not read (the caller's beats and rng) do not key its cache
+    program = _chunk_program(config, stride, chunk_steps, rng is not None, fixed_music,
+                             dataclasses.replace(settings, beat_source="onset", dropout_sampling=False))
     return RolloutRun(program, state, inputs,
                       chunk_starts, steps, lengths)
 
 
 def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
             num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None, chunk_steps: int = 100,
-            ground: bool = False, plant_feet: bool = False, upright_deg: float = 0.0,
-            joint_limit_sigmas: float = 0.0, sampling_dropout: float | None = None,
-            plant_floor_feet: bool = False, progress: bool = False) -> np.ndarray:
+            settings: RolloutConfig = RolloutConfig(), progress: bool = False) -> np.ndarray:
     """Generate B dances (B songs, or B samples of one song with its inputs repeated) at once.
 
     Args:
@@ -272,18 +270,16 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
       music_exemplar: (B, 40, 32) fixed music exemplar; None = the music [t − 40, t) of each
         step's input frames.
       chunk_steps: bucket size (steps) of the compiled program; one progress update per chunk.
-      ground, plant_feet, plant_floor_feet, upright_deg, joint_limit_sigmas: the physical constraints of the module
-        docstring (RolloutConfig).
-      sampling_dropout: the dropout rate when sampling with `rng` (None: the model's own).
+      settings: the physical constraints of the module docstring and the dropout rate of sampling
+        with `rng` (0: the model's own); its beat_source and dropout_sampling are the caller's to
+        apply (the beats and the rng given here).
       progress: show a progress bar (on a terminal).
     Returns:
       (B, max(num_frames), 221) float32 frames, seed first; zeros past each dance's length.
     """
     run = prepare_rollout(model, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
                           num_frames, stride=stride, rng=rng, music_exemplar=music_exemplar, chunk_steps=chunk_steps,
-                          ground=ground, plant_feet=plant_feet, upright_deg=upright_deg,
-                          joint_limit_sigmas=joint_limit_sigmas, sampling_dropout=sampling_dropout,
-                          plant_floor_feet=plant_floor_feet)
+                          settings=settings)
     state = run.state
     with progress_bar(total=run.steps, enabled=progress, desc="rollout", unit="step") as bar:
         for chunk, first_t in enumerate(run.chunk_starts):
