@@ -40,7 +40,7 @@ def rd_jax_invocations() -> list[str]:
 
 def test_quick_start_is_two_commands_and_the_test_one_is_what_ci_runs():
     commands = code_block_lines(section(README, "Quick start"))
-    assert commands == [INSTALL + ".venv/bin/python -m rd_jax demo", INSTALL + ".venv/bin/python -m pytest -q"]
+    assert commands == [INSTALL + ".venv/bin/python -m rd_jax demo", INSTALL + ".venv/bin/python -m pytest -q -n 2"]
     ci_lines = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
     assert commands[1] in ci_lines
     assert [line for line in ci_lines if "pytest" in line and not line.startswith("#")
