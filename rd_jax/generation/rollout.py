@@ -245,9 +245,11 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
     inputs = {"beats": jnp.asarray(beats_padded), "music": jnp.asarray(music_padded),
               "floor": jnp.asarray(floor, jnp.float32), "rng": jax.random.key(0) if rng is None else rng, **terms}
     chunk_starts = tuple(w + chunk * chunk_steps * stride for chunk in range(bucket_steps // chunk_steps))
-    # the fields the program does not read (the caller's beats and rng) do not key its cache
+    # the fields the program does not read (the caller's beats and rng; the sampling rate of a
+    # deterministic rollout) do not key its cache
     program = _chunk_program(config, stride, chunk_steps, rng is not None, fixed_music,
-                             dataclasses.replace(settings, beat_source="onset", dropout_sampling=False))
+                             dataclasses.replace(settings, beat_source="onset", dropout_sampling=False,
+                                                 sampling_dropout=settings.sampling_dropout if rng is not None else 0.0))
     return RolloutRun(program, state, inputs,
                       chunk_starts, steps, lengths)
 
