@@ -17,6 +17,12 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 import pytest  # noqa: E402
 
 from aist_fixture import build_aist_fixture  # noqa: E402
+from rd_jax.data import music  # noqa: E402
+
+# librosa's numba kernels, loaded under rd_jax's lock before any test uses librosa directly:
+# pytest-xdist's workers start together, and on a fresh install they would otherwise compile the
+# same kernels into numba's cache at once and corrupt it
+music.import_librosa()
 
 
 @pytest.fixture(scope="session")

@@ -1,4 +1,10 @@
 """Music features at 20 fps on generated click tracks in several formats and rates."""
+import fcntl
+import pathlib
+import subprocess
+import sys
+import time
+
 import chex
 import numpy as np
 import pytest
@@ -11,6 +17,7 @@ from rd_jax.data import music
 from rd_jax.data.aist import DataError
 
 BPM = 120.0  # one click every 10 frames at 20 fps
+REPO = pathlib.Path(__file__).resolve().parents[1]
 
 
 def clicks_from(offset_s, seconds, rate, channels=1):
@@ -154,3 +161,32 @@ def test_a_broken_mp3_is_one_error_without_decoder_notes(tmp_path, capfd):
         music.load_audio(path)
     captured = capfd.readouterr()
     assert captured.err == "" and captured.out == ""
+
+
+def test_librosa_kernels_are_loaded_by_one_process_at_a_time():
+    """import_librosa waits while another process holds its lock: two processes compiling
+    librosa's numba kernels into the cache at once can leave it corrupt (every later call of a
+    kernel then segfaults), so they load them one at a time."""
+    script = ("import sys, time\n"
+              "from rd_jax.data import music\n"
+              "music.import_librosa()\n"
+              "print('loaded', flush=True)\n"
+              "sys.stdin.readline()\n"
+              "music.import_librosa.__wrapped__()  # the modules are loaded: only the lock is left\n"
+              "print(time.time(), flush=True)\n")
+    process = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, stdin=subprocess.PIPE,
+                               stdout=subprocess.PIPE, text=True)
+    try:
+        assert process.stdout.readline() == "loaded\n"
+        with open(music.librosa_lock_path(), "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            process.stdin.write("go\n")
+            process.stdin.flush()
+            time.sleep(2.0)
+            released = time.time()
+            fcntl.flock(lock, fcntl.LOCK_UN)
+        out, _ = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == 0
+    assert float(out) >= released, "import_librosa went on while another process held the lock"

@@ -8,9 +8,12 @@ floor(N / 512) + 1, from which the trailing frame past the end is dropped).
 from __future__ import annotations
 
 import contextlib
+import functools
+import importlib
 import os
 import pathlib
 import sys
+import tempfile
 import warnings
 from typing import NamedTuple
 
@@ -31,6 +34,9 @@ MIN_DURATION_S = 2.0      # one 40-frame window: anything shorter cannot conditi
 BEAT_TIGHTNESS = 100
 DEFAULT_START_BPM = 120.0
 BEAT_SOURCES = ("onset", "beat_track")
+# librosa's modules whose numba kernels (guvectorize/vectorize with signatures) are compiled, or
+# read from numba's on-disk cache, when the module is imported
+LIBROSA_KERNEL_MODULES = ("librosa.util.utils", "librosa.core.audio", "librosa.core.pitch", "librosa.beat")
 
 
 class MusicAnalysis(NamedTuple):
@@ -39,6 +45,33 @@ class MusicAnalysis(NamedTuple):
     beat_frames: np.ndarray          # (M,) int64 librosa beat_track frames (< T)
     frames_to_next_beat: np.ndarray  # (T,) int32 from the beat source chosen in analyze_music
     duration_s: float
+
+
+def librosa_lock_path() -> pathlib.Path:
+    """The file whose exclusive lock `import_librosa` holds (one per user, in the temp folder)."""
+    return pathlib.Path(tempfile.gettempdir()) / f"rd_jax-librosa-kernels-{os.getuid()}.lock"
+
+
+@functools.cache
+def import_librosa():
+    """librosa, with its numba kernels loaded by one process of this user at a time.
+
+    Two processes compiling the same kernels into numba's cache at once can leave its two files
+    per kernel mismatched (numba issue 10128); every later call of that kernel, in any process
+    using that installation, then crashes with a segmentation fault. The first process compiles
+    and caches them under an exclusive lock (tens of seconds on a fresh install) while the others
+    wait, then read the cache.
+    """
+    import fcntl
+
+    with open(librosa_lock_path(), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            for name in LIBROSA_KERNEL_MODULES:
+                importlib.import_module(name)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+    return importlib.import_module("librosa")
 
 
 def num_frames(num_samples: int) -> int:
@@ -64,7 +97,7 @@ def _native_stderr_silenced():
 
 def _decode(path):
     """librosa.load at the file's own rate and channel count -> (samples (N,) or (C, N), rate)."""
-    import librosa
+    librosa = import_librosa()
 
     with warnings.catch_warnings(), _native_stderr_silenced():
         # librosa announces its audioread fallback; a failure is reported by the caller instead
@@ -114,7 +147,7 @@ def load_audio(path, min_duration_s: float = MIN_DURATION_S):
     Raises DataError naming the file when it is missing, unreadable, empty, non-finite,
     silent (peak below -80 dBFS) or shorter than `min_duration_s`.
     """
-    import librosa
+    librosa = import_librosa()
 
     path = pathlib.Path(path)
     if not path.is_file():
@@ -166,7 +199,7 @@ def write_looped_audio(source, seconds: float, folder) -> tuple[pathlib.Path, fl
 
 def music_features(samples) -> np.ndarray:
     """(N,) mono samples at MUSIC_SR -> (ceil(N / 512), 32) float32: 20 MFCC + 12 chroma_cens."""
-    import librosa
+    librosa = import_librosa()
 
     y = np.asarray(samples, dtype=np.float32)
     count = num_frames(len(y))
@@ -180,7 +213,7 @@ def music_features(samples) -> np.ndarray:
 
 def onset_envelope(samples) -> np.ndarray:
     """(N,) samples -> (ceil(N / 512),) onset strength envelope (librosa spectral flux)."""
-    import librosa
+    librosa = import_librosa()
 
     y = np.asarray(samples, dtype=np.float32)
     return librosa.onset.onset_strength(y=y, sr=MUSIC_SR, hop_length=HOP)[:num_frames(len(y))]
@@ -191,7 +224,7 @@ def onset_frames(samples, envelope=None) -> np.ndarray:
 
     librosa's envelope peaks on the frame of a sharp click or one frame (50 ms) after it.
     """
-    import librosa
+    librosa = import_librosa()
 
     envelope = onset_envelope(samples) if envelope is None else envelope
     frames = librosa.onset.onset_detect(onset_envelope=envelope, sr=MUSIC_SR, hop_length=HOP,
@@ -201,7 +234,7 @@ def onset_frames(samples, envelope=None) -> np.ndarray:
 
 def beat_track_frames(samples, start_bpm=None, envelope=None) -> np.ndarray:
     """Beat frames (int64) from librosa.beat.beat_track (tightness 100; start_bpm default 120)."""
-    import librosa
+    librosa = import_librosa()
 
     envelope = onset_envelope(samples) if envelope is None else envelope
     _, frames = librosa.beat.beat_track(onset_envelope=envelope, sr=MUSIC_SR, hop_length=HOP,

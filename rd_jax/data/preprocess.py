@@ -106,7 +106,10 @@ def preprocess(aist_dir, music_dir, out_dir, *, workers: int = 1, beat_source: s
             context = multiprocessing.get_context("forkserver")
             preload = ["rd_jax.data.preprocess"]
             if any(job[0] == "music" for job in jobs):
-                preload.append("librosa.beat")  # compiles numba kernels at import: do it once
+                # the kernels are compiled into numba's cache here, under import_librosa's lock,
+                # so that the server's import of them (and its workers') only reads the cache
+                music.import_librosa()
+                preload.extend(music.LIBROSA_KERNEL_MODULES)
             context.set_forkserver_preload(preload)
             with context.Pool(min(workers, len(jobs))) as pool:
                 for _ in pool.imap_unordered(_run_job, jobs, chunksize=1):
