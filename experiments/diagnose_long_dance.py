@@ -178,7 +178,7 @@ def one_step_dynamics(config, params, model, dataset, history_frames: int = 120,
             target = first["motion"][:, config.window:]
             last = first["motion"][:, config.window - 1]
             unchanged = np.repeat(last[:, None], config.predict, axis=1)
-            own = objective.self_fed_window(model, variables, batch, self_fed, stride)
+            own = objective.self_fed_window(model, variables, batch, self_fed, stride, jax.random.key(0))
             data = batch["motion"][:, self_fed:self_fed + config.window]
             sums += [float(terms["rotation"]), float(np.mean(np.square(target - unchanged)[..., motion.ROTATIONS])),
                      float(losses.velocity_loss(prediction, target, last)),

@@ -77,6 +77,13 @@ def constrain_frames(new_frames, previous_frame, floor, *, ground: bool, plant_f
     return jnp.stack(corrected, axis=1)
 
 
+def step_latent(rng, generated: int, hold_frames: int, batch: int, dim: int):
+    """The (batch, dim) N(0, I) latent of the step that generates frame `generated` after the
+    seed (0 = the first): one draw per `hold_frames` frames from `rng`, so that a sampled future
+    is followed for as long as the training's self-fed calls followed one."""
+    return jax.random.normal(jax.random.fold_in(rng, generated // hold_frames), (batch, dim))
+
+
 def step_count(num_frames: int, window: int, stride: int) -> int:
     """Steps needed to extend a `window`-frame seed to `num_frames` frames."""
     return -(-(num_frames - window) // stride)
@@ -102,11 +109,11 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
                        plausibility.joint_limits(config.motion_mean, config.motion_std, settings.joint_limit_sigmas))
     w, m, n = config.window, config.key_window, config.predict
 
-    def apply(params, method, *args, rng=None):
+    def apply(params, method, *args, rng=None, **kwargs):
         """A model method that takes `deterministic`: dropout on when an rng is given."""
         if rng is None:
-            return model.apply(params, *args, True, method=method)
-        return model.apply(params, *args, False, method=method, rngs={"dropout": rng})
+            return model.apply(params, *args, True, method=method, **kwargs)
+        return model.apply(params, *args, False, method=method, rngs={"dropout": rng}, **kwargs)
 
     def step(params, inputs, state, t):
         frames, keys, values = state["frames"], state["keys"], state["values"]
@@ -122,7 +129,10 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
         frame_mask = (jnp.arange(frames.shape[1]) < t)[None]
         context = model.apply(params, music_term + inputs["motion_term"], keys, values, frame_mask,
                               method=RobustDancer.assemble_context)
-        predicted = apply(params, RobustDancer.predict, window, beats, context, rng=rng)
+        latent = None
+        if config.latent_dim:
+            latent = step_latent(inputs["latent_rng"], t - w, settings.latent_hold_frames, window.shape[0], config.latent_dim)
+        predicted = apply(params, RobustDancer.predict, window, beats, context, rng=rng, latent=latent)
         new_frames = feedback_frames(config, predicted[:, :stride]).astype(frames.dtype)
         previous = jax.lax.dynamic_index_in_dim(frames, t - 1, axis=1, keepdims=False)
         new_frames = constrain_frames(new_frames, previous, inputs["floor"], ground=settings.ground,
@@ -242,8 +252,10 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
         music_exemplar = np.zeros((batch, w, config.music_dim), np.float32)  # unused placeholder
     state, terms = _start_program(config, capacity, fixed_music)(params, seed_frames, motion_exemplar, music_exemplar)
     floor = motion.frames_to_joints(seed_frames.astype(np.float64))[..., 1].min(axis=(1, 2))  # (B,)
+    key = jax.random.key(0) if rng is None else rng
+    # latents come from their own stream: the dropout keys are fold_in(key, t) for t >= 40
     inputs = {"beats": jnp.asarray(beats_padded), "music": jnp.asarray(music_padded),
-              "floor": jnp.asarray(floor, jnp.float32), "rng": jax.random.key(0) if rng is None else rng, **terms}
+              "floor": jnp.asarray(floor, jnp.float32), "rng": key, "latent_rng": jax.random.fold_in(key, 0), **terms}
     chunk_starts = tuple(w + chunk * chunk_steps * stride for chunk in range(bucket_steps // chunk_steps))
     # the fields the program does not read (the caller's beats and rng; the sampling rate of a
     # deterministic rollout) do not key its cache

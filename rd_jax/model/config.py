@@ -55,6 +55,10 @@ class ModelConfig:
     use_long_history: bool = True
     residual_on_last_frame: bool = True
     style_pooling: str = "mean"
+    # Width of a random latent z ~ N(0, I) that the generator is conditioned on (embedded and added
+    # to H_style), so that a prediction is one sample of the futures the data has instead of their
+    # average (trained best-of-N: rd_jax.training.objective); 0 = none, as the paper.
+    latent_dim: int = 0
     # Input conditioning (rd_jax.model.conditioning): horizontal translation invariance, frame
     # differences as extra window channels, and the
     # training set's per-channel statistics ((221,) motion, (32,) music; empty = raw inputs),
@@ -129,6 +133,8 @@ class ModelConfig:
         if (self.mag_variant == "two_branch") != (self.acoustic_layers > 0):
             raise ValueError(f"mag_variant={self.mag_variant!r} needs acoustic_layers "
                              f"{'>= 1' if self.mag_variant == 'two_branch' else '= 0'}, got {self.acoustic_layers}")
+        if self.latent_dim < 0 or (self.latent_dim and self.fusion != "cln"):
+            raise ValueError(f"latent_dim must be >= 0 and needs fusion='cln', got {self.latent_dim}")
         if self.mag_variant == "two_branch" and (self.fusion != "cln" or not self.use_long_history):
             raise ValueError("mag_variant='two_branch' needs fusion='cln' and the long-history encoder")
         if self.shared_frame_embedding and self.velocity_input:
@@ -205,6 +211,8 @@ class RolloutConfig:
     dropout_sampling: sample with dropout on at every step (a stochastic rollout) instead of
       the deterministic mean prediction, which regresses to a standstill over minutes.
     sampling_dropout: the dropout rate of that sampling (0 = the model's training rate).
+    latent_hold_frames: for a model with a latent (ModelConfig.latent_dim), frames generated
+      with one latent draw before the next (rd_jax.generation.rollout.step_latent).
     """
     beat_source: str = "onset"
     ground: bool = False
@@ -214,12 +222,15 @@ class RolloutConfig:
     joint_limit_sigmas: float = 0.0
     dropout_sampling: bool = False
     sampling_dropout: float = 0.0
+    latent_hold_frames: int = 7
 
     def __post_init__(self):
         if self.beat_source not in BEAT_SOURCES:
             raise ValueError(f"beat_source must be one of {BEAT_SOURCES}, got {self.beat_source!r}")
         if not 0.0 <= self.sampling_dropout < 1.0:
             raise ValueError(f"sampling_dropout must be in [0, 1), got {self.sampling_dropout}")
+        if self.latent_hold_frames < 1:
+            raise ValueError(f"latent_hold_frames must be at least 1, got {self.latent_hold_frames}")
         if self.joint_limit_sigmas < 0:
             raise ValueError(f"joint_limit_sigmas must be at least 0, got {self.joint_limit_sigmas}")
         if not 0.0 <= self.upright_deg < 180.0:

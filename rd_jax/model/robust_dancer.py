@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import flax.linen as nn
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from rd_jax import motion
@@ -34,9 +35,11 @@ class RobustDancer(nn.Module):
         if c.use_long_history:
             self.history_encoder = LongHistoryEncoder(c, shared)
         self.generator = Generator(c, shared)
+        if c.latent_dim:
+            self.latent_embedding = nn.Dense(c.model_dim, dtype=c.compute_dtype)
 
     def __call__(self, motion_window, beats, music_exemplar, motion_exemplar, history=None,
-                 history_mask=None, deterministic: bool = True):
+                 history_mask=None, deterministic: bool = True, latent=None):
         """
         motion_window (B, W, 221), beats (B, L) int32 frames-to-next-beat, music_exemplar
         (B, W, 32), motion_exemplar (B, W, 221), history (B, H, 221) with history_mask (B, H)
@@ -44,7 +47,7 @@ class RobustDancer(nn.Module):
         -> {"prediction": (B, n, 221), "music_style": (B, d)}.
         """
         context = self.context(music_exemplar, motion_exemplar, history, history_mask, deterministic)
-        prediction = self.predict(motion_window, beats, context, deterministic)
+        prediction = self.predict(motion_window, beats, context, deterministic, latent)
         return {"prediction": prediction, "music_style": context["music_style"]}
 
     def context(self, music_exemplar, motion_exemplar, history=None, history_mask=None,
@@ -83,10 +86,23 @@ class RobustDancer(nn.Module):
                 context["query"] = query
         return context
 
-    def predict(self, motion_window, beats, context: dict, deterministic: bool = True):
+    def predict(self, motion_window, beats, context: dict, deterministic: bool = True, latent=None):
         """(B, W, 221) window, (B, L) beats and a `context` (its "style" and, with the
         long-history encoder, "keys" / "values" / "key_mask", and "query" if it has one, else
-        the query comes from the window's last frames) -> (B, n, 221) predicted frames."""
+        the query comes from the window's last frames) -> (B, n, 221) predicted frames.
+
+        With config.latent_dim > 0 a latent is needed: (B, z) -> (B, n, 221), or (B, S, z) for S
+        samples of each prediction -> (B, S, n, 221)."""
+        if self.config.latent_dim:
+            if latent is None:
+                raise ValueError(f"this model samples: pass a latent (B, {self.config.latent_dim})")
+            if latent.ndim == 3:
+                batch, samples = latent.shape[:2]
+                tile = lambda x: jnp.repeat(x, samples, axis=0) if x.shape[0] == batch else x
+                flat = self.predict(tile(motion_window), tile(beats), jax.tree.map(tile, context), deterministic,
+                                    latent.reshape(batch * samples, -1))
+                return flat.reshape(batch, samples, *flat.shape[1:])
+            context = dict(context, style=context["style"] + self.latent_embedding(latent))
         history_embedding = None
         if self.config.use_long_history:
             query = context.get("query")
@@ -162,6 +178,8 @@ def init_params(model: RobustDancer, rng: jax.Array, history_frames: int):
     inputs = dict(motion_window=zeros(c.window, c.frame_dim), beats=zeros(c.tokens, dtype=np.int32),
                   music_exemplar=zeros(c.window, c.music_dim), motion_exemplar=zeros(c.window, c.frame_dim),
                   history=zeros(history_frames, c.frame_dim), history_mask=np.ones((1, history_frames), bool))
+    if c.latent_dim:
+        inputs["latent"] = zeros(c.latent_dim)
     return model.init({"params": rng}, **inputs, deterministic=True)["params"]
 
 

@@ -66,6 +66,9 @@ class TrainConfig:
     # frames the self-fed ones replace), added to the loss, so the model also learns the data's
     # frame-to-frame dynamics; 0 = only the self-fed prediction.
     teacher_forced_weight: float = 0.0
+    # With model.latent_dim > 0: latents drawn for each scored prediction, of which the one
+    # nearest the target is scored (best-of-N; see rd_jax.training.objective.nearest_sample).
+    latent_samples: int = 4
     # A workdir whose best checkpoint's parameters start the run instead of a fresh
     # initialisation (fine-tuning, e.g. an imported release); "" = none. Its model config is the
     # run's (see rd_jax.training.train.build_config).
@@ -80,6 +83,8 @@ class TrainConfig:
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.latent_samples < 1:
+            raise ValueError(f"latent_samples must be at least 1, got {self.latent_samples}")
         if self.self_fed_steps < 0:
             raise ValueError(f"self_fed_steps must be at least 0, got {self.self_fed_steps}")
         if self.teacher_forced_weight < 0 or (self.teacher_forced_weight and not self.self_fed_steps):

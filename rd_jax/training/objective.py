@@ -53,14 +53,15 @@ def height_shifted_window(motion_window, rng, std: float):
     return jnp.asarray(motion_window).at[..., 1].add(shift[:, None])
 
 
-def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, stride: int = 1):
+def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, stride: int = 1, rng=None):
     """The input window after the model has generated `steps` frames itself, as the rollout
     would: starting from the batch's first W frames, each model call appends the first
     `stride` predicted frames (fed back as the rollout does, robust_dancer.feedback_frames)
     and drops as many of the oldest, so `steps / stride` calls generate the `steps` frames
     (stride 1 is the rollout's own step; a larger stride buys a longer self-fed horizon for the
     same cost, with frames predicted up to `stride` frames ahead). Call k reads beats [k stride, k stride + W + n);
-    the exemplars and history stay the batch's; no dropout. -> (B, W, 221), no gradient.
+    the exemplars and history stay the batch's; no dropout; a model with a latent draws one per
+    call from `rng`, as the rollout does. -> (B, W, 221), no gradient.
     """
     window, predict = model.config.window, model.config.predict
     if not 1 <= stride <= predict or steps % stride:
@@ -72,16 +73,34 @@ def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, str
 
     def step(frames, k):
         beats = jax.lax.dynamic_slice_in_dim(batch["beats"], k * stride, window + predict, axis=1)
-        prediction = model.apply(variables, frames, beats, context, method=RobustDancer.predict)
+        latent = None
+        if model.config.latent_dim:
+            if rng is None:
+                raise ValueError("this model samples: self_fed_window needs an rng for its latents")
+            latent = jax.random.normal(jax.random.fold_in(rng, k), (frames.shape[0], model.config.latent_dim))
+        prediction = model.apply(variables, frames, beats, context, True, latent, method=RobustDancer.predict)
         return jnp.concatenate([frames[:, stride:], feedback_frames(model.config, prediction[:, :stride])], axis=1), None
 
     frames, _ = jax.lax.scan(step, batch["motion"][:, :window], jnp.arange(steps // stride))
     return jax.lax.stop_gradient(frames)
 
 
+def nearest_sample(predictions, targets):
+    """(B, S, n, 221) sampled predictions, (B, n, 221) targets -> (B, n, 221): each example's
+    sample nearest its target (rotation MSE + 0.2 root MSE, chosen without gradient).
+
+    Scoring only the nearest of S samples (best-of-N, as implicit maximum likelihood estimation)
+    pulls some sample towards every future the data has, where scoring one prediction pulls it
+    to their average, a dance that moves less than any of them."""
+    error = jnp.square(predictions.astype(jnp.float32) - targets[:, None].astype(jnp.float32))
+    distance = jnp.mean(error[..., motion.ROTATIONS], axis=(2, 3)) + 0.2 * jnp.mean(error[..., motion.ROOT], axis=(2, 3))
+    best = jnp.argmin(jax.lax.stop_gradient(distance), axis=1)
+    return jnp.take_along_axis(predictions, best[:, None, None, None], axis=1)[:, 0]
+
+
 def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossWeights(),
                  input_noise: float = 0.0, self_fed_steps: int = 0, height_noise: float = 0.0,
-                 self_fed_stride: int = 1, teacher_forced_weight: float = 0.0):
+                 self_fed_stride: int = 1, teacher_forced_weight: float = 0.0, latent_samples: int = 4):
     """loss_fn(params, batch, rng, deterministic) -> (total loss, {"rotation", "root",
     "contact", "triplet"}): prediction of frames W+K..W+K+n-1 from the window of frames
     K..W+K-1, plus the triplet loss on the music style of the exemplar vs. the
@@ -102,12 +121,15 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
     def loss_fn(params, batch, rng, deterministic):
         variables = {"params": params}
         generation_rng, style_rng, noise_rng = jax.random.split(rng, 3)
-        height_rng = jax.random.fold_in(noise_rng, 1)
+        height_rng, latent_rng = jax.random.fold_in(noise_rng, 1), jax.random.fold_in(noise_rng, 2)
+        latents = None
+        if model.config.latent_dim:
+            latents = jax.random.normal(latent_rng, (batch["motion"].shape[0], latent_samples, model.config.latent_dim))
         inputs = _model_inputs(batch, window)
         data_window = batch["motion"][:, self_fed_steps:self_fed_steps + window]
         if self_fed_steps:
             inputs["motion_window"] = self_fed_window(model, variables, batch, self_fed_steps,
-                                                       self_fed_stride)
+                                                       self_fed_stride, jax.random.fold_in(latent_rng, 3))
             inputs["beats"] = batch["beats"][:, self_fed_steps:self_fed_steps + window + predict]
         if not deterministic:
             inputs["motion_window"] = height_shifted_window(
@@ -117,12 +139,14 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
         targets = batch["motion"][:, window + self_fed_steps:window + self_fed_steps + predict]
         data_previous = batch["motion"][:, window + self_fed_steps - 1]  # clean: the data's own motion
         _, loss, terms = _predict_and_score(model, variables, inputs, batch, targets, weights, deterministic,
-                                            {"dropout": generation_rng}, {"dropout": style_rng}, data_previous)
+                                            {"dropout": generation_rng}, {"dropout": style_rng}, data_previous,
+                                            latents)
         terms.pop("total")
         if teacher_forced_weight:
             outputs = model.apply(variables, **dict(inputs, motion_window=data_window), deterministic=deterministic,
-                                  rngs={"dropout": jax.random.fold_in(generation_rng, 1)})
-            terms["teacher_forced"], _ = losses.pose_loss(outputs["prediction"], targets, weights, data_window[:, -1],
+                                  rngs={"dropout": jax.random.fold_in(generation_rng, 1)}, latent=latents)
+            prediction = outputs["prediction"] if latents is None else nearest_sample(outputs["prediction"], targets)
+            terms["teacher_forced"], _ = losses.pose_loss(prediction, targets, weights, data_window[:, -1],
                                                           data_previous)
             loss = loss + teacher_forced_weight * terms["teacher_forced"]
         return loss, terms
@@ -131,11 +155,14 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
 
 
 def _predict_and_score(model, variables, inputs, batch, targets, weights, deterministic, rngs, style_rngs,
-                       target_previous=None):
+                       target_previous=None, latents=None):
     """-> (prediction (B, n, 221), total loss, terms) of the model on `inputs` against `targets`
     (whose frame changes start from target_previous, default the window's last frame), with the
-    triplet loss on the batch's music exemplar, positive and negative windows."""
-    outputs = model.apply(variables, **inputs, deterministic=deterministic, rngs=rngs)
+    triplet loss on the batch's music exemplar, positive and negative windows; with (B, S, z)
+    `latents` the prediction is the nearest of S samples (nearest_sample)."""
+    outputs = model.apply(variables, **inputs, deterministic=deterministic, rngs=rngs, latent=latents)
+    if latents is not None:
+        outputs["prediction"] = nearest_sample(outputs["prediction"], targets)
     # Positive and negative windows share one encoder pass: half the kernel launches.
     contrast = model.apply(
         variables, jnp.concatenate([batch["music_positive"], batch["music_negative"]]),
@@ -150,8 +177,11 @@ def evaluate_batch(model: RobustDancer, variables, batch: dict,
                    weights: losses.LossWeights = losses.LossWeights()):
     """The teacher-forced, deterministic forward of a sampler-layout batch with L = W + n frames
     -> (prediction (B, n, 221), total loss, {"rotation", "root", "contact", "triplet",
-    "total"}), the terms a validation step averages."""
+    "total"}), the terms a validation step averages; a model with a latent predicts from z = 0."""
     window = model.config.window
     targets = batch["motion"][:, window:window + model.config.predict]
+    latents = None
+    if model.config.latent_dim:
+        latents = jnp.zeros((targets.shape[0], 1, model.config.latent_dim))
     return _predict_and_score(model, variables, _model_inputs(batch, window), batch, targets, weights, True,
-                              None, None)
+                              None, None, latents=latents)

@@ -155,7 +155,8 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
     loss_fn = objective.make_loss_fn(model, config.loss, input_noise=config.input_noise,
                                      self_fed_steps=config.self_fed_steps, height_noise=config.height_noise,
                                      self_fed_stride=config.self_fed_stride,
-                                     teacher_forced_weight=config.teacher_forced_weight)
+                                     teacher_forced_weight=config.teacher_forced_weight,
+                                     latent_samples=config.latent_samples)
     optimizer = state_lib.make_optimizer(config)
     schedule = state_lib.learning_rate_schedule(config)
 

@@ -1,0 +1,139 @@
+"""A generator conditioned on a random latent (ModelConfig.latent_dim), trained best-of-N and
+rolled out with one latent draw per RolloutConfig.latent_hold_frames frames."""
+import chex
+import jax
+import numpy as np
+import pytest
+
+from model_testing import random_inputs, random_params, small_config
+from rd_jax import motion
+from rd_jax.generation import rollout as rollout_module
+from rd_jax.model import RobustDancer, losses
+from rd_jax.model.config import RolloutConfig
+from rd_jax.training import objective
+
+LATENT = 4
+
+
+def latent_model(seed=0, **overrides):
+    """(RobustDancer with a LATENT-wide latent, random params) on the small test config."""
+    config = small_config(latent_dim=LATENT, **overrides)
+    model = RobustDancer(config)
+    inputs = random_inputs(np.random.default_rng(0), config, 1)
+    return model, random_params(model, {**inputs, "latent": np.zeros((1, LATENT), np.float32)}, seed)
+
+
+def test_nearest_sample_keeps_each_examples_closest_sample_and_only_its_gradient():
+    rng = np.random.default_rng(0)
+    targets = rng.normal(size=(2, 7, 221)).astype(np.float32)
+    predictions = rng.normal(size=(2, 3, 7, 221)).astype(np.float32)
+    predictions[0, 2] = targets[0] + 0.05
+    predictions[1, 0] = targets[1] + 0.05
+    # nearest in the contacts only: not nearer, the distance is rotations + 0.2 root
+    predictions[1, 1, :, motion.CONTACTS] = targets[1, :, motion.CONTACTS]
+    chosen = objective.nearest_sample(predictions, targets)
+    np.testing.assert_array_equal(chosen, predictions[[0, 1], [2, 0]])
+    gradient = jax.grad(lambda p: objective.nearest_sample(p, targets).sum())(predictions)
+    expected = np.zeros_like(predictions)
+    expected[0, 2] = expected[1, 0] = 1.0
+    np.testing.assert_array_equal(gradient, expected)
+
+
+def test_a_latent_model_predicts_one_sample_per_latent():
+    model, params = latent_model()
+    rng = np.random.default_rng(1)
+    inputs = random_inputs(rng, model.config, batch=2)
+    latents = rng.normal(size=(2, 3, LATENT)).astype(np.float32)
+    predict = jax.jit(lambda latent: model.apply(params, **inputs, latent=latent)["prediction"])
+    samples = predict(latents)
+    chex.assert_shape(samples, (2, 3, 7, 221))
+    for s in range(3):
+        np.testing.assert_allclose(samples[:, s], predict(latents[:, s]), rtol=1e-5, atol=1e-5)
+    assert np.abs(samples[:, 0] - samples[:, 1]).max() > 1e-3  # the latent matters
+    with pytest.raises(ValueError, match="pass a latent"):
+        model.apply(params, **inputs)
+    with pytest.raises(ValueError, match="latent_dim"):
+        small_config(latent_dim=LATENT, fusion="mt")
+
+
+def test_best_of_n_loss_scores_the_sample_nearest_the_target():
+    model, params = latent_model(seed=2)
+    rng = np.random.default_rng(3)
+    batch = objective.example_batch(model.config, 40, batch_size=3)
+    for name, value in batch.items():
+        if value.dtype == np.float32:
+            batch[name] = rng.normal(size=value.shape).astype(np.float32)
+    batch["beats"] = rng.integers(0, 41, size=batch["beats"].shape).astype(np.int32)
+    key = jax.random.key(7)
+
+    def reference():
+        # the loss draws its (B, S, z) latents from fold_in(third split of the key, 2)
+        latents = jax.random.normal(jax.random.fold_in(jax.random.split(key, 3)[2], 2), (3, 5, LATENT))
+        inputs = dict(motion_window=batch["motion"][:, :40], beats=batch["beats"],
+                      music_exemplar=batch["music_exemplar"], motion_exemplar=batch["motion_exemplar"],
+                      history=batch["history"], history_mask=batch["history_mask"])
+        samples = model.apply(params, **inputs, latent=latents)["prediction"]
+        targets = batch["motion"][:, 40:]
+        error = np.square(np.asarray(samples) - np.asarray(targets)[:, None])
+        distance = error[..., motion.ROTATIONS].mean((2, 3)) + 0.2 * error[..., motion.ROOT].mean((2, 3))
+        nearest = np.asarray(samples)[np.arange(3), distance.argmin(1)]
+        first = losses.pose_loss(np.asarray(samples)[:, 0], targets)[0]
+        return losses.pose_loss(nearest, targets)[0], first
+
+    loss_fn = objective.make_loss_fn(model, latent_samples=5)
+    _, terms = jax.jit(lambda: loss_fn(params["params"], batch, key, True))()
+    expected, first_sample = reference()
+    weights = losses.LossWeights()
+    pose = weights.rotation * terms["rotation"] + weights.root * terms["root"] + weights.contact * terms["contact"]
+    np.testing.assert_allclose(pose, expected, rtol=1e-5)
+    assert float(expected) < float(first_sample)  # the nearest, not any sample
+
+
+def test_self_fed_window_draws_a_latent_per_call_from_its_key():
+    model, params = latent_model(seed=4)
+    rng = np.random.default_rng(5)
+    batch = objective.example_batch(model.config, 40, batch_size=2)
+    for name, value in batch.items():
+        if value.dtype == np.float32:
+            batch[name] = rng.normal(size=value.shape).astype(np.float32)
+    batch["motion"] = rng.normal(size=(2, 47 + 6, 221)).astype(np.float32)
+    batch["beats"] = rng.integers(0, 41, size=(2, 47 + 6)).astype(np.int32)
+    window = jax.jit(lambda key: objective.self_fed_window(model, {"params": params["params"]}, batch, 6, 3, key))
+    first = window(jax.random.key(1))
+    np.testing.assert_array_equal(window(jax.random.key(1)), first)
+    assert np.abs(window(jax.random.key(2)) - first).max() > 1e-4
+
+
+def test_step_latent_holds_each_draw_for_its_frames():
+    key = jax.random.key(3)
+    draws = np.stack([rollout_module.step_latent(key, g, 7, 2, LATENT) for g in range(15)])
+    chex.assert_shape(draws, (15, 2, LATENT))
+    for block in (range(0, 7), range(7, 14)):
+        np.testing.assert_array_equal(draws[list(block)], np.broadcast_to(draws[block[0]], (7, 2, LATENT)))
+    assert np.abs(draws[6] - draws[7]).min() > 0 and np.abs(draws[13] - draws[14]).min() > 0
+
+
+def test_rollout_of_a_latent_model_equals_step_by_step_calls_with_its_latents():
+    model, params = latent_model(seed=6)
+    rng = np.random.default_rng(7)
+    frames_total, hold = 50, 4
+    seed = np.asarray(motion.rigid_frames(rng.normal(size=(1, 40, 221)).astype(np.float32)))
+    music = rng.normal(size=(1, frames_total, 32)).astype(np.float32)
+    beats = rng.integers(0, 41, size=(1, frames_total)).astype(np.int32)
+    exemplar = rng.normal(size=(1, 40, 221)).astype(np.float32)
+    settings = RolloutConfig(latent_hold_frames=hold)
+    out = rollout_module.rollout(model, params, seed, music, beats, exemplar, chunk_steps=8, settings=settings)
+
+    call = jax.jit(lambda *args, latent: model.apply(params, *args, latent=latent)["prediction"])
+    latent_key = jax.random.fold_in(jax.random.key(0), 0)  # a deterministic rollout's latent stream
+    padded_beats = np.concatenate([beats, np.full((1, 7), 40, np.int32)], axis=1)
+    frames = seed
+    for t in range(40, frames_total):
+        latent = rollout_module.step_latent(latent_key, t - 40, hold, 1, LATENT)
+        prediction = call(frames[:, t - 40:t], padded_beats[:, t - 40:t + 7], music[:, t - 40:t], exemplar,
+                          frames, np.ones((1, t), bool), latent=latent)
+        frames = np.concatenate([frames, np.asarray(motion.rigid_frames(prediction[:, :1]))], axis=1)
+    np.testing.assert_allclose(out, frames, rtol=1e-4, atol=1e-4)
+    other = rollout_module.rollout(model, params, seed, music, beats, exemplar, chunk_steps=8,
+                                   settings=RolloutConfig(latent_hold_frames=1))
+    assert np.abs(other - out).max() > 1e-3  # the hold decides which latent each frame gets
