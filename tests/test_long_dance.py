@@ -75,6 +75,23 @@ def test_velocity_coherence_tells_a_swing_from_a_tremble():
     assert long_dance.velocity_coherence(standing(50)) == 0.0
 
 
+def test_pose_spread_tells_a_swing_through_poses_from_a_trembling_stance():
+    """Arms (8 joints of 24) swinging up and down by ±a spread a / √2 each (a sinusoid's
+    standard deviation), 8/24 of that over the body; the same arms trembling by ±1 cm every
+    frame move faster and spread 30 times less."""
+    swing = pulsing(40 + 800, period=10, amplitude=0.1)
+    m = long_dance.long_dance_measures(swing, [])
+    assert m["pose_spread_median_m"] == pytest.approx(8 / 24 * 0.1 / np.sqrt(2), rel=1e-3)
+    np.testing.assert_allclose(long_dance.pose_spread(swing[40:], 80), 8 / 24 * 0.1 / np.sqrt(2), rtol=1e-3)
+    trembling = standing(40 + 800)
+    trembling[:, 16:, 1] += 0.01 * (-1.0) ** np.arange(len(trembling))[:, None]
+    t = long_dance.long_dance_measures(trembling, [])
+    assert t["window_speed_m_s"][0] > m["window_speed_m_s"][0]
+    assert t["pose_spread_median_m"] == pytest.approx(8 / 24 * 0.01, rel=1e-6)
+    assert long_dance.long_dance_measures(standing(40 + 100), [])["pose_spread_median_m"] < 1e-12
+    assert "pose spread 0.024 m" in long_dance.format_measures("swing", m)
+
+
 def test_foot_slide_of_a_figure_gliding_on_its_feet_and_of_one_walking_in_place():
     """A standing figure carried along at 0.5 m/s slides its feet on the floor at 0.5 m/s; the
     same figure standing still, or lifting its feet while it moves, slides none."""

@@ -8,6 +8,10 @@ whose first `seed_frames` frames are the seed; everything is measured on the gen
 - smoothness: the speed-weighted cosine between consecutive frame-to-frame velocities of the
   root-relative joints (`velocity_coherence`; 0.91 over a SynthDance seed's own frames, near 0
   or below for a body that trembles: its speed is then jitter, not dance);
+- pose spread: per 4-s window, the mean over joints of the norm of each root-relative joint's
+  standard deviation over the window (m; `pose_spread`), median over the windows: how far a
+  body moves through poses (0.16 m over SynthDance's dances), near 0 for one that holds a
+  stance however fast it trembles;
 - travel: the horizontal distance of the root joint from where the seed left it (max, final);
 - torso tilt: the angle of the pelvis-to-neck line from vertical (degrees; median, max);
 - foot slide: the mean horizontal speed (m/s) of a foot over the steps it starts and ends within
@@ -37,6 +41,7 @@ BEAT_ORDER = 3        # strict minimum of the 7 frames t-3 .. t+3
 BEAT_SIGMA = 1.0      # frames at 20 fps
 SHIFT_RANGE = (0.2, 0.8)
 LAGS = tuple(range(-6, 7))  # frames the beats are moved by (later when positive)
+POSE_SPREAD_WINDOW_S = 4.0
 
 TARGETS = {
     "window_speed_min_m_s": 0.15,      # every window at least this fast ...
@@ -57,6 +62,17 @@ def window_speeds(joints, window_frames: int) -> np.ndarray:
     if count == 0:
         return np.array([speed.mean()])
     return speed[:count * window_frames].reshape(count, window_frames).mean(axis=1)
+
+
+def pose_spread(joints, window_frames: int) -> np.ndarray:
+    """(T, 24, 3) -> (W,) for each full window of `window_frames` frames (one window of all T
+    when T is shorter): the mean over joints of the norm of the root-relative joint's standard
+    deviation over the window's frames (m)."""
+    relative = joints - joints[:, PELVIS:PELVIS + 1]
+    count = max(1, len(relative) // window_frames)
+    size = window_frames if len(relative) >= window_frames else len(relative)
+    windows = relative[:count * size].reshape(count, size, *relative.shape[1:])
+    return np.linalg.norm(windows.std(axis=1), axis=-1).mean(axis=-1)
 
 
 def torso_tilt_deg(joints) -> np.ndarray:
@@ -146,6 +162,8 @@ def long_dance_measures(joints, music_beats, seed_frames: int = 40, window_s: fl
         "window_speed_min_m_s": float(speeds.min()),
         "window_speed_min_ratio": float(speeds.min() / speeds[0]) if speeds[0] > 0 else 0.0,
         "velocity_coherence": velocity_coherence(joints[seed_frames - 1:]),
+        "pose_spread_median_m": float(np.median(pose_spread(generated, int(round(POSE_SPREAD_WINDOW_S * motion.FPS))))),
+        "seed_pose_spread_m": float(pose_spread(joints[:seed_frames], seed_frames)[0]),
         "seed_speed_m_s": float(window_speeds(joints[:seed_frames], seed_frames)[0]),
         "travel_max_m": float(distance.max()),
         "travel_final_m": float(distance[-1]),
@@ -185,5 +203,6 @@ def format_measures(name: str, m: dict) -> str:
             f"travel max {m['travel_max_m']:.1f} m final {m['travel_final_m']:.1f} m, tilt median "
             f"{m['torso_tilt_median_deg']:.0f} max {m['torso_tilt_max_deg']:.0f} deg, pelvis p5 "
             f"{m['pelvis_height_p5_m']:.2f} m, sink {m['sink_below_floor_m']:.2f} m, BeatAlign "
-            f"{m['beat_align']:.3f} vs shifted {m['beat_align_shifted']:.3f} -> "
+            f"{m['beat_align']:.3f} vs shifted {m['beat_align_shifted']:.3f}, coherence "
+            f"{m['velocity_coherence']:.2f}, pose spread {m['pose_spread_median_m']:.3f} m -> "
             + ("all targets met" if not failed else "fails " + ", ".join(failed)))
