@@ -23,6 +23,17 @@ def latent_model(seed=0, **overrides):
     return model, random_params(model, {**inputs, "latent": np.zeros((1, LATENT), np.float32)}, seed)
 
 
+def random_batch(config, rng, batch_size, frames):
+    """A sampler-layout batch of `frames` motion frames with random values and a valid history."""
+    batch = objective.example_batch(config, 40, batch_size=batch_size)
+    for name, value in batch.items():
+        if value.dtype == np.float32:
+            batch[name] = rng.normal(size=value.shape).astype(np.float32)
+    batch["motion"] = rng.normal(size=(batch_size, frames, 221)).astype(np.float32)
+    batch["beats"] = rng.integers(0, 41, size=(batch_size, frames)).astype(np.int32)
+    return batch
+
+
 def test_nearest_sample_keeps_each_examples_closest_sample_and_only_its_gradient():
     rng = np.random.default_rng(0)
     targets = rng.normal(size=(2, 7, 221)).astype(np.float32)
@@ -58,12 +69,7 @@ def test_a_latent_model_predicts_one_sample_per_latent():
 
 def test_best_of_n_loss_scores_the_sample_nearest_the_target():
     model, params = latent_model(seed=2)
-    rng = np.random.default_rng(3)
-    batch = objective.example_batch(model.config, 40, batch_size=3)
-    for name, value in batch.items():
-        if value.dtype == np.float32:
-            batch[name] = rng.normal(size=value.shape).astype(np.float32)
-    batch["beats"] = rng.integers(0, 41, size=batch["beats"].shape).astype(np.int32)
+    batch = random_batch(model.config, np.random.default_rng(3), 3, 47)
     key = jax.random.key(7)
 
     def reference():
@@ -91,13 +97,7 @@ def test_best_of_n_loss_scores_the_sample_nearest_the_target():
 
 def test_self_fed_window_draws_a_latent_per_call_from_its_key():
     model, params = latent_model(seed=4)
-    rng = np.random.default_rng(5)
-    batch = objective.example_batch(model.config, 40, batch_size=2)
-    for name, value in batch.items():
-        if value.dtype == np.float32:
-            batch[name] = rng.normal(size=value.shape).astype(np.float32)
-    batch["motion"] = rng.normal(size=(2, 47 + 6, 221)).astype(np.float32)
-    batch["beats"] = rng.integers(0, 41, size=(2, 47 + 6)).astype(np.int32)
+    batch = random_batch(model.config, np.random.default_rng(5), 2, 47 + 6)
     window = jax.jit(lambda key: objective.self_fed_window(model, {"params": params["params"]}, batch, 6, 3, key))
     first = window(jax.random.key(1))
     np.testing.assert_array_equal(window(jax.random.key(1)), first)
