@@ -106,7 +106,8 @@ def test_self_fed_window_draws_a_latent_per_call_from_its_key():
 
 def test_step_latent_holds_each_draw_for_its_frames():
     key = jax.random.key(3)
-    draws = np.stack([rollout_module.step_latent(key, g, 7, 2, LATENT) for g in range(15)])
+    config = small_config(latent_dim=LATENT)
+    draws = np.stack([rollout_module.step_latent(config, key, g, 7, 2) for g in range(15)])
     chex.assert_shape(draws, (15, 2, LATENT))
     for block in (range(0, 7), range(7, 14)):
         np.testing.assert_array_equal(draws[list(block)], np.broadcast_to(draws[block[0]], (7, 2, LATENT)))
@@ -129,7 +130,7 @@ def test_rollout_of_a_latent_model_equals_step_by_step_calls_with_its_latents():
     padded_beats = np.concatenate([beats, np.full((1, 7), 40, np.int32)], axis=1)
     frames = seed
     for t in range(40, frames_total):
-        latent = rollout_module.step_latent(latent_key, t - 40, hold, 1, LATENT)
+        latent = rollout_module.step_latent(model.config, latent_key, t - 40, hold, 1)
         prediction = call(frames[:, t - 40:t], padded_beats[:, t - 40:t + 7], music[:, t - 40:t], exemplar,
                           frames, np.ones((1, t), bool), latent=latent)
         frames = np.concatenate([frames, np.asarray(motion.rigid_frames(prediction[:, :1]))], axis=1)

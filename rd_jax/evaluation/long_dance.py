@@ -69,8 +69,8 @@ def pose_spread(joints, window_frames: int) -> np.ndarray:
     when T is shorter): the mean over joints of the norm of the root-relative joint's standard
     deviation over the window's frames (m)."""
     relative = joints - joints[:, PELVIS:PELVIS + 1]
-    count = max(1, len(relative) // window_frames)
-    size = window_frames if len(relative) >= window_frames else len(relative)
+    size = min(window_frames, len(relative))
+    count = len(relative) // size
     windows = relative[:count * size].reshape(count, size, *relative.shape[1:])
     return np.linalg.norm(windows.std(axis=1), axis=-1).mean(axis=-1)
 

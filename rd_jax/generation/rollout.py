@@ -34,7 +34,7 @@ import numpy as np
 from rd_jax import motion, plausibility
 from rd_jax.model import ModelConfig, RobustDancer
 from rd_jax.model.config import RolloutConfig
-from rd_jax.model.robust_dancer import feedback_frames
+from rd_jax.model.robust_dancer import feedback_frames, latent_draw
 from rd_jax.progress import progress_bar
 
 
@@ -77,11 +77,12 @@ def constrain_frames(new_frames, previous_frame, floor, *, ground: bool, plant_f
     return jnp.stack(corrected, axis=1)
 
 
-def step_latent(rng, generated: int, hold_frames: int, batch: int, dim: int):
-    """The (batch, dim) N(0, I) latent of the step that generates frame `generated` after the
-    seed (0 = the first): one draw per `hold_frames` frames from `rng`, so that a sampled future
-    is followed for as long as the training's self-fed calls followed one."""
-    return jax.random.normal(jax.random.fold_in(rng, generated // hold_frames), (batch, dim))
+def step_latent(config: ModelConfig, rng, generated: int, hold_frames: int, batch: int):
+    """The (batch, latent_dim) latent of the step that generates frame `generated` after the
+    seed (0 = the first): one draw (robust_dancer.latent_draw) per `hold_frames` frames from
+    `rng`, so that a sampled future is followed for as long as the training's self-fed calls
+    followed one."""
+    return latent_draw(config, rng, generated // hold_frames, batch)
 
 
 def step_count(num_frames: int, window: int, stride: int) -> int:
@@ -131,7 +132,7 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
                               method=RobustDancer.assemble_context)
         latent = None
         if config.latent_dim:
-            latent = step_latent(inputs["latent_rng"], t - w, settings.latent_hold_frames, window.shape[0], config.latent_dim)
+            latent = step_latent(config, inputs["latent_rng"], t - w, settings.latent_hold_frames, window.shape[0])
         predicted = apply(params, RobustDancer.predict, window, beats, context, rng=rng, latent=latent)
         new_frames = feedback_frames(config, predicted[:, :stride]).astype(frames.dtype)
         previous = jax.lax.dynamic_index_in_dim(frames, t - 1, axis=1, keepdims=False)

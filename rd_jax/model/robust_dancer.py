@@ -183,6 +183,12 @@ def init_params(model: RobustDancer, rng: jax.Array, history_frames: int):
     return model.init({"params": rng}, **inputs, deterministic=True)["params"]
 
 
+def latent_draw(config: ModelConfig, rng, index, batch: int):
+    """The (batch, latent_dim) N(0, I) latent number `index` of the stream `rng`: the k-th
+    self-fed call's in training, the k-th held latent of a rollout."""
+    return jax.random.normal(jax.random.fold_in(rng, index), (batch, config.latent_dim))
+
+
 def feedback_frames(config: ModelConfig, predicted):
     """(..., 221) predicted frames -> the frames an autoregressive step feeds back (the rollout
     and self-fed training): every rotation projected onto the nearest one (motion.rigid_frames),

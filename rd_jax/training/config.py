@@ -79,12 +79,11 @@ class TrainConfig:
     keep_checkpoints: int = 3
 
     def __post_init__(self):
-        positive = ("batch_size", "steps", "log_every", "eval_every", "checkpoint_every", "keep_checkpoints")
+        positive = ("batch_size", "steps", "log_every", "eval_every", "checkpoint_every", "keep_checkpoints",
+                    "latent_samples")
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if self.latent_samples < 1:
-            raise ValueError(f"latent_samples must be at least 1, got {self.latent_samples}")
         if self.self_fed_steps < 0:
             raise ValueError(f"self_fed_steps must be at least 0, got {self.self_fed_steps}")
         if self.teacher_forced_weight < 0 or (self.teacher_forced_weight and not self.self_fed_steps):

@@ -9,7 +9,7 @@ from rd_jax.data.sampler import empty_batch
 from rd_jax.errors import plural
 from rd_jax.model import losses
 from rd_jax.model.config import ModelConfig
-from rd_jax.model.robust_dancer import RobustDancer, feedback_frames
+from rd_jax.model.robust_dancer import RobustDancer, feedback_frames, latent_draw
 
 
 def example_batch(model_config: ModelConfig, history_frames: int, batch_size: int = 1) -> dict:
@@ -77,7 +77,7 @@ def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, str
         if model.config.latent_dim:
             if rng is None:
                 raise ValueError("this model samples: self_fed_window needs an rng for its latents")
-            latent = jax.random.normal(jax.random.fold_in(rng, k), (frames.shape[0], model.config.latent_dim))
+            latent = latent_draw(model.config, rng, k, frames.shape[0])
         prediction = model.apply(variables, frames, beats, context, True, latent, method=RobustDancer.predict)
         return jnp.concatenate([frames[:, stride:], feedback_frames(model.config, prediction[:, :stride])], axis=1), None
 
