@@ -53,10 +53,16 @@ TARGETS = {
 }
 
 
+def root_relative(joints) -> np.ndarray:
+    """(T, 24, 3) -> (T, 24, 3) float64 joints relative to the pelvis: the body's own motion."""
+    joints = np.asarray(joints, np.float64)
+    return joints - joints[:, PELVIS:PELVIS + 1]
+
+
 def window_speeds(joints, window_frames: int) -> np.ndarray:
     """(T, 24, 3) -> (W,) mean root-relative joint speed (m/s) of each full window of
     `window_frames` frame-to-frame steps; one window of all T - 1 steps when T - 1 is shorter."""
-    relative = joints - joints[:, PELVIS:PELVIS + 1]
+    relative = root_relative(joints)
     speed = np.linalg.norm(np.diff(relative, axis=0), axis=-1).mean(axis=-1) * motion.FPS  # (T - 1,)
     count = len(speed) // window_frames
     if count == 0:
@@ -68,7 +74,7 @@ def pose_spread(joints, window_frames: int) -> np.ndarray:
     """(T, 24, 3) -> (W,) for each full window of `window_frames` frames (one window of all T
     when T is shorter): the mean over joints of the norm of the root-relative joint's standard
     deviation over the window's frames (m)."""
-    relative = joints - joints[:, PELVIS:PELVIS + 1]
+    relative = root_relative(joints)
     size = min(window_frames, len(relative))
     count = len(relative) // size
     windows = relative[:count * size].reshape(count, size, *relative.shape[1:])
@@ -109,8 +115,7 @@ def velocity_coherence(joints) -> float:
     """(T, 24, 3) joints -> Σ v_t · v_t+1 / Σ |v_t| |v_t+1| over frames and joints, v the
     root-relative joint velocities: the cosine between consecutive velocities, weighted by how
     fast the joint moves (1: smooth, -1: back and forth every frame; 0 for a still body)."""
-    relative = np.asarray(joints, np.float64) - np.asarray(joints, np.float64)[:, :1]
-    velocity = np.diff(relative, axis=0)
+    velocity = np.diff(root_relative(joints), axis=0)
     norms = np.sum(np.linalg.norm(velocity[1:], axis=-1) * np.linalg.norm(velocity[:-1], axis=-1))
     return float(np.sum(velocity[1:] * velocity[:-1]) / norms) if norms > 0 else 0.0
 

@@ -71,13 +71,12 @@ def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, str
     context = model.apply(variables, batch["music_exemplar"], batch["motion_exemplar"], batch["history"],
                           batch["history_mask"], method=RobustDancer.context)
 
+    if model.config.latent_dim and rng is None:
+        raise ValueError("this model samples: self_fed_window needs an rng for its latents")
+
     def step(frames, k):
         beats = jax.lax.dynamic_slice_in_dim(batch["beats"], k * stride, window + predict, axis=1)
-        latent = None
-        if model.config.latent_dim:
-            if rng is None:
-                raise ValueError("this model samples: self_fed_window needs an rng for its latents")
-            latent = latent_draw(model.config, rng, k, frames.shape[0])
+        latent = latent_draw(model.config, rng, k, frames.shape[0]) if model.config.latent_dim else None
         prediction = model.apply(variables, frames, beats, context, True, latent, method=RobustDancer.predict)
         return jnp.concatenate([frames[:, stride:], feedback_frames(model.config, prediction[:, :stride])], axis=1), None
 
@@ -96,6 +95,12 @@ def nearest_sample(predictions, targets):
     distance = jnp.mean(error[..., motion.ROTATIONS], axis=(2, 3)) + 0.2 * jnp.mean(error[..., motion.ROOT], axis=(2, 3))
     best = jnp.argmin(jax.lax.stop_gradient(distance), axis=1)
     return jnp.take_along_axis(predictions, best[:, None, None, None], axis=1)[:, 0]
+
+
+def _scored(prediction, targets, latents):
+    """The prediction a loss scores: the nearest sample (nearest_sample) when it was made for
+    (B, S, z) `latents`, else the prediction itself."""
+    return prediction if latents is None else nearest_sample(prediction, targets)
 
 
 def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossWeights(),
@@ -145,7 +150,7 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
         if teacher_forced_weight:
             outputs = model.apply(variables, **dict(inputs, motion_window=data_window), deterministic=deterministic,
                                   rngs={"dropout": jax.random.fold_in(generation_rng, 1)}, latent=latents)
-            prediction = outputs["prediction"] if latents is None else nearest_sample(outputs["prediction"], targets)
+            prediction = _scored(outputs["prediction"], targets, latents)
             terms["teacher_forced"], _ = losses.pose_loss(prediction, targets, weights, data_window[:, -1],
                                                           data_previous)
             loss = loss + teacher_forced_weight * terms["teacher_forced"]
@@ -161,8 +166,7 @@ def _predict_and_score(model, variables, inputs, batch, targets, weights, determ
     triplet loss on the batch's music exemplar, positive and negative windows; with (B, S, z)
     `latents` the prediction is the nearest of S samples (nearest_sample)."""
     outputs = model.apply(variables, **inputs, deterministic=deterministic, rngs=rngs, latent=latents)
-    if latents is not None:
-        outputs["prediction"] = nearest_sample(outputs["prediction"], targets)
+    outputs["prediction"] = _scored(outputs["prediction"], targets, latents)
     # Positive and negative windows share one encoder pass: half the kernel launches.
     contrast = model.apply(
         variables, jnp.concatenate([batch["music_positive"], batch["music_negative"]]),
