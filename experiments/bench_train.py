@@ -3,8 +3,11 @@ implied by the same machine's measured float32 matmul peak.
 
     .venv/bin/python experiments/bench_train.py                       # default grid
     .venv/bin/python experiments/bench_train.py --case paper:8 --steps 3
+    .venv/bin/python experiments/bench_train.py --case synthdance:16 --steps 3 \
+        --set model.latent_dim=16 --set latent_samples=16              # a preset with overrides
 
-Each case compiles the real jitted train step (forward, backward, clipped Adam) on a random
+Each case compiles the real jitted train step (forward, backward, clipped Adam) with the
+preset's own objective (self-fed steps, latent samples, ... as `train` builds it) on a random
 batch, then times `--steps` steps. FLOPs per step come from XLA's cost analysis of that
 compiled step.
 """
@@ -23,7 +26,9 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 import benchlib  # noqa: E402
 from rd_jax.model.robust_dancer import RobustDancer, init_params  # noqa: E402
-from rd_jax.training import config as config_lib, objective, parallel, state as state_lib  # noqa: E402
+from rd_jax.data.sampler import empty_batch  # noqa: E402
+from rd_jax.training import config as config_lib, parallel, state as state_lib  # noqa: E402
+from rd_jax.training.train import config_loss_fn  # noqa: E402
 
 DEFAULT_CASES = ("tiny:4", "tiny:16", "tiny:64", "paper:1", "paper:4", "paper:8")
 
@@ -31,7 +36,10 @@ DEFAULT_CASES = ("tiny:4", "tiny:16", "tiny:64", "paper:1", "paper:4", "paper:8"
 def random_batch(config: config_lib.TrainConfig, batch_size: int, seed: int = 0) -> dict:
     """A sampler-shaped batch of random values (throughput does not depend on the data)."""
     rng = np.random.default_rng(seed)
-    batch = objective.example_batch(config.model, config.data.history_frames, batch_size)
+    # L = W + n frames, and the self-fed steps' K more (as train's sampler makes them)
+    batch = empty_batch(batch_size, config.model.window, config.model.tokens + config.self_fed_steps,
+                        config.data.history_frames)
+    batch["history_mask"][:] = True
     for name, value in batch.items():
         if value.dtype == np.float32:
             batch[name] = rng.normal(size=value.shape).astype(np.float32)
@@ -39,15 +47,15 @@ def random_batch(config: config_lib.TrainConfig, batch_size: int, seed: int = 0)
     return batch
 
 
-def bench_case(preset: str, batch_size: int, steps: int, peak: float) -> dict:
-    config = config_lib.apply_overrides(config_lib.get_preset(preset), [f"batch_size={batch_size}"])
+def bench_case(preset: str, batch_size: int, steps: int, peak: float, overrides=()) -> dict:
+    config = config_lib.apply_overrides(config_lib.get_preset(preset), [*overrides, f"batch_size={batch_size}"])
     mesh = parallel.make_mesh(jax.devices()[:1])
     model = RobustDancer(config.model)
     optimizer = state_lib.make_optimizer(config)
     create = lambda rng: state_lib.create_train_state(
         init_params(model, rng, config.data.history_frames), optimizer)
     train_state = jax.jit(create, out_shardings=parallel.replicated(mesh))(jax.random.key(0))
-    train_step = state_lib.make_train_step(objective.make_loss_fn(model), optimizer,
+    train_step = state_lib.make_train_step(config_loss_fn(model, config), optimizer,
                                            state_lib.learning_rate_schedule(config), mesh)
     batch = parallel.place_batch(random_batch(config, batch_size), mesh)
     base_rng = jax.random.key(1)
@@ -72,6 +80,8 @@ def main(argv=None):
     parser.add_argument("--case", action="append", metavar="PRESET:BATCH",
                         help=f"cases to run (default {' '.join(DEFAULT_CASES)})")
     parser.add_argument("--steps", type=int, default=5, help="timed steps per case, after compilation")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                        help="config override applied to every case, as `train --set`")
     args = parser.parse_args(argv)
     cases = [(name, int(batch)) for name, batch in (case.split(":") for case in (args.case or DEFAULT_CASES))]
     print(benchlib.describe_machine())
@@ -80,7 +90,7 @@ def main(argv=None):
     print(f"{'preset':>6} {'batch':>5} {'compile s':>9} {'step s':>8} {'samples/s':>10} "
           f"{'GFLOP/sample':>12} {'util':>6}")
     for preset, batch_size in cases:
-        r = bench_case(preset, batch_size, args.steps, peak)
+        r = bench_case(preset, batch_size, args.steps, peak, args.overrides)
         print(f"{r['preset']:>6} {r['batch']:>5} {r['compile_s']:>9.1f} {r['step_s']:>8.4f} "
               f"{r['samples_per_s']:>10.3g} {r['gflop_per_sample']:>12.3f} {r['utilisation']:>6.1%}",
               flush=True)

@@ -2,6 +2,7 @@
 rolled out with one latent draw per RolloutConfig.latent_hold_frames frames."""
 import chex
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -34,7 +35,7 @@ def random_batch(config, rng, batch_size, frames):
     return batch
 
 
-def test_nearest_sample_keeps_each_examples_closest_sample_and_only_its_gradient():
+def test_nearest_index_picks_each_examples_closest_sample_by_rotations_and_root():
     rng = np.random.default_rng(0)
     targets = rng.normal(size=(2, 7, 221)).astype(np.float32)
     predictions = rng.normal(size=(2, 3, 7, 221)).astype(np.float32)
@@ -42,12 +43,7 @@ def test_nearest_sample_keeps_each_examples_closest_sample_and_only_its_gradient
     predictions[1, 0] = targets[1] + 0.05
     # nearest in the contacts only: not nearer, the distance is rotations + 0.2 root
     predictions[1, 1, :, motion.CONTACTS] = targets[1, :, motion.CONTACTS]
-    chosen = objective.nearest_sample(predictions, targets)
-    np.testing.assert_array_equal(chosen, predictions[[0, 1], [2, 0]])
-    gradient = jax.grad(lambda p: objective.nearest_sample(p, targets).sum())(predictions)
-    expected = np.zeros_like(predictions)
-    expected[0, 2] = expected[1, 0] = 1.0
-    np.testing.assert_array_equal(gradient, expected)
+    np.testing.assert_array_equal(objective.nearest_index(predictions, targets), [2, 0])
 
 
 def test_a_latent_model_predicts_one_sample_per_latent():
@@ -67,32 +63,38 @@ def test_a_latent_model_predicts_one_sample_per_latent():
         small_config(latent_dim=LATENT, fusion="mt")
 
 
-def test_best_of_n_loss_scores_the_sample_nearest_the_target():
+def test_best_of_n_loss_and_gradient_are_those_of_the_nearest_of_n_predictions():
     model, params = latent_model(seed=2)
     batch = random_batch(model.config, np.random.default_rng(3), 3, 47)
     key = jax.random.key(7)
+    # the loss draws its (B, S, z) latents from fold_in(third split of the key, 2)
+    latents = jax.random.normal(jax.random.fold_in(jax.random.split(key, 3)[2], 2), (3, 5, LATENT))
+    inputs = dict(motion_window=batch["motion"][:, :40], beats=batch["beats"],
+                  music_exemplar=batch["music_exemplar"], motion_exemplar=batch["motion_exemplar"],
+                  history=batch["history"], history_mask=batch["history_mask"])
+    targets = batch["motion"][:, 40:]
 
-    def reference():
-        # the loss draws its (B, S, z) latents from fold_in(third split of the key, 2)
-        latents = jax.random.normal(jax.random.fold_in(jax.random.split(key, 3)[2], 2), (3, 5, LATENT))
-        inputs = dict(motion_window=batch["motion"][:, :40], beats=batch["beats"],
-                      music_exemplar=batch["music_exemplar"], motion_exemplar=batch["motion_exemplar"],
-                      history=batch["history"], history_mask=batch["history_mask"])
-        samples = model.apply(params, **inputs, latent=latents)["prediction"]
-        targets = batch["motion"][:, 40:]
-        error = np.square(np.asarray(samples) - np.asarray(targets)[:, None])
+    def reference(p, sample=None):
+        # all 5 predictions made with gradient, the nearest (rotation MSE + 0.2 root MSE) scored
+        samples = model.apply({"params": p}, **inputs, latent=latents)["prediction"]
+        error = jnp.square(samples - targets[:, None])
         distance = error[..., motion.ROTATIONS].mean((2, 3)) + 0.2 * error[..., motion.ROOT].mean((2, 3))
-        nearest = np.asarray(samples)[np.arange(3), distance.argmin(1)]
-        first = losses.pose_loss(np.asarray(samples)[:, 0], targets)[0]
-        return losses.pose_loss(nearest, targets)[0], first
+        index = jnp.argmin(jax.lax.stop_gradient(distance), 1) if sample is None else jnp.full(3, sample)
+        return losses.pose_loss(samples[jnp.arange(3), index], targets)[0]
 
-    loss_fn = objective.make_loss_fn(model, latent_samples=5)
-    _, terms = jax.jit(lambda: loss_fn(params["params"], batch, key, True))()
-    expected, first_sample = reference()
     weights = losses.LossWeights()
-    pose = weights.rotation * terms["rotation"] + weights.root * terms["root"] + weights.contact * terms["contact"]
-    np.testing.assert_allclose(pose, expected, rtol=1e-5)
-    assert float(expected) < float(first_sample)  # the nearest, not any sample
+    loss_fn = objective.make_loss_fn(model, latent_samples=5)
+
+    def pose(p):
+        terms = loss_fn(p, batch, key, True)[1]
+        return weights.rotation * terms["rotation"] + weights.root * terms["root"] + weights.contact * terms["contact"]
+
+    expected, expected_gradient = jax.jit(jax.value_and_grad(reference))(params["params"])
+    value, gradient = jax.jit(jax.value_and_grad(pose))(params["params"])
+    np.testing.assert_allclose(value, expected, rtol=1e-5)
+    assert float(expected) < float(reference(params["params"], sample=0))  # the nearest, not any sample
+    chex.assert_trees_all_close(gradient, expected_gradient, rtol=1e-4, atol=1e-7)
+    assert max(float(np.abs(g).max()) for g in jax.tree.leaves(gradient)) > 1e-3
 
 
 def test_self_fed_window_draws_a_latent_per_call_from_its_key():

@@ -67,7 +67,7 @@ class TrainConfig:
     # frame-to-frame dynamics; 0 = only the self-fed prediction.
     teacher_forced_weight: float = 0.0
     # With model.latent_dim > 0: latents drawn for each scored prediction, of which the one
-    # nearest the target is scored (best-of-N; see rd_jax.training.objective.nearest_sample).
+    # nearest the target is scored (best-of-N; see rd_jax.training.objective.nearest_latent).
     latent_samples: int = 4
     # A workdir whose best checkpoint's parameters start the run instead of a fresh
     # initialisation (fine-tuning, e.g. an imported release); "" = none. Its model config is the

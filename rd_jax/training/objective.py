@@ -84,23 +84,29 @@ def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, str
     return jax.lax.stop_gradient(frames)
 
 
-def nearest_sample(predictions, targets):
-    """(B, S, n, 221) sampled predictions, (B, n, 221) targets -> (B, n, 221): each example's
-    sample nearest its target (rotation MSE + 0.2 root MSE, chosen without gradient).
-
-    Scoring only the nearest of S samples (best-of-N, as implicit maximum likelihood estimation)
-    pulls some sample towards every future the data has, where scoring one prediction pulls it
-    to their average, a dance that moves less than any of them."""
+def nearest_index(predictions, targets):
+    """(B, S, n, 221) sampled predictions, (B, n, 221) targets -> (B,) int: each example's
+    sample nearest its target (rotation MSE + 0.2 root MSE), without gradient."""
     error = jnp.square(predictions.astype(jnp.float32) - targets[:, None].astype(jnp.float32))
     distance = jnp.mean(error[..., motion.ROTATIONS], axis=(2, 3)) + 0.2 * jnp.mean(error[..., motion.ROOT], axis=(2, 3))
-    best = jnp.argmin(jax.lax.stop_gradient(distance), axis=1)
-    return jnp.take_along_axis(predictions, best[:, None, None, None], axis=1)[:, 0]
+    return jnp.argmin(jax.lax.stop_gradient(distance), axis=1)
 
 
-def _scored(prediction, targets, latents):
-    """The prediction a loss scores: the nearest sample (nearest_sample) when it was made for
-    (B, S, z) `latents`, else the prediction itself."""
-    return prediction if latents is None else nearest_sample(prediction, targets)
+def nearest_latent(model: RobustDancer, variables, inputs: dict, targets, latents):
+    """(B, S, z) latents -> (B, z): each example's latent whose prediction from `inputs` (the
+    model's keyword arguments, deterministic, without gradient) is nearest its target
+    (nearest_index).
+
+    Scoring only the prediction from the nearest of S latents (best-of-N, as implicit maximum
+    likelihood estimation) pulls some sample towards every future the data has, where scoring
+    one prediction pulls it to their average, a dance that moves less than any of them. The
+    latent is chosen first and the loss then predicts from it alone: S forward passes and one
+    backward, where scoring the nearest of S predictions made with gradient costs S backward
+    passes, each about twice a forward."""
+    predictions = model.apply(jax.lax.stop_gradient(variables), **inputs, deterministic=True,
+                              latent=latents)["prediction"]
+    best = nearest_index(predictions, targets)
+    return jnp.take_along_axis(latents, best[:, None, None], axis=1)[:, 0]
 
 
 def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossWeights(),
@@ -143,16 +149,19 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
                                                 height_noise)
         targets = batch["motion"][:, window + self_fed_steps:window + self_fed_steps + predict]
         data_previous = batch["motion"][:, window + self_fed_steps - 1]  # clean: the data's own motion
+        chosen = lambda model_inputs: None if latents is None else nearest_latent(model, variables, model_inputs,
+                                                                                   targets, latents)
         _, loss, terms = _predict_and_score(model, variables, inputs, batch, targets, weights, deterministic,
                                             {"dropout": generation_rng}, {"dropout": style_rng}, data_previous,
-                                            latents)
+                                            chosen(inputs))
         terms.pop("total")
         if teacher_forced_weight:
-            outputs = model.apply(variables, **dict(inputs, motion_window=data_window), deterministic=deterministic,
-                                  rngs={"dropout": jax.random.fold_in(generation_rng, 1)}, latent=latents)
-            prediction = _scored(outputs["prediction"], targets, latents)
-            terms["teacher_forced"], _ = losses.pose_loss(prediction, targets, weights, data_window[:, -1],
-                                                          data_previous)
+            teacher_inputs = dict(inputs, motion_window=data_window)
+            prediction = model.apply(variables, **teacher_inputs, deterministic=deterministic,
+                                     rngs={"dropout": jax.random.fold_in(generation_rng, 1)},
+                                     latent=chosen(teacher_inputs))
+            terms["teacher_forced"], _ = losses.pose_loss(prediction["prediction"], targets, weights,
+                                                          data_window[:, -1], data_previous)
             loss = loss + teacher_forced_weight * terms["teacher_forced"]
         return loss, terms
 
@@ -160,13 +169,12 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
 
 
 def _predict_and_score(model, variables, inputs, batch, targets, weights, deterministic, rngs, style_rngs,
-                       target_previous=None, latents=None):
+                       target_previous=None, latent=None):
     """-> (prediction (B, n, 221), total loss, terms) of the model on `inputs` against `targets`
     (whose frame changes start from target_previous, default the window's last frame), with the
-    triplet loss on the batch's music exemplar, positive and negative windows; with (B, S, z)
-    `latents` the prediction is the nearest of S samples (nearest_sample)."""
-    outputs = model.apply(variables, **inputs, deterministic=deterministic, rngs=rngs, latent=latents)
-    outputs["prediction"] = _scored(outputs["prediction"], targets, latents)
+    triplet loss on the batch's music exemplar, positive and negative windows; a model with a
+    latent predicts from the (B, z) `latent`."""
+    outputs = model.apply(variables, **inputs, deterministic=deterministic, rngs=rngs, latent=latent)
     # Positive and negative windows share one encoder pass: half the kernel launches.
     contrast = model.apply(
         variables, jnp.concatenate([batch["music_positive"], batch["music_negative"]]),
@@ -184,8 +192,6 @@ def evaluate_batch(model: RobustDancer, variables, batch: dict,
     "total"}), the terms a validation step averages; a model with a latent predicts from z = 0."""
     window = model.config.window
     targets = batch["motion"][:, window:window + model.config.predict]
-    latents = None
-    if model.config.latent_dim:
-        latents = jnp.zeros((targets.shape[0], 1, model.config.latent_dim))
+    latent = jnp.zeros((targets.shape[0], model.config.latent_dim)) if model.config.latent_dim else None
     return _predict_and_score(model, variables, _model_inputs(batch, window), batch, targets, weights, True,
-                              None, None, latents=latents)
+                              None, None, latent=latent)

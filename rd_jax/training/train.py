@@ -128,6 +128,15 @@ def _removed_if_refused(workdir: pathlib.Path):
         raise
 
 
+def config_loss_fn(model: RobustDancer, config: config_lib.TrainConfig):
+    """The training objective (rd_jax.training.objective.make_loss_fn) that `config` asks for."""
+    return objective.make_loss_fn(model, config.loss, input_noise=config.input_noise,
+                                  self_fed_steps=config.self_fed_steps, height_noise=config.height_noise,
+                                  self_fed_stride=config.self_fed_stride,
+                                  teacher_forced_weight=config.teacher_forced_weight,
+                                  latent_samples=config.latent_samples)
+
+
 def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
                        devices: Sequence[jax.Device] | None = None) -> dict:
     """Train to config.steps in `workdir`, resuming from its newest readable checkpoint.
@@ -152,11 +161,7 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
                         f"in {jax.process_count()} process(es)")
     replicated = parallel.replicated(mesh)
     model = RobustDancer(config.model)
-    loss_fn = objective.make_loss_fn(model, config.loss, input_noise=config.input_noise,
-                                     self_fed_steps=config.self_fed_steps, height_noise=config.height_noise,
-                                     self_fed_stride=config.self_fed_stride,
-                                     teacher_forced_weight=config.teacher_forced_weight,
-                                     latent_samples=config.latent_samples)
+    loss_fn = config_loss_fn(model, config)
     optimizer = state_lib.make_optimizer(config)
     schedule = state_lib.learning_rate_schedule(config)
 
