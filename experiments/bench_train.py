@@ -26,8 +26,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 import benchlib  # noqa: E402
 from rd_jax.model.robust_dancer import RobustDancer, init_params  # noqa: E402
-from rd_jax.data.sampler import empty_batch  # noqa: E402
-from rd_jax.training import config as config_lib, parallel, state as state_lib  # noqa: E402
+from rd_jax.training import config as config_lib, objective, parallel, state as state_lib  # noqa: E402
 from rd_jax.training.train import config_loss_fn  # noqa: E402
 
 DEFAULT_CASES = ("tiny:4", "tiny:16", "tiny:64", "paper:1", "paper:4", "paper:8")
@@ -36,10 +35,7 @@ DEFAULT_CASES = ("tiny:4", "tiny:16", "tiny:64", "paper:1", "paper:4", "paper:8"
 def random_batch(config: config_lib.TrainConfig, batch_size: int, seed: int = 0) -> dict:
     """A sampler-shaped batch of random values (throughput does not depend on the data)."""
     rng = np.random.default_rng(seed)
-    # L = W + n frames, and the self-fed steps' K more (as train's sampler makes them)
-    batch = empty_batch(batch_size, config.model.window, config.model.tokens + config.self_fed_steps,
-                        config.data.history_frames)
-    batch["history_mask"][:] = True
+    batch = objective.example_batch(config.model, config.data.history_frames, batch_size, config.self_fed_steps)
     for name, value in batch.items():
         if value.dtype == np.float32:
             batch[name] = rng.normal(size=value.shape).astype(np.float32)

@@ -12,10 +12,11 @@ from rd_jax.model.config import ModelConfig
 from rd_jax.model.robust_dancer import RobustDancer, feedback_frames, latent_draw
 
 
-def example_batch(model_config: ModelConfig, history_frames: int, batch_size: int = 1) -> dict:
+def example_batch(model_config: ModelConfig, history_frames: int, batch_size: int = 1,
+                  self_fed_steps: int = 0) -> dict:
     """Zeros in the sampler's batch layout (rd_jax.data.sampler.empty_batch) for this model,
-    L = W + n frames, every history frame valid."""
-    batch = empty_batch(batch_size, model_config.window, model_config.tokens, history_frames)
+    L = W + K + n frames for K `self_fed_steps`, every history frame valid."""
+    batch = empty_batch(batch_size, model_config.window, model_config.tokens + self_fed_steps, history_frames)
     batch["history_mask"][:] = True
     return batch
 
