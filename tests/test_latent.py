@@ -44,6 +44,11 @@ def test_nearest_index_picks_each_examples_closest_sample_by_rotations_and_root(
     # nearest in the contacts only: not nearer, the distance is rotations + 0.2 root
     predictions[1, 1, :, motion.CONTACTS] = targets[1, :, motion.CONTACTS]
     np.testing.assert_array_equal(objective.nearest_index(predictions, targets), [2, 0])
+    # sample 1 of example 0: the target's root exactly, rotations a little further than sample 2's
+    predictions[0, 1] = targets[0] + 0.06
+    predictions[0, 1, :, motion.ROOT] = targets[0, :, motion.ROOT]
+    np.testing.assert_array_equal(objective.nearest_index(predictions, targets), [2, 0])
+    np.testing.assert_array_equal(objective.nearest_index(predictions, targets, root_weight=2.0), [1, 0])
 
 
 def test_a_latent_model_predicts_one_sample_per_latent():
@@ -74,20 +79,22 @@ def test_best_of_n_loss_and_gradient_are_those_of_the_nearest_of_n_predictions()
                   history=batch["history"], history_mask=batch["history_mask"])
     targets = batch["motion"][:, 40:]
 
-    def reference(p, sample=None):
-        # all 5 predictions made with gradient, the nearest (rotation MSE + 0.2 root MSE) scored
+    def reference(p, sample=None, root_weight=0.2):
+        # all 5 predictions made with gradient, the nearest (rotation MSE + root_weight × root MSE) scored
         samples = model.apply({"params": p}, **inputs, latent=latents)["prediction"]
         error = jnp.square(samples - targets[:, None])
-        distance = error[..., motion.ROTATIONS].mean((2, 3)) + 0.2 * error[..., motion.ROOT].mean((2, 3))
+        distance = error[..., motion.ROTATIONS].mean((2, 3)) + root_weight * error[..., motion.ROOT].mean((2, 3))
         index = jnp.argmin(jax.lax.stop_gradient(distance), 1) if sample is None else jnp.full(3, sample)
         return losses.pose_loss(samples[jnp.arange(3), index], targets)[0]
 
     weights = losses.LossWeights()
     loss_fn = objective.make_loss_fn(model, latent_samples=5)
 
-    def pose(p):
-        terms = loss_fn(p, batch, key, True)[1]
+    def pose_of(terms):
         return weights.rotation * terms["rotation"] + weights.root * terms["root"] + weights.contact * terms["contact"]
+
+    def pose(p):
+        return pose_of(loss_fn(p, batch, key, True)[1])
 
     expected, expected_gradient = jax.jit(jax.value_and_grad(reference))(params["params"])
     value, gradient = jax.jit(jax.value_and_grad(pose))(params["params"])
@@ -95,6 +102,11 @@ def test_best_of_n_loss_and_gradient_are_those_of_the_nearest_of_n_predictions()
     assert float(expected) < float(reference(params["params"], sample=0))  # the nearest, not any sample
     chex.assert_trees_all_close(gradient, expected_gradient, rtol=1e-4, atol=1e-7)
     assert max(float(np.abs(g).max()) for g in jax.tree.leaves(gradient)) > 1e-3
+    # the choice's root weight reaches it: chosen by the rotations alone, other samples are scored
+    rotation_chosen = objective.make_loss_fn(model, latent_samples=5, latent_root_weight=0.0)
+    by_rotations = jax.jit(lambda p: pose_of(rotation_chosen(p, batch, key, True)[1]))(params["params"])
+    np.testing.assert_allclose(by_rotations, reference(params["params"], root_weight=0.0), rtol=1e-5)
+    assert abs(float(by_rotations) - float(value)) > 1e-3
 
 
 def test_self_fed_window_draws_a_latent_per_call_from_its_key():

@@ -60,6 +60,7 @@ def test_overrides_cover_the_ablation_switches_with_typed_values():
     ("model.fusion=concat", "fusion must be one of"),
     ("lr_boundaries=600,100", "increasing"),
     ("batch_size=0", "at least 1"),
+    ("latent_root_weight=-1", "latent_root_weight must be at least 0"),
 ])
 def test_bad_overrides_raise_a_clear_error(override, message):
     with pytest.raises(ValueError, match=message):

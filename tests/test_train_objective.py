@@ -109,6 +109,42 @@ def test_self_fed_motion_terms_score_the_datas_own_frame_changes():
     assert abs(float(from_window) - float(expected["velocity"])) > 1e-3  # the data's frame, not the window's
 
 
+def test_anchored_self_fed_root_scores_the_datas_continuation_from_where_the_window_ended():
+    """With anchor_self_fed_root the self-fed prediction's root x, z is scored against the
+    data's targets moved by the self-fed window's last frame minus the data's frame before the
+    targets, so where on the floor the data goes on from does not matter; without, it does."""
+    steps = 3
+    model, params, batch = one_layer_model_and_batch(np.random.default_rng(6), batch_size=2, self_fed_steps=steps)
+    moved = dict(batch, motion=batch["motion"].copy())
+    moved["motion"][:, 39 + steps:, 0] += 1.5  # the data from its frame before the targets on: elsewhere
+    moved["motion"][:, 39 + steps:, 2] -= 2.0
+    weights = losses.LossWeights(velocity=3.0, speed=2.0)
+    anchored = objective.make_loss_fn(model, weights, self_fed_steps=steps, anchor_self_fed_root=True)
+    plain = objective.make_loss_fn(model, weights, self_fed_steps=steps)
+
+    def run():
+        window = objective.self_fed_window(model, {"params": params}, batch, steps)
+        prediction = model.apply({"params": params}, window, batch["beats"][:, steps:steps + 47],
+                                 batch["music_exemplar"], batch["motion_exemplar"], batch["history"],
+                                 batch["history_mask"])["prediction"]
+        key = jax.random.key(0)
+        return ([loss_fn(params, data, key, True) for loss_fn in (anchored, plain) for data in (batch, moved)],
+                window, prediction)
+
+    ((anchored_terms, anchored_moved, plain_terms, plain_moved), window, prediction) = jax.jit(run)()
+    targets = np.array(batch["motion"][:, 40 + steps:])
+    targets[..., [0, 2]] += (np.asarray(window)[:, -1, [0, 2]] - batch["motion"][:, 39 + steps, [0, 2]])[:, None]
+    expected = losses.reconstruction_losses(prediction, targets)
+    for name in ("rotation", "root", "contact"):
+        np.testing.assert_allclose(anchored_terms[1][name], expected[name], rtol=1e-5)
+    chex.assert_trees_all_close(anchored_moved, anchored_terms, rtol=1e-4)
+    np.testing.assert_allclose(plain_terms[1]["velocity"], anchored_terms[1]["velocity"], rtol=1e-5)
+    assert abs(float(plain_moved[1]["root"]) - float(plain_terms[1]["root"])) > 0.1
+    assert abs(float(plain_terms[1]["root"]) - float(anchored_terms[1]["root"])) > 1e-3
+    with pytest.raises(ValueError, match="anchor_self_fed_root needs self_fed_steps"):
+        config_lib.apply_overrides(config_lib.get_preset("tiny"), ["anchor_self_fed_root=true"])
+
+
 def test_teacher_forced_weight_adds_the_prediction_from_the_datas_own_window():
 
     steps = 3

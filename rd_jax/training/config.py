@@ -66,9 +66,16 @@ class TrainConfig:
     # frames the self-fed ones replace), added to the loss, so the model also learns the data's
     # frame-to-frame dynamics; 0 = only the self-fed prediction.
     teacher_forced_weight: float = 0.0
+    # With self_fed_steps: score the self-fed prediction's root x, z from where the self-fed window
+    # ended (the data's targets moved there, rd_jax.training.objective.anchored_targets) instead of
+    # against the data's own place on the floor, which a model with model.root_xz_relative cannot see.
+    anchor_self_fed_root: bool = False
     # With model.latent_dim > 0: latents drawn for each scored prediction, of which the one
     # nearest the target is scored (best-of-N; see rd_jax.training.objective.nearest_latent).
     latent_samples: int = 4
+    # With model.latent_dim > 0: weight of the root MSE against the rotation MSE in choosing that
+    # nearest latent (rd_jax.training.objective.nearest_index).
+    latent_root_weight: float = 0.2
     # A workdir whose best checkpoint's parameters start the run instead of a fresh
     # initialisation (fine-tuning, e.g. an imported release); "" = none. Its model config is the
     # run's (see rd_jax.training.train.build_config).
@@ -92,6 +99,11 @@ class TrainConfig:
         if not 1 <= self.self_fed_stride <= self.model.predict or self.self_fed_steps % self.self_fed_stride:
             raise ValueError(f"self_fed_stride must be in 1..{self.model.predict} and divide self_fed_steps "
                              f"({self.self_fed_steps}), got {self.self_fed_stride}")
+        if self.anchor_self_fed_root and not self.self_fed_steps:
+            raise ValueError("anchor_self_fed_root needs self_fed_steps > 0 (it moves the targets of the self-fed "
+                             "prediction)")
+        if self.latent_root_weight < 0:
+            raise ValueError(f"latent_root_weight must be at least 0, got {self.latent_root_weight}")
         if list(self.lr_boundaries) != sorted(self.lr_boundaries):
             raise ValueError(f"lr_boundaries must be increasing, got {self.lr_boundaries}")
 

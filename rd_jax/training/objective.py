@@ -85,18 +85,32 @@ def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, str
     return jax.lax.stop_gradient(frames)
 
 
-def nearest_index(predictions, targets):
+def anchored_targets(targets, window_last, data_previous):
+    """(B, n, 221) data targets moved horizontally (root x, z) by where the (B, 221) input
+    window's last frame stands against the (B, 221) data frame before the targets: the data's
+    continuation from where a self-fed window ended up.
+
+    A model with horizontal invariance (ModelConfig.root_xz_relative) cannot see how far its
+    self-fed frames have wandered from the data's, so scoring its root against the data's
+    unmoved targets asks for a jump back it cannot know, an error that grows with the wander."""
+    targets = jnp.asarray(targets)
+    offset = jnp.asarray(window_last)[:, [0, 2]] - jnp.asarray(data_previous)[:, [0, 2]]
+    return targets.at[..., jnp.array([0, 2])].add(offset[:, None].astype(targets.dtype))
+
+
+def nearest_index(predictions, targets, root_weight: float = 0.2):
     """(B, S, n, 221) sampled predictions, (B, n, 221) targets -> (B,) int: each example's
-    sample nearest its target (rotation MSE + 0.2 root MSE), without gradient."""
+    sample nearest its target (rotation MSE + `root_weight` × root MSE), without gradient."""
     error = jnp.square(predictions.astype(jnp.float32) - targets[:, None].astype(jnp.float32))
-    distance = jnp.mean(error[..., motion.ROTATIONS], axis=(2, 3)) + 0.2 * jnp.mean(error[..., motion.ROOT], axis=(2, 3))
+    distance = (jnp.mean(error[..., motion.ROTATIONS], axis=(2, 3))
+                + root_weight * jnp.mean(error[..., motion.ROOT], axis=(2, 3)))
     return jnp.argmin(jax.lax.stop_gradient(distance), axis=1)
 
 
-def nearest_latent(model: RobustDancer, variables, inputs: dict, targets, latents):
+def nearest_latent(model: RobustDancer, variables, inputs: dict, targets, latents, root_weight: float = 0.2):
     """(B, S, z) latents -> (B, z): each example's latent whose prediction from `inputs` (the
     model's keyword arguments, deterministic, without gradient) is nearest its target
-    (nearest_index).
+    (nearest_index with `root_weight`).
 
     Scoring only the prediction from the nearest of S latents (best-of-N, as implicit maximum
     likelihood estimation) pulls some sample towards every future the data has, where scoring
@@ -106,13 +120,14 @@ def nearest_latent(model: RobustDancer, variables, inputs: dict, targets, latent
     passes, each about twice a forward."""
     predictions = model.apply(jax.lax.stop_gradient(variables), **inputs, deterministic=True,
                               latent=latents)["prediction"]
-    best = nearest_index(predictions, targets)
+    best = nearest_index(predictions, targets, root_weight)
     return jnp.take_along_axis(latents, best[:, None, None], axis=1)[:, 0]
 
 
 def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossWeights(),
                  input_noise: float = 0.0, self_fed_steps: int = 0, height_noise: float = 0.0,
-                 self_fed_stride: int = 1, teacher_forced_weight: float = 0.0, latent_samples: int = 4):
+                 self_fed_stride: int = 1, teacher_forced_weight: float = 0.0, latent_samples: int = 4,
+                 latent_root_weight: float = 0.2, anchor_self_fed_root: bool = False):
     """loss_fn(params, batch, rng, deterministic) -> (total loss, {"rotation", "root",
     "contact", "triplet"}): prediction of frames W+K..W+K+n-1 from the window of frames
     K..W+K-1, plus the triplet loss on the music style of the exemplar vs. the
@@ -125,8 +140,11 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
     (scheduled sampling / auto-conditioning); `self_fed_stride` frames per model call (see
     self_fed_window). With `teacher_forced_weight` w > 0 (and K > 0) the loss adds w times the
     pose terms of the same targets predicted from the data's window (frames K..W+K-1), reported
-    as "teacher_forced". When not deterministic, the input frames also get `input_noise` (see
-    noisy_window) and `height_noise` (see height_shifted_window).
+    as "teacher_forced". With `anchor_self_fed_root` the self-fed prediction's targets are
+    the data's moved to where the self-fed window ended (anchored_targets). A model with a
+    latent scores, of `latent_samples` latents, the one nearest the target (nearest_latent,
+    with `latent_root_weight`). When not deterministic, the input frames also get
+    `input_noise` (see noisy_window) and `height_noise` (see height_shifted_window).
     """
     window, predict = model.config.window, model.config.predict
 
@@ -142,6 +160,7 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
         if self_fed_steps:
             inputs["motion_window"] = self_fed_window(model, variables, batch, self_fed_steps,
                                                        self_fed_stride, jax.random.fold_in(latent_rng, 3))
+            self_fed_last = inputs["motion_window"][:, -1]  # before any noise: where the model stands
             inputs["beats"] = batch["beats"][:, self_fed_steps:self_fed_steps + window + predict]
         if not deterministic:
             inputs["motion_window"] = height_shifted_window(
@@ -150,17 +169,25 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
                                                 height_noise)
         targets = batch["motion"][:, window + self_fed_steps:window + self_fed_steps + predict]
         data_previous = batch["motion"][:, window + self_fed_steps - 1]  # clean: the data's own motion
-        chosen = lambda model_inputs: None if latents is None else nearest_latent(model, variables, model_inputs,
-                                                                                   targets, latents)
-        _, loss, terms = _predict_and_score(model, variables, inputs, batch, targets, weights, deterministic,
-                                            {"dropout": generation_rng}, {"dropout": style_rng}, data_previous,
-                                            chosen(inputs))
+        self_fed_targets, self_fed_previous = targets, data_previous
+        if anchor_self_fed_root and self_fed_steps:  # moved together: the targets' frame changes stay the data's
+            self_fed_targets = anchored_targets(targets, self_fed_last, data_previous)
+            self_fed_previous = anchored_targets(data_previous[:, None], self_fed_last, data_previous)[:, 0]
+
+        def chosen(model_inputs, model_targets):
+            if latents is None:
+                return None
+            return nearest_latent(model, variables, model_inputs, model_targets, latents, latent_root_weight)
+
+        _, loss, terms = _predict_and_score(model, variables, inputs, batch, self_fed_targets, weights,
+                                            deterministic, {"dropout": generation_rng}, {"dropout": style_rng},
+                                            self_fed_previous, chosen(inputs, self_fed_targets))
         terms.pop("total")
         if teacher_forced_weight:
             teacher_inputs = dict(inputs, motion_window=data_window)
             prediction = model.apply(variables, **teacher_inputs, deterministic=deterministic,
                                      rngs={"dropout": jax.random.fold_in(generation_rng, 1)},
-                                     latent=chosen(teacher_inputs))
+                                     latent=chosen(teacher_inputs, targets))
             terms["teacher_forced"], _ = losses.pose_loss(prediction["prediction"], targets, weights,
                                                           data_window[:, -1], data_previous)
             loss = loss + teacher_forced_weight * terms["teacher_forced"]

@@ -134,7 +134,9 @@ def config_loss_fn(model: RobustDancer, config: config_lib.TrainConfig):
                                   self_fed_steps=config.self_fed_steps, height_noise=config.height_noise,
                                   self_fed_stride=config.self_fed_stride,
                                   teacher_forced_weight=config.teacher_forced_weight,
-                                  latent_samples=config.latent_samples)
+                                  latent_samples=config.latent_samples,
+                                  latent_root_weight=config.latent_root_weight,
+                                  anchor_self_fed_root=config.anchor_self_fed_root)
 
 
 def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
