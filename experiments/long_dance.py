@@ -22,7 +22,11 @@ tools, `apt-get download PACKAGE && dpkg-deb -x PACKAGE_*.deb x/`):
 - warzone2100-music 4.3.3-3: "Track 3" of the original soundtrack by Martin Severn,
   electronic, 299.1 s, GPL-2+: x/usr/share/games/warzone2100/music/albums/original_soundtrack/track3.opus;
 - warzone2100-music 4.3.3-3: "Undisclosed Location" by LupusMechanicus, electronic,
-  361.5 s, GPL-2+: x/usr/share/games/warzone2100/music/albums/aftermath_soundtrack/track19.opus.
+  361.5 s, GPL-2+: x/usr/share/games/warzone2100/music/albums/aftermath_soundtrack/track19.opus;
+- fretsonfire-songs-muldjord 2.dfsg-2.1: "Armygeddon" by Muldjord, metal, 197.6 s, CC BY-SA 3.0:
+  .../songs/muldjord/armygeddon/{song,guitar}.ogg;
+- fretsonfire-songs-sectoid 1.dfsg-3.1: "War of Freedom" by Sectoid, rock, 174.9 s, MIT-style
+  licence: .../songs/sectoid/War of freedom/{song,guitar}.ogg.
 A Frets on Fire song is a backing track (song.ogg) plus the guitar (guitar.ogg): the full
 song is their sum (`mix_tracks` below; `--mix OUT.wav IN1 IN2 ...` writes it).
 """
