@@ -34,6 +34,16 @@ def one_layer_model_and_batch(rng, batch_size, self_fed_steps=0, history_frames=
     return model, params, batch
 
 
+def self_fed_window_and_prediction(model, params, batch, steps):
+    """The loss's self-fed window of `steps` frames (B, 40, 221) and the model's prediction
+    from it (B, 7, 221), made the way a test spells out (traceable, for use inside jit)."""
+    window = objective.self_fed_window(model, {"params": params}, batch, steps)
+    prediction = model.apply({"params": params}, window, batch["beats"][:, steps:steps + 47],
+                             batch["music_exemplar"], batch["motion_exemplar"], batch["history"],
+                             batch["history_mask"])["prediction"]
+    return window, prediction
+
+
 def test_loss_is_teacher_forced_reconstruction_plus_triplet_on_music_style():
     model, params, batch = one_layer_model_and_batch(np.random.default_rng(0), batch_size=3)
     batch["history_mask"][0, 20:] = False
@@ -91,12 +101,8 @@ def test_self_fed_motion_terms_score_the_datas_own_frame_changes():
     weighted = objective.make_loss_fn(model, weights, self_fed_steps=steps)
 
     def run():
-        window = objective.self_fed_window(model, {"params": params}, batch, steps)
-        prediction = model.apply({"params": params}, window, batch["beats"][:, steps:steps + 47],
-                                 batch["music_exemplar"], batch["motion_exemplar"], batch["history"],
-                                 batch["history_mask"])["prediction"]
         return (plain(params, batch, jax.random.key(0), True), weighted(params, batch, jax.random.key(0), True),
-                window, prediction)
+                *self_fed_window_and_prediction(model, params, batch, steps))
 
     (plain_loss, _), (loss, terms), window, prediction = jax.jit(run)()
     targets, data_previous = batch["motion"][:, 40 + steps:], batch["motion"][:, 39 + steps]
@@ -123,13 +129,9 @@ def test_anchored_self_fed_root_scores_the_datas_continuation_from_where_the_win
     plain = objective.make_loss_fn(model, weights, self_fed_steps=steps)
 
     def run():
-        window = objective.self_fed_window(model, {"params": params}, batch, steps)
-        prediction = model.apply({"params": params}, window, batch["beats"][:, steps:steps + 47],
-                                 batch["music_exemplar"], batch["motion_exemplar"], batch["history"],
-                                 batch["history_mask"])["prediction"]
         key = jax.random.key(0)
         return ([loss_fn(params, data, key, True) for loss_fn in (anchored, plain) for data in (batch, moved)],
-                window, prediction)
+                *self_fed_window_and_prediction(model, params, batch, steps))
 
     ((anchored_terms, anchored_moved, plain_terms, plain_moved), window, prediction) = jax.jit(run)()
     targets = np.array(batch["motion"][:, 40 + steps:])
