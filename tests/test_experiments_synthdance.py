@@ -183,3 +183,8 @@ def test_the_bundle_carries_the_runs_latest_rollout_defaults(tiny_checkpoint, tm
     bundled = workdir.load_checkpoint_for_inference(out, "latest").config
     assert bundled["rollout"]["sampling_dropout"] == 0.25 and bundled["rollout"]["dropout_sampling"]
     assert json.loads((out / "config.json").read_text())["rollout"] == config["rollout"]
+    # run_all.py rebundles when only the run's rollout defaults changed (same parameters)
+    assert bundle_model.holds(run, out)
+    config["rollout"] = {**config["rollout"], "plant_floor_feet": not config["rollout"]["plant_floor_feet"]}
+    (run / "config.json").write_text(json.dumps(config))
+    assert not bundle_model.holds(run, out)

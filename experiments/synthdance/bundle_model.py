@@ -41,13 +41,16 @@ def same_params(a, b) -> bool:
 
 
 def holds(run: pathlib.Path, out: pathlib.Path = BUNDLE) -> bool:
-    """True if `out` is already the bundle of `run`'s final checkpoint: the same step and
-    identical parameters (a bundle of an earlier training of the same config has the same step)."""
+    """True if `out` is already the bundle of `run`'s final checkpoint: the same step, identical
+    parameters (a bundle of an earlier training of the same config has the same step) and the
+    run's latest rollout defaults (they may change without a new training)."""
     if not (out / "checkpoints").is_dir():
         return False
-    step = json.loads((pathlib.Path(run) / "config.json").read_text())["steps"]
+    run_config = json.loads((pathlib.Path(run) / "config.json").read_text())
+    step = run_config["steps"]
     bundled = workdir_lib.load_checkpoint_for_inference(out, "latest")
-    return bundled.step == step and same_params(bundled.params, workdir_lib.load_params(run, str(step))[0])
+    return (bundled.step == step and bundled.config.get("rollout") == run_config.get("rollout")
+            and same_params(bundled.params, workdir_lib.load_params(run, str(step))[0]))
 
 
 def bundle(run: pathlib.Path, out: pathlib.Path = BUNDLE) -> pathlib.Path:

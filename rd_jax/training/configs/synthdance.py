@@ -28,8 +28,9 @@ options) or says nothing, each measured in the README's SynthDance and "Long dan
 - rolled out by default (RolloutConfig) with the beat context from beat_track (about one event
   per beat, like the motion beats it was trained on; onsets are 0.1-3.9 per second on real
   songs), dropout sampling at rate 0.1, and the physical constraints: the lowest joint on the
-  floor, planted feet that do not slide, the torso within 12 degrees of vertical and every
-  joint within 2 spreads of its training mean rotation.
+  floor, planted feet that do not slide (those predicted in contact and those on the floor),
+  the torso within 12 degrees of vertical and every joint within 2 spreads of its training
+  mean rotation.
 
 Ablations as for `paper`: --set data.paired=true, --set model.use_long_history=false,
 --set model.latent_dim=0 --set model.fusion=mt (MT fusion has no layer norm to carry the
@@ -48,8 +49,9 @@ def get_config() -> TrainConfig:
         data=DataConfig(paired=False, history_frames=120, mirror=True, validation_split="val",
                         validation_batch_size=32, normalize_motion=True, normalize_music=True),
         loss=dataclasses.replace(LossWeights(), root=2.0, velocity=10.0, speed=10.0, contact=0.5),
-        rollout=RolloutConfig(beat_source="beat_track", ground=True, plant_feet=True, upright_deg=12.0,
-                              joint_limit_sigmas=2.0, dropout_sampling=True, sampling_dropout=0.1),
+        rollout=RolloutConfig(beat_source="beat_track", ground=True, plant_feet=True, plant_floor_feet=True,
+                              upright_deg=12.0, joint_limit_sigmas=2.0, dropout_sampling=True,
+                              sampling_dropout=0.1),
         batch_size=16,
         steps=2500,
         learning_rate=5e-4,
