@@ -69,7 +69,7 @@ class Model:
 # same configuration here as "paired w/o long": the model has no switch that removes the motion
 # style encoder, so both rows come from one training (see the README section).
 # MT fusion has no conditional layer norm to carry the preset's latent, so "paired only MT" is
-# the deterministic model (latent_dim=0) of the same recipe.
+# the same recipe without a latent (latent_dim=0; the override must precede fusion=mt).
 MODELS = {
     "unpaired": Model("unpaired", "Robust Dancer (unpaired)", "cache", ()),
     "paired": Model("paired", "Robust Dancer (paired)", "paired_cache", ("data.paired=true",)),
