@@ -135,6 +135,24 @@ def test_bundled_model_loads_for_inference_and_fits_the_size_limit():
     assert style_seeds.seed_frames.shape[1:] == (40, 221)
 
 
+def test_count_params_counts_the_bundled_models_parameters():
+    """experiments/count_params.py takes a training preset too, and its abstract init (with the
+    preset's latent) has exactly the bundled checkpoint's parameters."""
+    import jax
+
+    import bundle_model
+    from rd_jax import workdir
+
+    sys.path.insert(0, str(EXPERIMENTS.parent))
+    import count_params
+
+    counts = count_params.parameter_counts(count_params.model_config("synthdance"))
+    bundled = workdir.load_checkpoint_for_inference(bundle_model.BUNDLE, "latest").params
+    assert counts == {name: sum(leaf.size for leaf in jax.tree.leaves(tree)) for name, tree in bundled.items()}
+    assert counts["latent_embedding"] == 16 * 64 + 64
+    assert count_params.model_config("tiny").latent_dim == 0
+
+
 def test_run_all_rebundles_a_new_training_of_the_same_length(tiny_checkpoint, tmp_path):
     """A bundle of an earlier training has the same step as a new one: only identical parameters
     count as already bundled."""
