@@ -9,12 +9,12 @@ import pathlib
 import sys
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # run from anywhere
 
 from rd_jax.model import RobustDancer, get_config  # noqa: E402
+from rd_jax.model.robust_dancer import init_params  # noqa: E402
 from rd_jax.model.config import PRESETS  # noqa: E402
 from rd_jax.training.config import get_preset  # noqa: E402
 
@@ -24,22 +24,11 @@ def model_config(preset: str):
     return get_config(preset) if preset in PRESETS else get_preset(preset).model
 
 
-def example_inputs(config, batch: int = 1, history_frames: int = 120) -> dict:
-    latent = dict(latent=jnp.zeros((batch, config.latent_dim))) if config.latent_dim else {}
-    return dict(**latent,
-        motion_window=jnp.zeros((batch, config.window, config.frame_dim)),
-        beats=jnp.zeros((batch, config.tokens), jnp.int32),
-        music_exemplar=jnp.zeros((batch, config.window, config.music_dim)),
-        motion_exemplar=jnp.zeros((batch, config.window, config.frame_dim)),
-        history=jnp.zeros((batch, history_frames, config.frame_dim)),
-        history_mask=jnp.ones((batch, history_frames), bool))
-
-
 def parameter_counts(config) -> dict:
-    """{top-level module: parameter count} from jax.eval_shape of init."""
-    shapes = jax.eval_shape(lambda: RobustDancer(config).init(jax.random.key(0), **example_inputs(config)))
+    """{top-level module: parameter count} from jax.eval_shape of the model's own init."""
+    shapes = jax.eval_shape(lambda: init_params(RobustDancer(config), jax.random.key(0), history_frames=120))
     return {name: sum(int(np.prod(leaf.shape)) for leaf in jax.tree.leaves(subtree))
-            for name, subtree in shapes["params"].items()}
+            for name, subtree in shapes.items()}
 
 
 def main(presets) -> None:
