@@ -68,7 +68,8 @@ def parse_song(text: str):
     return (pathlib.Path(path), genre) if sep and len(genre) <= 12 and "/" not in genre else (pathlib.Path(text), None)
 
 
-ROLLOUT_ARGUMENTS = ("beats", "ground", "plant_feet", "plant_floor_feet", "dropout_sampling", "sampling_dropout", "joint_limits", "upright")
+ROLLOUT_ARGUMENTS = ("beats", "ground", "plant_feet", "plant_floor_feet", "dropout_sampling", "sampling_dropout", "joint_limits", "upright",
+                     "latent_candidates")
 
 
 def measure_song(model: pathlib.Path, path: pathlib.Path, genre, seconds: float, out: pathlib.Path,

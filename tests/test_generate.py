@@ -235,13 +235,21 @@ def test_rollout_settings_are_the_checkpoints_with_the_given_flags_applied():
     parser = argparse.ArgumentParser()
     generate.add_arguments(parser)
     base = ["--checkpoint", "x", "--music", "y.wav"]
-    model = types.SimpleNamespace(rollout=RolloutConfig(beat_source="beat_track", ground=True, upright_deg=12.0))
+    model = types.SimpleNamespace(rollout=RolloutConfig(beat_source="beat_track", ground=True, upright_deg=12.0),
+                                  config=types.SimpleNamespace(latent_dim=16))
     assert generate.rollout_settings(parser.parse_args(base), model) == model.rollout
     flags = parser.parse_args(base + ["--beats", "onset", "--no-ground", "--plant-feet", "--plant-floor-feet", "--upright", "0",
-                                      "--joint-limits", "2.5", "--dropout-sampling", "--sampling-dropout", "0.05"])
+                                      "--joint-limits", "2.5", "--dropout-sampling", "--sampling-dropout", "0.05",
+                                      "--latent-candidates", "16"])
     assert generate.rollout_settings(flags, model) == RolloutConfig(
         beat_source="onset", ground=False, plant_feet=True, plant_floor_feet=True, upright_deg=0.0, joint_limit_sigmas=2.5,
-        dropout_sampling=True, sampling_dropout=0.05)
+        dropout_sampling=True, sampling_dropout=0.05, latent_candidates=16)
     from rd_jax.errors import UserError
     with pytest.raises(UserError, match="upright_deg"):
         generate.rollout_settings(parser.parse_args(base + ["--upright", "200"]), model)
+    with pytest.raises(UserError, match="latent_candidates"):
+        generate.rollout_settings(parser.parse_args(base + ["--latent-candidates", "0"]), model)
+    without_latent = types.SimpleNamespace(rollout=model.rollout, config=types.SimpleNamespace(latent_dim=0))
+    assert generate.rollout_settings(parser.parse_args(base + ["--latent-candidates", "1"]), without_latent).latent_candidates == 1
+    with pytest.raises(UserError, match="needs a model with a latent"):
+        generate.rollout_settings(parser.parse_args(base + ["--latent-candidates", "4"]), without_latent)

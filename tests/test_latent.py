@@ -8,9 +8,11 @@ import pytest
 
 from model_testing import random_inputs, random_params, small_config
 from rd_jax import motion
+from rd_jax.data import music as music_module
 from rd_jax.generation import rollout as rollout_module
 from rd_jax.model import RobustDancer, losses
 from rd_jax.model.config import RolloutConfig
+from rd_jax.model.robust_dancer import latent_draw
 from rd_jax.training import objective
 
 LATENT = 4
@@ -152,3 +154,107 @@ def test_rollout_of_a_latent_model_equals_step_by_step_calls_with_its_latents():
     other = rollout_module.rollout(model, params, seed, music, beats, exemplar, chunk_steps=8,
                                    settings=RolloutConfig(latent_hold_frames=1))
     assert np.abs(other - out).max() > 1e-3  # the hold decides which latent each frame gets
+
+
+def _frames_with_speeds(speeds):
+    """(S + 1, 221) frames at rest pose whose left elbow turns by `speeds[s]` radians from frame s
+    to s + 1 (about a vertical axis): only the forearm and hand move."""
+    angles = np.concatenate([[0.0], np.cumsum(speeds)])
+    frames = np.zeros((len(angles), 221), np.float32)
+    frames[:, 1] = 0.9
+    rotations = np.broadcast_to(np.eye(3, dtype=np.float32), (len(angles), 24, 3, 3)).copy()
+    c, s = np.cos(angles), np.sin(angles)
+    rotations[:, 18] = np.stack([np.stack([c, 0 * c, s], -1), [0, 1, 0] * np.ones((len(angles), 3)),
+                                 np.stack([-s, 0 * c, c], -1)], -2)
+    frames[:, 3:219] = rotations.reshape(len(angles), 216)
+    return frames
+
+
+def test_beat_dip_prefers_the_future_that_slows_on_the_beat():
+    on_beat = np.zeros((1, 7), bool)
+    on_beat[0, 3] = True
+    dip_on_beat = _frames_with_speeds([0.2, 0.2, 0.2, 0.02, 0.2, 0.2, 0.2])
+    dip_off_beat = _frames_with_speeds([0.2, 0.02, 0.2, 0.2, 0.2, 0.2, 0.2])
+    steady = _frames_with_speeds([0.2] * 7)
+    predicted = np.stack([dip_off_beat[1:], steady[1:], dip_on_beat[1:]])[None]  # (1, 3, 7, 221)
+    score = np.asarray(rollout_module.beat_dip(predicted, dip_on_beat[0][None], on_beat))
+    chex.assert_shape(score, (1, 3))
+    # the beat frame's speed over the mean speed; a joint turned by a moves 2 sin(a / 2) times its radius
+    fast, slow = 2 * np.sin(0.1), 2 * np.sin(0.01)
+    mean = (6 * fast + slow) / 7
+    np.testing.assert_allclose(score[0], [fast / mean, 1.0, slow / mean], rtol=1e-4)
+    assert np.argmin(score[0]) == 2
+    # no beat among the predicted frames: every candidate scores 0, so the first is kept
+    np.testing.assert_array_equal(rollout_module.beat_dip(predicted, dip_on_beat[0][None], np.zeros_like(on_beat)),
+                                  np.zeros((1, 3)))
+
+
+def _joint_speeds(frames):
+    """(S + 1, 221) -> (S,) mean root-relative joint speed per frame step (numpy)."""
+    joints = np.asarray(motion.frames_to_joints(np.asarray(frames, np.float64)))
+    relative = joints - joints[:, :1]
+    return np.linalg.norm(np.diff(relative, axis=0), axis=-1).mean(axis=-1)
+
+
+def test_beat_guided_rollout_equals_choosing_among_the_candidates_step_by_step():
+    model, params = latent_model(seed=6)
+    rng = np.random.default_rng(8)
+    frames_total, hold, candidates = 54, 5, 3
+    seed = np.asarray(motion.rigid_frames(rng.normal(size=(1, 40, 221)).astype(np.float32)))
+    music = rng.normal(size=(1, frames_total, 32)).astype(np.float32)
+    beat_frames = np.array([42, 47, 49, 53])
+    beats = music_module.frames_to_next_beat(beat_frames, frames_total)[None]
+    exemplar = rng.normal(size=(1, 40, 221)).astype(np.float32)
+    settings = RolloutConfig(latent_hold_frames=hold, latent_candidates=candidates)
+    out = rollout_module.rollout(model, params, seed, music, beats, exemplar, chunk_steps=8, settings=settings)
+    chex.assert_shape(out, (1, frames_total, 221))
+
+    call = jax.jit(lambda *args, latent: model.apply(params, *args, latent=latent)["prediction"])
+    latent_key = jax.random.fold_in(jax.random.key(0), 0)
+    padded_beats = np.concatenate([beats, np.full((1, 7), model.config.beat_cap, np.int32)], axis=1)
+    frames, chosen = seed, []
+    for t in range(40, frames_total):
+        args = (frames[:, t - 40:t], padded_beats[:, t - 40:t + 7], music[:, t - 40:t], exemplar, frames,
+                np.ones((1, t), bool))
+        if (t - 40) % hold == 0:
+            draws = [latent_draw(model.config, latent_key if k == 0 else
+                                                jax.random.fold_in(latent_key, k), (t - 40) // hold, 1)
+                     for k in range(candidates)]
+            on_beat = padded_beats[0, t:t + 7] == 0
+            scores = []
+            for draw in draws:
+                future = np.asarray(motion.rigid_frames(call(*args, latent=draw)))[0]
+                speed = _joint_speeds(np.concatenate([frames[0, t - 1:t], future]))
+                scores.append(speed[on_beat].mean() / speed.mean() if on_beat.any() else 0.0)
+            chosen.append(int(np.argmin(scores)))
+            latent = draws[chosen[-1]]
+        prediction = call(*args, latent=latent)
+        frames = np.concatenate([frames, np.asarray(motion.rigid_frames(prediction[:, :1]))], axis=1)
+    np.testing.assert_allclose(out, frames, rtol=1e-4, atol=1e-4)
+    assert any(chosen), "the test should see a draw other than the first chosen"
+
+
+def test_beat_guidance_without_beats_is_the_unguided_rollout():
+    model, params = latent_model(seed=6)
+    rng = np.random.default_rng(9)
+    seed = np.asarray(motion.rigid_frames(rng.normal(size=(1, 40, 221)).astype(np.float32)))
+    music = rng.normal(size=(1, 50, 32)).astype(np.float32)
+    no_beats = np.full((1, 50), model.config.beat_cap, np.int32)
+    exemplar = rng.normal(size=(1, 40, 221)).astype(np.float32)
+    outs = [rollout_module.rollout(model, params, seed, music, no_beats, exemplar, chunk_steps=8,
+                                   settings=RolloutConfig(latent_candidates=k)) for k in (1, 4)]
+    np.testing.assert_allclose(outs[1], outs[0], rtol=1e-5, atol=1e-5)
+
+
+def test_beat_guidance_needs_a_latent_and_at_least_one_candidate():
+    with pytest.raises(ValueError, match="latent_candidates must be at least 1"):
+        RolloutConfig(latent_candidates=0)
+    config = small_config()
+    model = RobustDancer(config)
+    inputs = random_inputs(np.random.default_rng(0), config, 1)
+    params = random_params(model, inputs, 0)
+    rng = np.random.default_rng(1)
+    with pytest.raises(ValueError, match="needs a model with a latent"):
+        rollout_module.rollout(model, params, rng.normal(size=(1, 40, 221)), rng.normal(size=(1, 50, 32)),
+                               np.zeros((1, 50), np.int32), rng.normal(size=(1, 40, 221)),
+                               settings=RolloutConfig(latent_candidates=2))

@@ -62,7 +62,7 @@ def add_arguments(parser):
 
 def add_rollout_arguments(parser):
     """--beats, --ground / --plant-feet / --plant-floor-feet / --dropout-sampling (each with a --no- form),
-    --sampling-dropout RATE, --upright DEG and --joint-limits SIGMAS: RolloutConfig fields,
+    --sampling-dropout RATE, --upright DEG, --joint-limits SIGMAS and --latent-candidates N: RolloutConfig fields,
     default the checkpoint's."""
     parser.add_argument("--beats", choices=music.BEAT_SOURCES,
                         help="music events driving the beat context (default: the checkpoint's rollout "
@@ -82,6 +82,10 @@ def add_rollout_arguments(parser):
     parser.add_argument("--upright", type=float, metavar="DEG",
                         help="turn a torso leaning more than DEG from vertical back to DEG at every step, "
                              "0 = off (default: the checkpoint's rollout config)")
+    parser.add_argument("--latent-candidates", type=int, metavar="N",
+                        help="for a model with a latent: try N latent draws at each draw and hold the one "
+                             "whose predicted frames slow down most on the beats, 1 = off (default: the "
+                             "checkpoint's rollout config)")
 
 
 def rollout_settings(args, model: api.Model):
@@ -89,11 +93,16 @@ def rollout_settings(args, model: api.Model):
     given = {"beat_source": args.beats, "ground": args.ground, "plant_feet": args.plant_feet,
              "plant_floor_feet": args.plant_floor_feet,
              "dropout_sampling": args.dropout_sampling, "upright_deg": args.upright,
-             "joint_limit_sigmas": args.joint_limits, "sampling_dropout": args.sampling_dropout}
+             "joint_limit_sigmas": args.joint_limits, "sampling_dropout": args.sampling_dropout,
+             "latent_candidates": args.latent_candidates}
     try:
-        return dataclasses.replace(model.rollout, **{k: v for k, v in given.items() if v is not None})
+        settings = dataclasses.replace(model.rollout, **{k: v for k, v in given.items() if v is not None})
     except ValueError as error:
         raise UserError(str(error)) from None
+    if settings.latent_candidates > 1 and not model.config.latent_dim:
+        raise UserError(f"--latent-candidates {settings.latent_candidates} needs a model with a latent "
+                        "(model.latent_dim > 0); this one has none")
+    return settings
 
 
 def parse_formats(text: str) -> tuple[str, ...]:

@@ -20,6 +20,11 @@ plant_floor_feet / ground) correct each new frame before it is stored and fed ba
 training data's range of its rotation, the torso leans at most upright_deg, a planted
 foot does not slide (rd_jax.plausibility.planted_shift against the previous frame) and the
 lowest joint is on the seed's floor (its lowest joint).
+
+With RolloutConfig.latent_candidates > 1 a latent model's rollout is guided to the beat: at
+each latent draw it predicts that many draws at once and holds the one whose predicted frames
+slow down most on the beat context's beats (beat_dip), so the dance's kinematic beats fall on
+the music's; a draw costs that many predictions, the steps between draws one.
 """
 from __future__ import annotations
 
@@ -85,6 +90,22 @@ def step_latent(config: ModelConfig, rng, generated: int, hold_frames: int, batc
     return latent_draw(config, rng, generated // hold_frames, batch)
 
 
+def beat_dip(predicted_frames, previous_frame, on_beat):
+    """How little a candidate future slows on the music's beats: (B, K, S, 221) predicted frames
+    of K candidates after (B, 221) the previous frame, and (B, S) bool beat frames among the S ->
+    (B, K) the mean root-relative joint speed of the beat frames over that of all S frames (speed
+    of frame s: from frame s - 1 to s, as kinematic beats are found); 0 without a beat among the
+    S. Lower is a clearer kinematic beat (a speed minimum) on the music's beat."""
+    frames = jnp.concatenate([jnp.broadcast_to(previous_frame[:, None, None], predicted_frames[:, :, :1].shape),
+                              predicted_frames], axis=2)
+    joints = motion.frames_to_joints(frames)
+    relative = joints - joints[..., :1, :]  # the pelvis is joint 0
+    speed = jnp.linalg.norm(jnp.diff(relative, axis=2), axis=-1).mean(axis=-1)  # (B, K, S)
+    beat = on_beat[:, None].astype(speed.dtype)
+    beat_speed = (speed * beat).sum(-1) / jnp.maximum(beat.sum(-1), 1.0)
+    return beat_speed / jnp.maximum(speed.mean(-1), 1e-6)
+
+
 def step_count(num_frames: int, window: int, stride: int) -> int:
     """Steps needed to extend a `window`-frame seed to `num_frames` frames."""
     return -(-(num_frames - window) // stride)
@@ -116,6 +137,36 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
             return model.apply(params, *args, True, method=method, **kwargs)
         return model.apply(params, *args, False, method=method, rngs={"dropout": rng}, **kwargs)
 
+    candidates, hold = settings.latent_candidates, settings.latent_hold_frames
+
+    def beat_guided_prediction(params, inputs, window, beats, context, rng, held_latent, t):
+        """At a latent draw, `candidates` draws predicted at once and the one whose future
+        slows most on the beats (beat_dip) kept, its latent held; between draws, the held
+        latent's prediction. Candidate 0 is the draw the rollout makes without guidance, kept
+        when no beat falls in the predicted frames. -> (B, 7, 221) prediction, (B, latent)."""
+        batch = window.shape[0]
+
+        def draw(_):
+            index = (t - w) // hold
+            drawn = jnp.stack([latent_draw(config, inputs["latent_rng"] if k == 0 else
+                                           jax.random.fold_in(inputs["latent_rng"], k), index, batch)
+                               for k in range(candidates)], axis=1)  # (B, K, latent)
+            repeated = jax.tree.map(lambda x: jnp.repeat(x, candidates, axis=0) if x.shape[0] == batch else x,
+                                    (window, beats, context))
+            predicted = apply(params, RobustDancer.predict, *repeated, rng=rng,
+                              latent=drawn.reshape(batch * candidates, -1))
+            predicted = predicted.reshape(batch, candidates, *predicted.shape[1:])
+            previous = jax.lax.dynamic_index_in_dim(window, w - 1, axis=1, keepdims=False)
+            score = beat_dip(feedback_frames(config, predicted), previous, beats[:, w:] == 0)
+            best = jnp.argmin(score, axis=1)  # the first of equals: candidate 0 without a beat
+            rows = jnp.arange(batch)
+            return predicted[rows, best], drawn[rows, best]
+
+        def keep(_):
+            return apply(params, RobustDancer.predict, window, beats, context, rng=rng, latent=held_latent), held_latent
+
+        return jax.lax.cond((t - w) % hold == 0, draw, keep, None)
+
     def step(params, inputs, state, t):
         frames, keys, values = state["frames"], state["keys"], state["values"]
         rng = jax.random.fold_in(inputs["rng"], t) if stochastic else None
@@ -130,10 +181,14 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
         frame_mask = (jnp.arange(frames.shape[1]) < t)[None]
         context = model.apply(params, music_term + inputs["motion_term"], keys, values, frame_mask,
                               method=RobustDancer.assemble_context)
-        latent = None
-        if config.latent_dim:
-            latent = step_latent(config, inputs["latent_rng"], t - w, settings.latent_hold_frames, window.shape[0])
-        predicted = apply(params, RobustDancer.predict, window, beats, context, rng=rng, latent=latent)
+        if candidates > 1:
+            predicted, latent = beat_guided_prediction(params, inputs, window, beats, context, rng, state["latent"], t)
+            state = {**state, "latent": latent}
+        else:
+            latent = None
+            if config.latent_dim:
+                latent = step_latent(config, inputs["latent_rng"], t - w, hold, window.shape[0])
+            predicted = apply(params, RobustDancer.predict, window, beats, context, rng=rng, latent=latent)
         new_frames = feedback_frames(config, predicted[:, :stride]).astype(frames.dtype)
         previous = jax.lax.dynamic_index_in_dim(frames, t - 1, axis=1, keepdims=False)
         new_frames = constrain_frames(new_frames, previous, inputs["floor"], ground=settings.ground,
@@ -149,7 +204,7 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
             values = jax.lax.dynamic_update_slice_in_dim(
                 values, model.apply(params, new_frames, method=RobustDancer.history_frame_values).astype(values.dtype),
                 t, axis=1)
-        return {"frames": frames, "keys": keys, "values": values}
+        return {**state, "frames": frames, "keys": keys, "values": values}
 
     @functools.partial(jax.jit, donate_argnums=1)  # the buffers are updated in place
     def run_chunk(params, state, inputs, first_t):
@@ -252,6 +307,11 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
     if not fixed_music:
         music_exemplar = np.zeros((batch, w, config.music_dim), np.float32)  # unused placeholder
     state, terms = _start_program(config, capacity, fixed_music)(params, seed_frames, motion_exemplar, music_exemplar)
+    if settings.latent_candidates > 1:
+        if not config.latent_dim:
+            raise ValueError(f"rollout: latent_candidates={settings.latent_candidates} needs a model with a latent "
+                             "(ModelConfig.latent_dim > 0)")
+        state["latent"] = jnp.zeros((batch, config.latent_dim), jnp.float32)  # drawn at the first step
     floor = motion.frames_to_joints(seed_frames.astype(np.float64))[..., 1].min(axis=(1, 2))  # (B,)
     key = jax.random.key(0) if rng is None else rng
     # latents come from their own stream: the dropout keys are fold_in(key, t) for t >= 40

@@ -213,6 +213,9 @@ class RolloutConfig:
     sampling_dropout: the dropout rate of that sampling (0 = the model's training rate).
     latent_hold_frames: for a model with a latent (ModelConfig.latent_dim), frames generated
       with one latent draw before the next (rd_jax.generation.rollout.step_latent).
+    latent_candidates: for a model with a latent, draws tried at each latent draw, of which
+      the one whose predicted frames slow down most on the beats is held (1 = one random draw,
+      no guidance; rd_jax.generation.rollout.beat_dip).
     """
     beat_source: str = "onset"
     ground: bool = False
@@ -223,6 +226,7 @@ class RolloutConfig:
     dropout_sampling: bool = False
     sampling_dropout: float = 0.0
     latent_hold_frames: int = 7
+    latent_candidates: int = 1
 
     def __post_init__(self):
         if self.beat_source not in BEAT_SOURCES:
@@ -231,6 +235,8 @@ class RolloutConfig:
             raise ValueError(f"sampling_dropout must be in [0, 1), got {self.sampling_dropout}")
         if self.latent_hold_frames < 1:
             raise ValueError(f"latent_hold_frames must be at least 1, got {self.latent_hold_frames}")
+        if self.latent_candidates < 1:
+            raise ValueError(f"latent_candidates must be at least 1, got {self.latent_candidates}")
         if self.joint_limit_sigmas < 0:
             raise ValueError(f"joint_limit_sigmas must be at least 0, got {self.joint_limit_sigmas}")
         if not 0.0 <= self.upright_deg < 180.0:
