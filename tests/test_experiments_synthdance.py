@@ -105,8 +105,8 @@ def test_train_arguments_name_the_cache_and_ablation_switches(world):
     assert arguments[:3] == ["train", "--config", "synthdance"]
     assert arguments[arguments.index("--data") + 1] == str(world.cache("paired_cache"))
     sets = [arguments[i + 1] for i, a in enumerate(arguments) if a == "--set"]
-    assert sets == ["data.paired=true", "model.use_long_history=false", "model.latent_dim=0", "model.fusion=mt",
-                    "log_every=1"]
+    assert sets == ["data.paired=true", "model.use_long_history=false", "rollout.latent_candidates=1",
+                    "model.latent_dim=0", "model.fusion=mt", "log_every=1"]
     assert arguments[arguments.index("--steps") + 1] == "7"
 
 

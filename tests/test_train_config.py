@@ -61,6 +61,7 @@ def test_overrides_cover_the_ablation_switches_with_typed_values():
     ("lr_boundaries=600,100", "increasing"),
     ("batch_size=0", "at least 1"),
     ("latent_root_weight=-1", "latent_root_weight must be at least 0"),
+    ("rollout.latent_candidates=4", "needs model.latent_dim > 0"),
 ])
 def test_bad_overrides_raise_a_clear_error(override, message):
     with pytest.raises(ValueError, match=message):
@@ -109,3 +110,12 @@ def test_fields_an_older_config_lacks_count_as_their_defaults():
     changed = config_lib.apply_overrides(config_lib.get_preset("tiny"), ["loss.triplet_eps=1e-6", "init_from=x"])
     assert workdir.config_differences(older, changed.to_dict(), defaults=defaults) == [
         "init_from: '' -> 'x'", "loss.triplet_eps: 0.0 -> 1e-06"]
+
+
+def test_the_synthdance_ablation_without_a_latent_builds_in_the_docstrings_order():
+    preset = config_lib.get_preset("synthdance")
+    assert preset.rollout.latent_candidates > 1 and preset.model.latent_dim > 0
+    with pytest.raises(ValueError, match="set rollout.latent_candidates=1"):
+        config_lib.apply_overrides(preset, ["model.latent_dim=0"])
+    only_mt = config_lib.apply_overrides(preset, ["rollout.latent_candidates=1", "model.latent_dim=0", "model.fusion=mt"])
+    assert (only_mt.model.fusion, only_mt.model.latent_dim, only_mt.rollout.latent_candidates) == ("mt", 0, 1)

@@ -30,11 +30,13 @@ options) or says nothing, each measured in the README's SynthDance and "Long dan
   songs), dropout sampling at rate 0.1, and the physical constraints: the lowest joint on the
   floor, planted feet that do not slide (those predicted in contact and those on the floor),
   the torso within 12 degrees of vertical and every joint within 2 spreads of its training
-  mean rotation.
+  mean rotation; and guided to the beat: at each latent draw 16 draws are tried and the one
+  whose predicted frames slow down most on the beats is held (latent_candidates).
 
 Ablations as for `paper`: --set data.paired=true, --set model.use_long_history=false,
---set model.latent_dim=0 --set model.fusion=mt (MT fusion has no layer norm to carry the
-latent; the overrides apply in order).
+--set rollout.latent_candidates=1 --set model.latent_dim=0 --set model.fusion=mt (MT fusion
+has no layer norm to carry the latent, and without a latent there is nothing to choose among;
+the overrides apply in order).
 """
 import dataclasses
 
@@ -51,7 +53,7 @@ def get_config() -> TrainConfig:
         loss=dataclasses.replace(LossWeights(), root=2.0, velocity=10.0, speed=10.0, contact=0.5),
         rollout=RolloutConfig(beat_source="beat_track", ground=True, plant_feet=True, plant_floor_feet=True,
                               upright_deg=12.0, joint_limit_sigmas=2.0, dropout_sampling=True,
-                              sampling_dropout=0.1),
+                              sampling_dropout=0.1, latent_candidates=16),
         batch_size=16,
         steps=2500,
         learning_rate=5e-4,
