@@ -147,10 +147,8 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
         batch = window.shape[0]
 
         def draw(_):
-            index = (t - w) // hold
-            drawn = jnp.stack([latent_draw(config, inputs["latent_rng"] if k == 0 else
-                                           jax.random.fold_in(inputs["latent_rng"], k), index, batch)
-                               for k in range(candidates)], axis=1)  # (B, K, latent)
+            keys = [inputs["latent_rng"]] + [jax.random.fold_in(inputs["latent_rng"], k) for k in range(1, candidates)]
+            drawn = jnp.stack([step_latent(config, key, t - w, hold, batch) for key in keys], axis=1)  # (B, K, latent)
             repeated = jax.tree.map(lambda x: jnp.repeat(x, candidates, axis=0) if x.shape[0] == batch else x,
                                     (window, beats, context))
             predicted = apply(params, RobustDancer.predict, *repeated, rng=rng,
