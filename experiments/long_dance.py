@@ -26,7 +26,11 @@ tools, `apt-get download PACKAGE && dpkg-deb -x PACKAGE_*.deb x/`):
 - fretsonfire-songs-muldjord 2.dfsg-2.1: "Armygeddon" by Muldjord, metal, 197.6 s, CC BY-SA 3.0:
   .../songs/muldjord/armygeddon/{song,guitar}.ogg;
 - fretsonfire-songs-sectoid 1.dfsg-3.1: "War of Freedom" by Sectoid, rock, 174.9 s, MIT-style
-  licence: .../songs/sectoid/War of freedom/{song,guitar}.ogg.
+  licence: .../songs/sectoid/War of freedom/{song,guitar}.ogg;
+- fretsonfire-songs-sectoid 1.dfsg-3.1: "Metal Madness" by Sectoid, rock, 143.7 s, MIT-style
+  licence: .../songs/sectoid/Metal madness/{song,guitar}.ogg;
+- fretsonfire-songs-muldjord 2.dfsg-2.1: "Chaos God" by Muldjord, metal, 183.5 s, CC BY-SA 3.0:
+  .../songs/muldjord/chaos_god/{song,guitar}.ogg.
 A Frets on Fire song is a backing track (song.ogg) plus the guitar (guitar.ogg): the full
 song is their sum (`mix_tracks` below; `--mix OUT.wav IN1 IN2 ...` writes it).
 """
