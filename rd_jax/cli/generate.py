@@ -97,11 +97,9 @@ def rollout_settings(args, model: api.Model):
              "latent_candidates": args.latent_candidates}
     try:
         settings = dataclasses.replace(model.rollout, **{k: v for k, v in given.items() if v is not None})
+        settings.check_model(model.config)
     except ValueError as error:
         raise UserError(str(error)) from None
-    if settings.latent_candidates > 1 and not model.config.latent_dim:
-        raise UserError(f"--latent-candidates {settings.latent_candidates} needs a model with a latent "
-                        "(model.latent_dim > 0); this one has none")
     return settings
 
 

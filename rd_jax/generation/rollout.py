@@ -276,6 +276,7 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
     w, n = config.window, config.predict
     if not 1 <= stride <= n:
         raise ValueError(f"rollout: stride must be in 1..{n}, got {stride}")
+    settings.check_model(config)
     music_features = np.asarray(music_features, np.float32)
     if music_features.ndim != 3:
         raise ValueError(f"rollout: music_features must be (B, T, {config.music_dim}), got {music_features.shape}")
@@ -306,9 +307,6 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
         music_exemplar = np.zeros((batch, w, config.music_dim), np.float32)  # unused placeholder
     state, terms = _start_program(config, capacity, fixed_music)(params, seed_frames, motion_exemplar, music_exemplar)
     if settings.latent_candidates > 1:
-        if not config.latent_dim:
-            raise ValueError(f"rollout: latent_candidates={settings.latent_candidates} needs a model with a latent "
-                             "(ModelConfig.latent_dim > 0)")
         state["latent"] = jnp.zeros((batch, config.latent_dim), jnp.float32)  # drawn at the first step
     floor = motion.frames_to_joints(seed_frames.astype(np.float64))[..., 1].min(axis=(1, 2))  # (B,)
     key = jax.random.key(0) if rng is None else rng

@@ -242,6 +242,14 @@ class RolloutConfig:
         if not 0.0 <= self.upright_deg < 180.0:
             raise ValueError(f"upright_deg must be in [0, 180), got {self.upright_deg}")
 
+    def check_model(self, model: ModelConfig) -> None:
+        """ValueError when these settings cannot roll out `model` (the rollout, the CLI and a
+        training config all ask here)."""
+        if self.latent_candidates > 1 and not model.latent_dim:
+            raise ValueError(f"latent_candidates={self.latent_candidates} needs a model with a latent: it chooses "
+                             "among latent draws, so it needs model.latent_dim > 0; set "
+                             "rollout.latent_candidates=1 for a model without one")
+
 
 PRESETS = {
     "paper": {},

@@ -102,9 +102,7 @@ class TrainConfig:
         if self.anchor_self_fed_root and not self.self_fed_steps:
             raise ValueError("anchor_self_fed_root needs self_fed_steps > 0 (it moves the targets of the self-fed "
                              "prediction)")
-        if self.rollout.latent_candidates > 1 and not self.model.latent_dim:
-            raise ValueError(f"rollout.latent_candidates={self.rollout.latent_candidates} needs model.latent_dim > 0 "
-                             "(it chooses among latent draws); set rollout.latent_candidates=1 for a model without one")
+        self.rollout.check_model(self.model)
         if self.latent_root_weight < 0:
             raise ValueError(f"latent_root_weight must be at least 0, got {self.latent_root_weight}")
         if list(self.lr_boundaries) != sorted(self.lr_boundaries):
