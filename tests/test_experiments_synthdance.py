@@ -79,6 +79,34 @@ def test_table_rows_and_markdown():
     assert lines[3] == "| GT | – | – | 7.50 | 6.25 | 0.234 | 0.500 | – | 5.00 | – | – |"
 
 
+def test_held_out_dances_get_the_long_dance_measures_of_their_own_music(world):
+    from rd_jax.data import aist
+    from rd_jax.evaluation import inputs
+    from rd_jax.skeleton import smpl_poses_to_joints
+
+    rows = common.held_out_long_dance(world)
+    assert [row["dance"] for row in rows] == sorted(_split(world.aist, "test"))
+    for row in rows:
+        # the slowest window from the .pkl by another route: 60 fps SMPL poses, every third frame
+        smpl = aist.load_motion_pkl(world.aist / "motions" / f"{row['dance']}.pkl")
+        joints = np.asarray(smpl_poses_to_joints(smpl["smpl_poses"][::3], smpl["smpl_trans"][::3] / smpl["smpl_scaling"]))
+        relative = joints[39:] - joints[39:, :1]
+        steps = np.linalg.norm(np.diff(relative, axis=0), axis=-1).mean(axis=1) * 20
+        windows = steps[:len(steps) // 400 * 400].reshape(-1, 400).mean(axis=1) if len(steps) >= 400 else steps.mean()[None]
+        m = row["measures"]
+        np.testing.assert_allclose(m["window_speed_min_m_s"], windows.min(), rtol=1e-4)
+        assert m["seconds"] == pytest.approx(len(joints) / 20)
+        music_id = re.search(r"_(m[A-Z]{2}\d)_", row["dance"]).group(1)
+        beats = np.flatnonzero(inputs.load_music_beats(world.music, music_id, 20))
+        assert m["music_beats"] == np.count_nonzero((beats >= 40) & (beats < len(joints))) > 0
+        assert row["passes"]["window_speed"] == (windows.min() >= 0.15 and windows.min() / windows[0] >= 0.5)
+    model = {"music": "x/mBR0.wav", "measures": rows[0]["measures"], "passes": rows[0]["passes"]}
+    lines = common.long_dance_table([model], rows).splitlines()
+    assert lines[0].startswith("| song | dance | slowest 20 s (m/s) |") and len(lines) == 3 + len(rows)
+    assert lines[2].startswith(f"| mBR0 | model ({rows[0]['measures']['seconds']:.0f} s) |")
+    assert lines[3].startswith(f"| {pathlib.Path(rows[0]['music']).stem} | {rows[0]['dance']} (")
+
+
 def test_geometric_scores_drop_the_constant_relations(world):
     """Against a reference computed here: FID_g / Dist_g over the varying columns only."""
     from rd_jax.evaluation import features, inputs, protocols

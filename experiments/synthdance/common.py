@@ -398,21 +398,45 @@ def long_dance(paths: Paths, settings: Settings, model: str) -> list[dict]:
     return json.loads(result.read_text())["songs"]
 
 
+def held_out_long_dance(paths: Paths) -> list[dict]:
+    """The same measures of each held-out dance (gt_test/) against its own music's beats (the
+    demo's beat_track), its first 2 s taken as the seed: how the data itself moves beside the
+    model's long dances. The held-out dances last 24-36 s, so each has one 20-s window."""
+    import numpy as np
+
+    from rd_jax import motion
+    from rd_jax.data import aist
+    from rd_jax.evaluation import inputs, long_dance as measures_of
+
+    link_ground_truth(paths)
+    rows = []
+    for path in sorted(paths.gt_test.glob("*.pkl")):
+        music_id = re.search(r"_(m[A-Z]{2}\d)_", path.stem).group(1)
+        joints = np.asarray(motion.frames_to_joints(aist.motion_pkl_to_frames(path)))
+        beats = inputs.load_music_beats(paths.music, music_id, motion.FPS)[:len(joints)]
+        measures = measures_of.long_dance_measures(joints, np.flatnonzero(beats))
+        rows.append({"music": str(paths.music / f"{music_id}.wav"), "dance": path.stem,
+                     "measures": measures, "passes": measures_of.passes(measures)})
+    return rows
+
+
 LONG_DANCE_COLUMNS = (("window_speed_min_m_s", "slowest 20 s (m/s)", 2), ("window_speed_min_ratio", "slowest / first", 2),
                       ("travel_max_m", "travel max (m)", 1), ("torso_tilt_median_deg", "tilt median (°)", 0),
                       ("pelvis_height_p5_m", "pelvis p5 (m)", 2), ("sink_below_floor_m", "sink (m)", 2),
                       ("beat_align", "BeatAlign", 3), ("beat_align_shifted", "shifted", 3))
 
 
-def long_dance_table(songs: list[dict]) -> str:
-    """Markdown: one row per song of the long-dance measures and whether every target holds."""
-    lines = ["| song | " + " | ".join(header for _, header, _ in LONG_DANCE_COLUMNS) + " | targets |",
-             "|---|" + "---|" * (len(LONG_DANCE_COLUMNS) + 1)]
-    for song in songs:
+def long_dance_table(songs: list[dict], held_out: list[dict] = ()) -> str:
+    """Markdown: one row per song of the long-dance measures and whether every target holds,
+    then one per held-out dance (held_out_long_dance), named by its file; each with its length."""
+    lines = ["| song | dance | " + " | ".join(header for _, header, _ in LONG_DANCE_COLUMNS) + " | targets |",
+             "|---|---|" + "---|" * (len(LONG_DANCE_COLUMNS) + 1)]
+    for song in [*songs, *held_out]:
         m = song["measures"]
         cells = [f"{m[key]:.{decimals}f}" for key, _, decimals in LONG_DANCE_COLUMNS]
         failed = [key for key, ok in song["passes"].items() if not ok and key != "all"]
-        lines.append(f"| {pathlib.Path(song['music']).stem} | " + " | ".join(cells) + " | "
+        dance = f"{song.get('dance', 'model')} ({m['seconds']:.0f} s)"
+        lines.append(f"| {pathlib.Path(song['music']).stem} | {dance} | " + " | ".join(cells) + " | "
                      + ("all met" if not failed else "fails " + ", ".join(failed)) + " |")
     return "\n".join(lines) + "\n"
 

@@ -16,7 +16,8 @@ Stages (each skipped when its output exists, so rerunning resumes an interrupted
    train split's dances; GT and random-pairing rows from the held-out dances themselves;
    `evaluate-longterm` per long-term model.
 5. The long-dance measures (rd_jax.evaluation.long_dance, issue 10's targets) of the
-   unpaired model through the demo's code on each test song looped to 10 minutes.
+   unpaired model through the demo's code on each test song looped to 10 minutes, and of the
+   held-out dances themselves (how fast, far and upright the data moves to the same songs).
 Results go to experiments/synthdance/results/ (table1.json/.md, table2.json/.md,
 longterm.json/.png, long_dance.json/.md). --quick runs everything at smoke-test sizes (2 styles, 4 training steps)
 in runs/synthdance_quick/ to check the pipeline, not to produce numbers (about 10 minutes).
@@ -109,10 +110,11 @@ def longterm(paths, settings, results_dir):
 
 def long_dance(paths, settings, results_dir):
     songs = common.long_dance(paths, settings, "unpaired")
+    held_out = common.held_out_long_dance(paths)
     payload = {"model": common.MODELS["unpaired"].label, "seconds": settings.long_dance_seconds,
-               "songs": songs, **settings_record(paths, settings)}
+               "songs": songs, "held_out_dances": held_out, **settings_record(paths, settings)}
     common.write_result("long_dance", payload, results_dir)
-    table = common.long_dance_table(songs)
+    table = common.long_dance_table(songs, held_out)
     common.files.atomic_write_text(results_dir / "long_dance.md", table)
     return table
 
