@@ -1,7 +1,7 @@
-"""Why long dances fail: five measurements on a trained model, its training cache and songs.
+"""Why long dances fail: six measurements on a trained model, its training cache and songs.
 
     .venv/bin/python experiments/diagnose_long_dance.py --model WORKDIR --cache CACHE
-        --music SONG [--music ...] [--seconds 120] [--beat-seconds 60] [--only beats|dynamics]
+        --music SONG [--music ...] [--seconds 120] [--beat-seconds 60] [--only beats|dynamics|range]
         [--json OUT.json]
 
 1. Music domain gap: each song's music features standardised with the model's training
@@ -31,10 +31,18 @@
    model has generated the window's last 84 frames itself, 7 per call, as the `synthdance`
    preset's training does (objective.self_fed_window): a ratio under 1 is motion the MSE's
    averaging takes away, and fed back that loss compounds.
+6. Does the model keep to the data's range of poses? The share of joint rotations (joints
+   1-23) at or past 2 spreads from their training mean (the joint-limit threshold the rollout
+   clamps at, rd_jax.plausibility.share_at_limits; the model's own --joint-limits if it has
+   one), per second for the first 10 s and per 10 s after, in a dance of --seconds to each song
+   with the model's rollout defaults, once without the joint limits and once with them; the
+   training dances' own share beside. With the limits, the share is the part of the dance held
+   at a limit.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import sys
@@ -46,7 +54,7 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # run from anywhere
 
 import rd_jax  # noqa: E402
-from rd_jax import motion  # noqa: E402
+from rd_jax import motion, plausibility  # noqa: E402
 from rd_jax.evaluation import long_dance  # noqa: E402
 from rd_jax.data import files, music  # noqa: E402
 from rd_jax.data.cache import load_cache  # noqa: E402
@@ -196,6 +204,29 @@ def one_step_dynamics(config, params, model, dataset, history_frames: int = 120,
     return report
 
 
+def pose_range(model_dir, dataset, songs, seconds: float) -> dict | None:
+    model = rd_jax.load_model(model_dir, "latest")
+    if not model.config.motion_std:
+        return None  # no training statistics, no limits (a model without data.normalize_motion)
+    defaults = model.rollout
+    sigmas = defaults.joint_limit_sigmas or 2.0
+    mean, limits = plausibility.joint_limits(model.config.motion_mean, model.config.motion_std, sigmas)
+    share = lambda frames: plausibility.share_at_limits(frames[:, 3:219].reshape(-1, 24, 3, 3).astype(np.float64),
+                                                         mean, limits)
+    report = {"sigmas": sigmas, "training_dances": float(np.mean([share(r.frames) for r in dataset.split("train")])),
+              "songs": {}}
+    second, ten = motion.FPS, DRIFT_WINDOW_S * motion.FPS
+    for path in songs:
+        for name, settings_sigmas in (("without_limits", 0.0), ("with_limits", sigmas)):
+            dance = rd_jax.generate(model, path, seconds=seconds, progress=False,
+                                    rollout_config=dataclasses.replace(defaults, joint_limit_sigmas=settings_sigmas))
+            frames = dance.frames[0, motion.WINDOW:dance.lengths[0]]
+            report["songs"].setdefault(path.name, {})[name] = {
+                "per_s_first_10_s": [share(frames[i:i + second]) for i in range(0, min(10 * second, len(frames)), second)],
+                "per_10_s": [share(frames[i:i + ten]) for i in range(0, len(frames), ten)]}
+    return report
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--model", type=pathlib.Path, required=True)
@@ -203,7 +234,7 @@ def main(argv=None) -> int:
     parser.add_argument("--music", type=pathlib.Path, action="append", default=[])
     parser.add_argument("--seconds", type=float, default=120.0)
     parser.add_argument("--beat-seconds", type=float, default=60.0, help="length of measurement 4's dances")
-    parser.add_argument("--only", choices=("beats", "dynamics"), help="measurement 4 or 5 only")
+    parser.add_argument("--only", choices=("beats", "dynamics", "range"), help="measurement 4, 5 or 6 only")
     parser.add_argument("--json", type=pathlib.Path)
     args = parser.parse_args(argv)
     loaded = load_checkpoint_for_inference(args.model, "latest")
@@ -213,6 +244,8 @@ def main(argv=None) -> int:
         report = {"model": str(args.model), "step": loaded.step}
         if args.only == "beats":
             report["beat_following"] = beat_following(args.model, args.music, args.beat_seconds)
+        elif args.only == "range":
+            report["pose_range"] = pose_range(args.model, dataset, args.music, args.seconds)
         else:
             report["one_step_dynamics"] = one_step_dynamics(config, loaded.params, model, dataset)
         print(json.dumps(report, indent=1))
@@ -225,7 +258,8 @@ def main(argv=None) -> int:
               "input_drift": input_drift(config, loaded.params, model, dataset, stored, args.music, args.seconds),
               "history_use": history_use(config, loaded.params, model, dataset) if config.use_long_history else None,
               "beat_following": beat_following(args.model, args.music, args.beat_seconds),
-              "one_step_dynamics": one_step_dynamics(config, loaded.params, model, dataset)}
+              "one_step_dynamics": one_step_dynamics(config, loaded.params, model, dataset),
+              "pose_range": pose_range(args.model, dataset, args.music, args.seconds)}
     print(json.dumps(report, indent=1))
     if args.json is not None:
         files.atomic_write_json(args.json, report)

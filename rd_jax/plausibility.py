@@ -84,12 +84,30 @@ def joint_limits(motion_mean, motion_std, sigmas: float, floor_rad: float = 0.25
     return skeleton.orthonormalize(mean), np.minimum(limits, np.pi)
 
 
+def rotation_from_mean(rotations, mean_rotations):
+    """(..., 24, 3, 3) local rotations and (24, 3, 3) mean rotations -> (..., 24, 3) each
+    joint's rotation away from its mean, as an axis-angle vector (its norm is the angle)."""
+    xp = skeleton._xp(rotations, mean_rotations)
+    mean = xp.asarray(mean_rotations, dtype=rotations.dtype)
+    return skeleton.matrix_to_axis_angle(xp.swapaxes(mean, -1, -2) @ rotations)
+
+
+def share_at_limits(rotations, mean_rotations, max_angles, tolerance: float = 0.995) -> float:
+    """(..., 24, 3, 3) local rotations -> the share of joint rotations (joints 1-23; the global
+    orientation has no limit) turned at least `tolerance` x their max angle from their mean
+    (joint_limits): what limit_joint_rotations holds in place, or would."""
+    import numpy as np
+
+    angle = np.linalg.norm(np.asarray(rotation_from_mean(rotations, mean_rotations)), axis=-1)[..., 1:]
+    return float((angle >= tolerance * np.asarray(max_angles)[1:]).mean())
+
+
 def limit_joint_rotations(rotations, mean_rotations, max_angles):
     """(..., 24, 3, 3) local rotations -> the same with every joint turned no further than its
     max angle from its mean rotation (the part beyond is removed along the same axis)."""
     xp = skeleton._xp(rotations, mean_rotations)
     mean = xp.asarray(mean_rotations, dtype=rotations.dtype)
-    relative = skeleton.matrix_to_axis_angle(xp.swapaxes(mean, -1, -2) @ rotations)  # (..., 24, 3)
+    relative = rotation_from_mean(rotations, mean)  # (..., 24, 3)
     angle = xp.linalg.norm(relative, axis=-1, keepdims=True)
     scale = xp.minimum(1.0, xp.asarray(max_angles, dtype=rotations.dtype)[:, None] / xp.maximum(angle, 1e-9))
     return mean @ skeleton.axis_angle_to_matrix(relative * scale)

@@ -118,3 +118,9 @@ def test_joint_limits_from_moments_and_rotations_turned_back_within_them():
     np.testing.assert_allclose(skeleton.matrix_to_axis_angle(limited[4]), axis * limits[4], atol=1e-9)
     np.testing.assert_allclose(limited[[0, 5]], rotations[[0, 5]], atol=1e-9)
     np.testing.assert_allclose(limited[6:], rotations[6:], atol=1e-9)
+    # the share at or past a limit: the knee, 1 of the 23 limited joints, before and after limiting
+    assert plausibility.share_at_limits(limited, means, limits) == pytest.approx(1 / 23)
+    assert plausibility.share_at_limits(rotations, means, limits) == pytest.approx(1 / 23)
+    rotations[5] = skeleton.axis_angle_to_matrix(axis * 0.26)  # just past its floor as well
+    assert plausibility.share_at_limits(rotations[None].repeat(3, axis=0), means, limits) == pytest.approx(2 / 23)
+    assert plausibility.share_at_limits(np.broadcast_to(np.eye(3), (24, 3, 3)), means, limits) == 0.0
