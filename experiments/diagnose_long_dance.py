@@ -211,8 +211,7 @@ def pose_range(model_dir, dataset, songs, seconds: float) -> dict | None:
     defaults = model.rollout
     sigmas = defaults.joint_limit_sigmas or 2.0
     mean, limits = plausibility.joint_limits(model.config.motion_mean, model.config.motion_std, sigmas)
-    share = lambda frames: plausibility.share_at_limits(frames[:, 3:219].reshape(-1, 24, 3, 3).astype(np.float64),
-                                                         mean, limits)
+    share = lambda frames: plausibility.share_at_limits(motion.unpack_frames(frames.astype(np.float64))[1], mean, limits)
     report = {"sigmas": sigmas, "training_dances": float(np.mean([share(r.frames) for r in dataset.split("train")])),
               "songs": {}}
     second, ten = motion.FPS, DRIFT_WINDOW_S * motion.FPS

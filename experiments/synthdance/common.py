@@ -405,14 +405,13 @@ def held_out_long_dance(paths: Paths) -> list[dict]:
     import numpy as np
 
     from rd_jax import motion
-    from rd_jax.data import aist
     from rd_jax.evaluation import inputs, long_dance as measures_of
 
     link_ground_truth(paths)
     rows = []
     for path in sorted(paths.gt_test.glob("*.pkl")):
-        music_id = re.search(r"_(m[A-Z]{2}\d)_", path.stem).group(1)
-        joints = np.asarray(motion.frames_to_joints(aist.motion_pkl_to_frames(path)))
+        music_id = inputs.music_id_of(path)
+        joints = inputs.load_joints(path, motion.FPS)
         beats = inputs.load_music_beats(paths.music, music_id, motion.FPS)[:len(joints)]
         measures = measures_of.long_dance_measures(joints, np.flatnonzero(beats))
         rows.append({"music": str(paths.music / f"{music_id}.wav"), "dance": path.stem,
