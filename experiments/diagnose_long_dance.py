@@ -28,9 +28,10 @@
    the MSE of its frame-to-frame changes (rd_jax.model.losses.velocity_loss) against
    predicting no change at all; and how much it moves (rd_jax.model.losses.body_speed: the mean
    norm of the rotation changes per frame) against the data, teacher-forced and after the
-   model has generated the window's last 84 frames itself, 7 per call, as the `synthdance`
-   preset's training does (objective.self_fed_window): a ratio under 1 is motion the MSE's
-   averaging takes away, and fed back that loss compounds.
+   model has generated frames itself as its own training did (its self_fed_steps frames,
+   self_fed_stride per call; a teacher-forced model: one window, one frame per call, as the
+   rollout; objective.self_fed_window): a ratio under 1 is motion the MSE's averaging takes
+   away, and fed back that loss compounds.
 6. Does the model keep to the data's range of poses? The share of joint rotations (joints
    1-23) at or past 2 spreads from their training mean (the joint-limit threshold the rollout
    clamps at, rd_jax.plausibility.share_at_limits; the model's own --joint-limits if it has
@@ -169,8 +170,10 @@ def beat_following(model_dir, songs, seconds: float, samples: int = 4) -> dict:
     return report
 
 
-def one_step_dynamics(config, params, model, dataset, history_frames: int = 120, self_fed: int = 84,
-                      stride: int = 7) -> dict:
+def one_step_dynamics(config, params, model, dataset, training: dict, history_frames: int = 120) -> dict:
+    """Measurement 5; `training` is the model's stored training config (its self-fed horizon)."""
+    self_fed = training.get("self_fed_steps") or config.window
+    stride = training.get("self_fed_stride", 1) if training.get("self_fed_steps") else 1
     report = {}
     variables = {"params": params}
     for warp in (0.0, 0.25):
@@ -246,7 +249,7 @@ def main(argv=None) -> int:
         elif args.only == "range":
             report["pose_range"] = pose_range(args.model, dataset, args.music, args.seconds)
         else:
-            report["one_step_dynamics"] = one_step_dynamics(config, loaded.params, model, dataset)
+            report["one_step_dynamics"] = one_step_dynamics(config, loaded.params, model, dataset, loaded.config)
         print(json.dumps(report, indent=1))
         if args.json is not None:
             files.atomic_write_json(args.json, report)
@@ -257,7 +260,7 @@ def main(argv=None) -> int:
               "input_drift": input_drift(config, loaded.params, model, dataset, stored, args.music, args.seconds),
               "history_use": history_use(config, loaded.params, model, dataset) if config.use_long_history else None,
               "beat_following": beat_following(args.model, args.music, args.beat_seconds),
-              "one_step_dynamics": one_step_dynamics(config, loaded.params, model, dataset),
+              "one_step_dynamics": one_step_dynamics(config, loaded.params, model, dataset, loaded.config),
               "pose_range": pose_range(args.model, dataset, args.music, args.seconds)}
     print(json.dumps(report, indent=1))
     if args.json is not None:

@@ -153,6 +153,9 @@ def test_bundled_model_loads_for_inference_and_fits_the_size_limit():
     assert [len(getattr(loaded.model_config, name)) for name in statistics] == [221, 221, 32, 32]
     without = dataclasses.replace(loaded.model_config, **{name: () for name in statistics})
     assert without == get_preset("synthdance").model
+    # and the whole training recipe is the preset's: the bundle is what `run_all.py` trains now
+    stored = {**loaded.config, "model": {**loaded.config["model"], **{name: [] for name in statistics}}}
+    assert stored == get_preset("synthdance").to_dict()
     assert not loaded.config["data"]["paired"]
     assert loaded.step == loaded.config["steps"]
     leaves = jax.tree.leaves(loaded.params)

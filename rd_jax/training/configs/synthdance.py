@@ -14,9 +14,11 @@ options) or says nothing, each measured in the README's SynthDance and "Long dan
 - motion and music inputs standardised with the cache's training statistics;
 - horizontally invariant inputs (root x, z relative to the window's last frame) and frame
   velocities as extra input channels (rd_jax.model.conditioning);
-- 84 self-fed frames (4.2 s) before each training prediction, generated 7 per model call
-  (rd_jax.training.objective: 12 calls, the cost of 12 one-frame steps), so the model learns
-  to bring its own errors back over seconds instead of compounding them, and each window's
+- 56 self-fed frames (2.8 s) before each training prediction, generated one per model call
+  as the rollout generates them (rd_jax.training.objective: 56 calls), so the model learns to
+  bring its own errors back over seconds instead of compounding them (generated 7 per call,
+  84 frames for the cost of 12 calls, the errors the rollout makes one frame at a time were
+  never seen, and the pose left the data's range within a second: README, Long dances), and each window's
   root height shifted by N(0, 5 cm²) against clean targets; the self-fed prediction's root is
   scored from where the self-fed window ended (anchor_self_fed_root: without it the root term
   diverged), and the same prediction from the data's own window is added with weight 10;
@@ -60,8 +62,8 @@ def get_config() -> TrainConfig:
         lr_boundaries=(1200,),
         lr_decay=0.1,
         grad_clip_norm=1.0,
-        self_fed_steps=84,
-        self_fed_stride=7,
+        self_fed_steps=56,
+        self_fed_stride=1,
         height_noise=0.05,
         teacher_forced_weight=10.0,
         anchor_self_fed_root=True,
