@@ -62,6 +62,7 @@ from rd_jax.data.cache import load_cache  # noqa: E402
 from rd_jax.data.sampler import Sampler  # noqa: E402
 from rd_jax.model import losses  # noqa: E402
 from rd_jax.training import objective  # noqa: E402
+from rd_jax.training.config import TrainConfig  # noqa: E402
 from rd_jax.data import seeds  # noqa: E402
 from rd_jax.generation import inputs, rollout  # noqa: E402
 from rd_jax.model import RobustDancer, conditioning  # noqa: E402
@@ -170,10 +171,10 @@ def beat_following(model_dir, songs, seconds: float, samples: int = 4) -> dict:
     return report
 
 
-def one_step_dynamics(config, params, model, dataset, training: dict, history_frames: int = 120) -> dict:
-    """Measurement 5; `training` is the model's stored training config (its self-fed horizon)."""
-    self_fed = training.get("self_fed_steps") or config.window
-    stride = training.get("self_fed_stride", 1) if training.get("self_fed_steps") else 1
+def one_step_dynamics(config, params, model, dataset, training: TrainConfig, history_frames: int = 120) -> dict:
+    """Measurement 5; `training` is the model's own training config (its self-fed horizon)."""
+    self_fed, stride = ((training.self_fed_steps, training.self_fed_stride) if training.self_fed_steps
+                        else (config.window, 1))
     report = {}
     variables = {"params": params}
     for warp in (0.0, 0.25):
@@ -241,6 +242,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     loaded = load_checkpoint_for_inference(args.model, "latest")
     config, model = loaded.model_config, RobustDancer(loaded.model_config)
+    training = TrainConfig.from_dict(loaded.config)
     dataset = load_cache(args.cache, beat_cap=config.beat_cap)
     if args.only:
         report = {"model": str(args.model), "step": loaded.step}
@@ -249,7 +251,7 @@ def main(argv=None) -> int:
         elif args.only == "range":
             report["pose_range"] = pose_range(args.model, dataset, args.music, args.seconds)
         else:
-            report["one_step_dynamics"] = one_step_dynamics(config, loaded.params, model, dataset, loaded.config)
+            report["one_step_dynamics"] = one_step_dynamics(config, loaded.params, model, dataset, training)
         print(json.dumps(report, indent=1))
         if args.json is not None:
             files.atomic_write_json(args.json, report)
@@ -260,7 +262,7 @@ def main(argv=None) -> int:
               "input_drift": input_drift(config, loaded.params, model, dataset, stored, args.music, args.seconds),
               "history_use": history_use(config, loaded.params, model, dataset) if config.use_long_history else None,
               "beat_following": beat_following(args.model, args.music, args.beat_seconds),
-              "one_step_dynamics": one_step_dynamics(config, loaded.params, model, dataset, loaded.config),
+              "one_step_dynamics": one_step_dynamics(config, loaded.params, model, dataset, training),
               "pose_range": pose_range(args.model, dataset, args.music, args.seconds)}
     print(json.dumps(report, indent=1))
     if args.json is not None:
