@@ -33,7 +33,7 @@ from rd_jax.generation import inputs, rollout
 from rd_jax.model import ModelConfig, RobustDancer
 from rd_jax.model.config import RolloutConfig
 from rd_jax.progress import progress_bar
-from rd_jax.training.config import field_defaults
+from rd_jax.training.config import field_defaults, grouped_dict
 
 SEED_EXTENSIONS = (".npy", ".pkl", ".bvh")
 
@@ -77,7 +77,8 @@ def load_model(path="bundled", step="best") -> Model:
     malformed style_seeds.npz.
     """
     workdir = BUNDLED_MODEL if str(path) == "bundled" else pathlib.Path(path)
-    loaded = workdir_lib.load_checkpoint_for_inference(workdir, str(step), config_defaults=field_defaults())
+    loaded = workdir_lib.load_checkpoint_for_inference(workdir, str(step), config_defaults=field_defaults(),
+                                                       normalize=grouped_dict)
     seeds_path = workdir / seeds.STYLE_SEEDS_FILE
     stored = seeds.load_style_seeds(seeds_path) if seeds_path.is_file() else None
     return Model(loaded.model_config, loaded.params, loaded.step, workdir, stored, loaded.config)

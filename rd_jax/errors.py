@@ -19,6 +19,11 @@ class ExportError(UserError, ValueError):
     """Bad input to an output writer or reader; the message names the file and the problem."""
 
 
+class ConfigError(UserError, ValueError):
+    """An impossible setting of a config (a value out of its range, an unknown name, a combination
+    that cannot work); the message names the setting, what it got and what it takes."""
+
+
 class CheckpointError(UserError):
     """No usable checkpoint, or one that belongs to a different config."""
 

@@ -19,7 +19,7 @@ from rd_jax import motion, workdir as workdir_lib
 from rd_jax.generation import rollout
 from rd_jax.model import ModelConfig, RobustDancer
 from rd_jax.training import objective
-from rd_jax.training.config import field_defaults, get_preset
+from rd_jax.training.config import field_defaults, get_preset, grouped_dict
 
 BATCH_KEYS = ("targets", "beats", "styles", "contexts", "style_music", "same_style_music", "other_style_music")
 LOSS_NAMES = {"loss": "total", "l2_loss": "rotation", "root_loss": "root", "contact_loss": "contact",
@@ -30,7 +30,7 @@ def load_released(workdir):
     """(RobustDancer, params) of a workdir written by `import-release` (or any training workdir:
     its best checkpoint); params is the "params" collection. CheckpointError (a UserError)
     when it holds no usable checkpoint."""
-    loaded = workdir_lib.load_checkpoint_for_inference(workdir, config_defaults=field_defaults())
+    loaded = workdir_lib.load_checkpoint_for_inference(workdir, config_defaults=field_defaults(), normalize=grouped_dict)
     return RobustDancer(loaded.model_config), loaded.params
 
 
@@ -46,7 +46,7 @@ def _array(batch, name, ndim, dtype=np.float32):
 @functools.lru_cache(maxsize=8)
 def _forward_program(config: ModelConfig):
     model = RobustDancer(config)
-    weights = get_preset("released").loss  # the release's loss: weights, margin and torch's eps
+    weights = get_preset("released").objective.loss  # the release's loss: weights, margin and torch's eps
     return jax.jit(lambda params, batch: objective.evaluate_batch(model, {"params": params}, batch, weights))
 
 

@@ -161,17 +161,21 @@ class InferenceCheckpoint:
     step: int
 
 
-def load_checkpoint_for_inference(workdir, which: str = "best", config_defaults: dict | None = None
-                                  ) -> InferenceCheckpoint:
+def load_checkpoint_for_inference(workdir, which: str = "best", config_defaults: dict | None = None,
+                                  normalize=None) -> InferenceCheckpoint:
     """Parameters and model config of a run, checked against each other, for generation.
 
     Raises CheckpointError naming the checkpoint when there is none, when its model config
     cannot be read by this version, when `<workdir>/config.json` describes a different run (a
     field either lacks counting as its value in `config_defaults`, see config_differences: a
     resumed run's config.json can be newer than its early checkpoints), or when the stored
-    parameters do not have the shapes the config's model needs.
+    parameters do not have the shapes the config's model needs. `normalize` (dict -> dict,
+    rd_jax.training.config.grouped_dict) brings both configs to today's layout first (a run
+    resumed by a newer version has configs of both), and the returned config is in it.
     """
     params, saved, step = load_params(workdir, which)
+    normalize = normalize or (lambda config: config)
+    saved = normalize(saved)
     where = checkpoint_directory(workdir) / str(step)
     try:
         model_config = ModelConfig.from_dict(saved["model"])
@@ -179,6 +183,7 @@ def load_checkpoint_for_inference(workdir, which: str = "best", config_defaults:
         raise CheckpointError(f"checkpoint {where}: its config does not fit this version ({error})") from None
     run_config = read_run_config(workdir)
     if run_config is not None:
+        run_config = normalize(run_config)
         require_same_config(run_config, saved, f"checkpoint {where} does not match {pathlib.Path(workdir) / CONFIG_FILE}",
                             defaults=config_defaults)
         if "rollout" in run_config:  # a resumable field: the run's latest word on how to roll it out

@@ -144,18 +144,21 @@ def test_bundled_model_loads_for_inference_and_fits_the_size_limit():
     import bundle_model
     from rd_jax import workdir
     from rd_jax.data import seeds
-    from rd_jax.training.config import get_preset
+    from rd_jax.training.config import TrainConfig, get_preset
 
     assert bundle_model.directory_bytes(bundle_model.BUNDLE) < 20 * 1024 * 1024
     loaded = workdir.load_checkpoint_for_inference(bundle_model.BUNDLE, "best")
     statistics = ("motion_mean", "motion_std", "music_mean", "music_std")
     # the preset's model, plus the SynthDance cache's feature statistics that training stored
     assert [len(getattr(loaded.model_config, name)) for name in statistics] == [221, 221, 32, 32]
-    without = dataclasses.replace(loaded.model_config, **{name: () for name in statistics})
+    without = loaded.model_config.replace(**{name: () for name in statistics})
     assert without == get_preset("synthdance").model
     # and the whole training recipe is the preset's: the bundle is what `run_all.py` trains now
-    stored = {**loaded.config, "model": {**loaded.config["model"], **{name: [] for name in statistics}}}
-    assert stored == get_preset("synthdance").to_dict()
+    # (its config.json is in the flat layout of before the config groups: TrainConfig.from_dict
+    # reads it into today's groups)
+    assert "objective" not in loaded.config and "self_fed_steps" in loaded.config
+    stored = TrainConfig.from_dict(loaded.config)
+    assert dataclasses.replace(stored, model=without) == get_preset("synthdance")
     assert not loaded.config["data"]["paired"]
     assert loaded.step == loaded.config["steps"]
     leaves = jax.tree.leaves(loaded.params)

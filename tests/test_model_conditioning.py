@@ -162,4 +162,4 @@ def test_train_config_takes_statistics_from_the_cache_only_when_asked():
     other = config_lib.with_feature_statistics(base, {**stats, "music_mean": stats["music_mean"] + 1})
     differences = workdir.config_differences(filled.to_dict(), other.to_dict())
     assert len(differences) == 1
-    assert differences[0].startswith("model.music_mean: [") and len(differences[0]) < 160
+    assert differences[0].startswith("model.extensions.music_mean: [") and len(differences[0]) < 170

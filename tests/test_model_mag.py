@@ -1,7 +1,9 @@
 """The Multimodal Adaptation Gate, against a numpy reference of SPEC §2:
 
     g = ReLU(W_g [z; e] + b_g)         gate in [0, inf): a ReLU, so it can shut channels off
-    h = g ⊙ (W_h e) + b_h              gated history, plus a learned bias vector b_h
+    h = g ⊙ (W_h e) + b_h              gated history, plus a learned bias b_h
+b_g and b_h are one number each (mag_bias="scalar", the paper's) or (d,) vectors ("vector", the
+release's Linear biases; the default of stored configs).
     α = min(‖z‖ / (‖h‖ + 1e-6) · β, 1)  the history term is at most β times the token's norm
     out = LN(z + α h)                   (then dropout in training)
 """
@@ -9,6 +11,7 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from rd_jax.model.config import get_config
 from rd_jax.model.mag import MultimodalAdaptationGate, mag_scale
@@ -131,3 +134,63 @@ def test_two_branch_mag_matches_numpy_and_its_corners():
     _, state = apply(silent, z, v, a)
     np.testing.assert_allclose(state["intermediates"]["alpha"][0],
                                np.minimum(np.linalg.norm(z, axis=-1, keepdims=True) * 0.1 / (1 + 1e-6), 1), rtol=1e-6)
+
+
+PAPER_SENTENCE = "where W_g, W_h are weight matrices and b_g, b_h are scalar biases"
+
+
+def test_paper_preset_has_the_papers_scalar_mag_biases():
+    """The paper (Sec. 3.2, Long-history Embedding Fusion), after its equations for g and h:
+    "where $\\vect{W}_g, \\vect{W}_h$ are weight matrices and $b_g, b_h$ are scalar biases."
+    The `paper` preset follows it; the release (and every config stored before the switch, the
+    bundled model's included) has (d,) vectors."""
+    import pathlib
+    import re
+
+    paper = pathlib.Path(__file__).resolve().parents[2] / "shared" / "paper" / "robust_dancer_paper.tex"
+    if paper.exists():  # the sentence quoted above is the paper's own
+        text = re.sub(r"\$|\\vect\{([^}]*)\}", lambda m: m.group(1) or "", paper.read_text())
+        assert PAPER_SENTENCE in " ".join(text.split())
+    from rd_jax.model.config import ModelConfig
+    assert get_config("paper").mag_bias == "scalar"
+    assert get_config("tiny").mag_bias == get_config("released").mag_bias == ModelConfig().mag_bias == "vector"
+    assert ModelConfig.from_dict({k: v for k, v in get_config("tiny").to_dict().items() if k != "mag_bias"}
+                                 ).mag_bias == "vector"
+
+
+def numpy_scalar_mag(p, z, e, beta=0.1):
+    """SPEC §2 with b_g, b_h scalars: g = ReLU(W_g [z; e] + b_g), h = g ⊙ (W_h e) + b_h."""
+    gate = np.maximum(np.concatenate([z, e], -1) @ p["gate"]["kernel"] + p["gate_bias"], 0)
+    h = gate * (e @ p["history"]["kernel"]) + p["history_bias"]
+    alpha = np.minimum(np.linalg.norm(z, axis=-1, keepdims=True)
+                       / (np.linalg.norm(h, axis=-1, keepdims=True) + 1e-6) * beta, 1)
+    return numpy_affine_layer_norm(z + alpha * h, p["norm"])
+
+
+@pytest.mark.parametrize("mag_bias, shapes", [
+    ("scalar", {"gate_bias": (), "history_bias": (), "gate": {"kernel": (2 * DIM, DIM)}}),
+    ("vector", {"history_bias": (DIM,), "gate": {"kernel": (2 * DIM, DIM), "bias": (DIM,)}}),
+])
+def test_mag_biases_are_scalars_or_vectors_as_the_switch_says(mag_bias, shapes):
+    config = get_config("tiny", model_dim=DIM, mag_bias=mag_bias)
+    rng = np.random.default_rng(4)
+    z, e = (rng.normal(size=(BATCH, TIME, DIM)).astype(np.float32) for _ in range(2))
+    module = MultimodalAdaptationGate(config)
+    params = module.init(jax.random.key(0), z, e, deterministic=True)["params"]
+    found = jax.tree.map(lambda x: x.shape, {k: v for k, v in params.items() if k in shapes})
+    assert found == shapes
+    params = jax.tree.map(lambda x: jnp.asarray(rng.normal(size=x.shape), jnp.float32), params)
+    out = module.apply({"params": params}, z, e, deterministic=True)
+    reference = numpy_scalar_mag if mag_bias == "scalar" else numpy_mag
+    np.testing.assert_allclose(out, reference(jax.tree.map(np.asarray, params), z, e), atol=1e-4)
+    if mag_bias == "scalar":  # one number added to every channel: a zero gate leaves h = b_h everywhere
+        params["gate"]["kernel"] = jnp.zeros_like(params["gate"]["kernel"])
+        params["gate_bias"] = jnp.asarray(-1.0)
+        _, state = module.apply({"params": params}, z, e, deterministic=True, mutable=["intermediates"])
+        np.testing.assert_allclose(state["intermediates"]["h"][0], np.full(z.shape, float(params["history_bias"])),
+                                   rtol=1e-6)
+
+
+def test_scalar_biases_are_refused_with_the_releases_two_branch_mag():
+    with pytest.raises(ValueError, match="two-branch MAG has its Linear layers' vector biases"):
+        get_config("released", mag_bias="scalar")

@@ -282,4 +282,4 @@ def test_normalisation_and_self_feeding_reach_the_checkpoint(aist_cache, tmp_pat
         np.testing.assert_array_equal(np.asarray(getattr(loaded.model_config, name), np.float32),
                                       dataset.stats[name])
     assert loaded.model_config.root_xz_relative and loaded.model_config.velocity_input
-    assert loaded.config["self_fed_steps"] == 2
+    assert loaded.config["objective"]["self_fed_steps"] == 2

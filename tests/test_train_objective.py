@@ -1,6 +1,8 @@
-"""The training objective against a direct composition of the model's methods and losses."""
+"""The training objective against the model's own forward passes scored by an independent numpy
+computation of the loss (SPEC §3): the loss code is never its own reference here."""
 import chex
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -8,6 +10,7 @@ from rd_jax import motion
 from rd_jax.model import losses
 from rd_jax.model.robust_dancer import RobustDancer, init_params
 from rd_jax.training import config as config_lib, objective
+from rd_jax.training.config import ObjectiveConfig
 
 
 def random_params(model, history_frames, rng):
@@ -34,6 +37,38 @@ def one_layer_model_and_batch(rng, batch_size, self_fed_steps=0, history_frames=
     return model, params, batch
 
 
+def numpy_loss(prediction, target, anchor=None, positive=None, negative=None, weights=losses.LossWeights(),
+               previous=None, target_previous=None):
+    """(total, terms) of SPEC §3's loss in float64 numpy: MSE over the rotation (3:219), root
+    (0:3) and contact (219:221) channels; triplet mean_b max(|a - p + eps| - |a - n + eps| +
+    margin, 0); velocity: MSE of the 219 pose channels' frame-to-frame changes (the first from
+    `previous` for the prediction, from `target_previous` for the target); speed: mean_b of the
+    squared difference of the mean norm of the rotation channels' frame changes."""
+    prediction, target = np.asarray(prediction, np.float64), np.asarray(target, np.float64)
+    error = (prediction - target) ** 2
+    terms = {"rotation": error[..., 3:219].mean(), "root": error[..., 0:3].mean(), "contact": error[..., 219:].mean()}
+    total = weights.rotation * terms["rotation"] + weights.root * terms["root"] + weights.contact * terms["contact"]
+    if weights.velocity or weights.speed:
+        previous = np.asarray(previous, np.float64)
+        target_previous = previous if target_previous is None else np.asarray(target_previous, np.float64)
+        changes = lambda frames, before: np.diff(np.concatenate([before[:, None], frames], axis=1), axis=1)
+        predicted_changes, target_changes = changes(prediction, previous), changes(target, target_previous)
+        if weights.velocity:
+            terms["velocity"] = ((predicted_changes - target_changes)[..., :219] ** 2).mean()
+            total += weights.velocity * terms["velocity"]
+        if weights.speed:
+            speed = lambda c: np.linalg.norm(c[..., 3:219], axis=-1).mean(axis=1)
+            terms["speed"] = ((speed(predicted_changes) - speed(target_changes)) ** 2).mean()
+            total += weights.speed * terms["speed"]
+    if anchor is not None:
+        a, p, n = (np.asarray(x, np.float64) for x in (anchor, positive, negative))
+        eps = weights.triplet_eps
+        terms["triplet"] = np.maximum(np.linalg.norm(a - p + eps, axis=-1) - np.linalg.norm(a - n + eps, axis=-1)
+                                      + weights.margin, 0).mean()
+        total += weights.triplet * terms["triplet"]
+    return total, terms
+
+
 def self_fed_window_and_prediction(model, params, batch, steps):
     """The loss's self-fed window of `steps` frames (B, 40, 221) and the model's prediction
     from it (B, 7, 221), made the way a test spells out (traceable, for use inside jit)."""
@@ -50,41 +85,45 @@ def test_loss_is_teacher_forced_reconstruction_plus_triplet_on_music_style():
     chex.assert_shape(batch["motion"], (3, 47, 221))
     loss_fn = objective.make_loss_fn(model)
 
-    def reference():
+    def forward():
         variables = {"params": params}
         out = model.apply(variables, batch["motion"][:, :40], batch["beats"], batch["music_exemplar"],
                           batch["motion_exemplar"], batch["history"], batch["history_mask"], deterministic=True)
         encode = lambda music: model.apply(variables, music, True, method=RobustDancer.encode_music_style)
-        return losses.total_loss(out["prediction"], batch["motion"][:, 40:], out["music_style"],
-                                 encode(batch["music_positive"]), encode(batch["music_negative"]))
+        return out["prediction"], out["music_style"], encode(batch["music_positive"]), encode(batch["music_negative"])
 
     @jax.jit
     def everything():
-        return (loss_fn(params, batch, jax.random.key(1), True), reference(),
+        return (loss_fn(params, batch, jax.random.key(1), True), forward(),
                 loss_fn(params, batch, jax.random.key(1), False)[0],
                 loss_fn(params, batch, jax.random.key(2), False)[0])
 
-    (loss, terms), (expected_loss, expected_terms), noisy_1, noisy_2 = everything()
+    (loss, terms), (prediction, anchor, positive, negative), noisy_1, noisy_2 = everything()
+    expected_loss, expected_terms = numpy_loss(prediction, batch["motion"][:, 40:], anchor, positive, negative)
     assert set(terms) == {"rotation", "root", "contact", "triplet"}
     np.testing.assert_allclose(loss, expected_loss, rtol=1e-5)
     for name in terms:
         np.testing.assert_allclose(terms[name], expected_terms[name], rtol=1e-5, atol=1e-6)
+    # the weights are SPEC §3's: 1, 0.2, 0.02 and 0.1 (margin 3)
+    np.testing.assert_allclose(loss, expected_terms["rotation"] + 0.2 * expected_terms["root"]
+                               + 0.02 * expected_terms["contact"] + 0.1 * expected_terms["triplet"], rtol=1e-5)
     assert float(terms["triplet"]) > 0 and np.isfinite(float(loss))
     # Dropout makes the training loss depend on the key.
     assert float(noisy_1) != float(noisy_2)
 
 
-@pytest.mark.parametrize("term, loss_of", [("velocity", losses.velocity_loss), ("speed", losses.speed_loss)])
-def test_a_motion_term_weight_adds_its_error_from_the_windows_last_frame(term, loss_of):
+@pytest.mark.parametrize("term", ["velocity", "speed"])
+def test_a_motion_term_weight_adds_its_error_from_the_windows_last_frame(term):
     """loss.velocity (frame changes) and loss.speed (how much the body moves) are scored from
     the input window's last frame; weight 0 leaves them out, as the paper."""
     model, params, batch = one_layer_model_and_batch(np.random.default_rng(1), batch_size=2)
     plain = objective.make_loss_fn(model)
-    weighted = objective.make_loss_fn(model, losses.LossWeights(**{term: 3.0}))
+    weighted = objective.make_loss_fn(model, ObjectiveConfig(loss=losses.LossWeights(**{term: 3.0})))
     (plain_loss, plain_terms), (loss, terms), (prediction, _, _) = jax.jit(
         lambda: (plain(params, batch, jax.random.key(0), True), weighted(params, batch, jax.random.key(0), True),
                  objective.evaluate_batch(model, {"params": params}, batch)))()
-    expected = loss_of(prediction, batch["motion"][:, 40:], batch["motion"][:, 39])
+    expected = numpy_loss(prediction, batch["motion"][:, 40:], weights=losses.LossWeights(**{term: 3.0}),
+                          previous=batch["motion"][:, 39])[1][term]
     assert term not in plain_terms and float(expected) > 0
     np.testing.assert_allclose(terms[term], expected, rtol=1e-5)
     np.testing.assert_allclose(loss, plain_loss + 3.0 * expected, rtol=1e-5)
@@ -98,7 +137,7 @@ def test_self_fed_motion_terms_score_the_datas_own_frame_changes():
     model, params, batch = one_layer_model_and_batch(np.random.default_rng(5), batch_size=2, self_fed_steps=steps)
     weights = losses.LossWeights(velocity=3.0, speed=2.0)
     plain = objective.make_loss_fn(model, self_fed_steps=steps)
-    weighted = objective.make_loss_fn(model, weights, self_fed_steps=steps)
+    weighted = objective.make_loss_fn(model, loss=weights, self_fed_steps=steps)
 
     def run():
         return (plain(params, batch, jax.random.key(0), True), weighted(params, batch, jax.random.key(0), True),
@@ -106,12 +145,11 @@ def test_self_fed_motion_terms_score_the_datas_own_frame_changes():
 
     (plain_loss, _), (loss, terms), window, prediction = jax.jit(run)()
     targets, data_previous = batch["motion"][:, 40 + steps:], batch["motion"][:, 39 + steps]
-    expected = {name: loss_of(prediction, targets, window[:, -1], data_previous)
-                for name, loss_of in (("velocity", losses.velocity_loss), ("speed", losses.speed_loss))}
-    for name in expected:
+    _, expected = numpy_loss(prediction, targets, weights=weights, previous=window[:, -1], target_previous=data_previous)
+    for name in ("velocity", "speed"):
         np.testing.assert_allclose(terms[name], expected[name], rtol=1e-4)
     np.testing.assert_allclose(loss, plain_loss + 3.0 * expected["velocity"] + 2.0 * expected["speed"], rtol=1e-5)
-    from_window = losses.velocity_loss(prediction, targets, window[:, -1])
+    from_window = numpy_loss(prediction, targets, weights=weights, previous=window[:, -1])[1]["velocity"]
     assert abs(float(from_window) - float(expected["velocity"])) > 1e-3  # the data's frame, not the window's
 
 
@@ -125,8 +163,9 @@ def test_anchored_self_fed_root_scores_the_datas_continuation_from_where_the_win
     moved["motion"][:, 39 + steps:, 0] += 1.5  # the data from its frame before the targets on: elsewhere
     moved["motion"][:, 39 + steps:, 2] -= 2.0
     weights = losses.LossWeights(velocity=3.0, speed=2.0)
-    anchored = objective.make_loss_fn(model, weights, self_fed_steps=steps, anchor_self_fed_root=True)
-    plain = objective.make_loss_fn(model, weights, self_fed_steps=steps)
+    anchored = objective.make_loss_fn(model, ObjectiveConfig(loss=weights, self_fed_steps=steps,
+                                                             anchor_self_fed_root=True))
+    plain = objective.make_loss_fn(model, loss=weights, self_fed_steps=steps)
 
     def run():
         key = jax.random.key(0)
@@ -136,7 +175,7 @@ def test_anchored_self_fed_root_scores_the_datas_continuation_from_where_the_win
     ((anchored_terms, anchored_moved, plain_terms, plain_moved), window, prediction) = jax.jit(run)()
     targets = np.array(batch["motion"][:, 40 + steps:])
     targets[..., [0, 2]] += (np.asarray(window)[:, -1, [0, 2]] - batch["motion"][:, 39 + steps, [0, 2]])[:, None]
-    expected = losses.reconstruction_losses(prediction, targets)
+    _, expected = numpy_loss(prediction, targets)
     for name in ("rotation", "root", "contact"):
         np.testing.assert_allclose(anchored_terms[1][name], expected[name], rtol=1e-5)
     chex.assert_trees_all_close(anchored_moved, anchored_terms, rtol=1e-4)
@@ -157,7 +196,7 @@ def test_teacher_forced_weight_adds_the_prediction_from_the_datas_own_window():
     (self_fed_loss, self_fed_terms), (loss, terms), (prediction, _, _) = jax.jit(
         lambda: (self_fed(params, batch, jax.random.key(0), True), both(params, batch, jax.random.key(0), True),
                  objective.evaluate_batch(model, {"params": params}, data_batch)))()
-    expected, _ = losses.pose_loss(prediction, data_batch["motion"][:, 40:], losses.LossWeights())
+    expected, _ = numpy_loss(prediction, data_batch["motion"][:, 40:])
     np.testing.assert_allclose(terms["teacher_forced"], expected, rtol=1e-5)
     np.testing.assert_allclose(loss, self_fed_loss + 2.0 * expected, rtol=1e-5)
     # the data's window, not the self-fed one: another prediction
@@ -212,16 +251,26 @@ def test_self_fed_loss_predicts_the_data_from_the_models_own_recent_frames():
 
     encode = lambda p, music: model.apply({"params": p}, music, True, method=RobustDancer.encode_music_style)
 
-    def reference(p):  # the generated window enters as a constant
+    def reference_terms(p):  # the generated window enters as a constant
         out = call(p, window, batch["beats"][:, steps:steps + 47])
-        return losses.total_loss(out, batch["motion"][:, 40 + steps:], encode(p, batch["music_exemplar"]),
-                                 encode(p, batch["music_positive"]), encode(p, batch["music_negative"]))[0]
+        return out, encode(p, batch["music_exemplar"]), encode(p, batch["music_positive"]), encode(p, batch["music_negative"])
+
+    def reference(p):  # SPEC §3's loss in jax.numpy for the gradient, checked against numpy_loss below
+        out, a, pos, neg = reference_terms(p)
+        error = jnp.square(out - batch["motion"][:, 40 + steps:])
+        distance = lambda x, y: jnp.sqrt(jnp.sum(jnp.square(x - y), axis=-1))
+        triplet = jnp.mean(jnp.maximum(distance(a, pos) - distance(a, neg) + 3.0, 0.0))
+        return (jnp.mean(error[..., 3:219]) + 0.2 * jnp.mean(error[..., :3]) + 0.02 * jnp.mean(error[..., 219:])
+                + 0.1 * triplet)
 
     loss_fn = objective.make_loss_fn(model, self_fed_steps=steps)
     # everything jitted: run op by op, the self-fed loop and its gradient took over a minute
     loss, grads = jax.jit(jax.value_and_grad(lambda p: loss_fn(p, batch, jax.random.key(0), True)[0]))(params)
     expected, expected_grads = jax.jit(jax.value_and_grad(reference))(params)
     np.testing.assert_allclose(loss, expected, rtol=1e-5)
+    prediction, anchor, positive, negative = jax.jit(reference_terms)(params)
+    np.testing.assert_allclose(loss, numpy_loss(prediction, batch["motion"][:, 40 + steps:], anchor, positive,
+                                                negative)[0], rtol=1e-5)
     for got, want in zip(jax.tree.leaves(grads), jax.tree.leaves(expected_grads)):
         np.testing.assert_allclose(got, want, rtol=1e-3, atol=1e-6)
     # teacher forcing on the same batch differs: the window really is the model's own

@@ -99,6 +99,7 @@ class Sampler:
             self._dances_by_style.setdefault(record.genre_index, []).append(record)
         self._check_music_coverage(self._sequences)
         self._check_other_dances(self._sequences, split)
+        self._warn_if_batch_exceeds_data(split)
         self._rng = np.random.default_rng(seed)
         self._batches_drawn = 0
 
@@ -274,6 +275,17 @@ class Sampler:
             for key in ("motion", "motion_exemplar", "history"):  # zero padding mirrors to zero
                 batch[key][flips] = labels.mirror_frames(batch[key][flips])
         return batch
+
+    def _warn_if_batch_exceeds_data(self, split):
+        """A warning naming the sizes when one batch holds more samples than the split has
+        non-overlapping L-frame windows: samples are drawn with replacement, so such a batch
+        repeats (nearly) the same windows, for the memory and time of a large batch."""
+        windows = sum(self._max_start(record) // self.length + 1 for record in self._sequences)
+        if self.batch_size > windows:
+            warnings.warn(f"batch_size={self.batch_size} is larger than the data: split {split!r} holds "
+                          f"{plural(len(self._sequences), 'usable dance')} with "
+                          f"{plural(windows, 'non-overlapping window')} of {self.length} frames, so every batch "
+                          f"repeats windows; a batch of at most {windows} uses the data as well", stacklevel=3)
 
     def _max_start(self, record):
         frames = len(record.frames)

@@ -32,11 +32,11 @@ MUSIC_STD_FLOOR = 0.01
 
 def _motion_moments(config: ModelConfig):
     """(mean, std) (221,) as used on motion inputs, or None without statistics."""
-    if not config.motion_mean:
+    if not config.extensions.motion_mean:
         return None
-    mean = jnp.asarray(config.motion_mean, jnp.float32)
-    std = jnp.maximum(jnp.asarray(config.motion_std, jnp.float32), MOTION_STD_FLOOR)
-    if config.root_xz_relative:  # relative (or dropped) x, z are centred on 0 by construction
+    mean = jnp.asarray(config.extensions.motion_mean, jnp.float32)
+    std = jnp.maximum(jnp.asarray(config.extensions.motion_std, jnp.float32), MOTION_STD_FLOOR)
+    if config.extensions.root_xz_relative:  # relative (or dropped) x, z are centred on 0 by construction
         mean = mean.at[ROOT_XZ].set(0.0)
     return mean, std
 
@@ -54,10 +54,10 @@ def window_input(config: ModelConfig, frames):
     (B, T, 221), or (B, T, 442) with `velocity_input`."""
     frames = jnp.asarray(frames)
     conditioned = frames
-    if config.root_xz_relative:
+    if config.extensions.root_xz_relative:
         conditioned = conditioned.at[..., ROOT_XZ].add(-frames[..., -1:, ROOT_XZ])
     conditioned = _standardize_motion(config, conditioned)
-    if not config.velocity_input:
+    if not config.extensions.velocity_input:
         return conditioned
     velocity = jnp.diff(frames, axis=1, prepend=frames[:, :1]) * motion.FPS  # first frame: zero
     return jnp.concatenate([conditioned, velocity], axis=-1)
@@ -66,7 +66,7 @@ def window_input(config: ModelConfig, frames):
 def history_input(config: ModelConfig, frames):
     """(B, T, 221) raw history frames -> what the long-history encoder embeds (frame by frame)."""
     frames = jnp.asarray(frames)
-    if config.root_xz_relative:
+    if config.extensions.root_xz_relative:
         frames = frames.at[..., ROOT_XZ].set(0.0)
     return _standardize_motion(config, frames)
 
@@ -80,8 +80,8 @@ def output_scale(config: ModelConfig):
 
 def music_input(config: ModelConfig, features):
     """(B, W, 32) raw music features -> what the music encoder embeds."""
-    if not config.music_mean:
+    if not config.extensions.music_mean:
         return features
-    mean = jnp.asarray(config.music_mean, features.dtype)
-    std = jnp.maximum(jnp.asarray(config.music_std, features.dtype), MUSIC_STD_FLOOR)
+    mean = jnp.asarray(config.extensions.music_mean, features.dtype)
+    std = jnp.maximum(jnp.asarray(config.extensions.music_std, features.dtype), MUSIC_STD_FLOOR)
     return (features - mean) / std

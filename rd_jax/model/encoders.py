@@ -40,12 +40,12 @@ class StyleEncoder(nn.Module):
         embed = self.shared_embed
         if embed is None:
             embed = nn.Dense(self.dim, dtype=c.compute_dtype, name="embed")
-        x = embed(exemplar) + sinusoidal_positions(length, self.dim, c.zero_first_position)
+        x = embed(exemplar) + sinusoidal_positions(length, self.dim, c.release.zero_first_position)
         x = nn.Dropout(c.dropout)(x, deterministic=deterministic)
         for layer in range(self.num_layers):
             x = TransformerBlock(self.num_heads, self.ffn_dim, c.dropout, epsilon=c.layer_norm_eps,
                                  dtype=c.compute_dtype, head_dim=self.head_dim,
-                                 fast_variance=not c.precise_layer_norm, name=f"block_{layer}")(
+                                 fast_variance=not c.release.precise_layer_norm, name=f"block_{layer}")(
                 x, deterministic=deterministic)
         if self.dim != c.model_dim:
             x = nn.Dense(c.model_dim, dtype=c.compute_dtype, name="project")(x)
@@ -55,9 +55,9 @@ class StyleEncoder(nn.Module):
 def music_style_encoder(config: ModelConfig, name: str = "music_encoder") -> StyleEncoder:
     return StyleEncoder(config, config.music_encoder_dim, config.music_encoder_heads,
                         config.music_encoder_ffn_dim, config.music_encoder_layers,
-                        config.music_encoder_head_dim, name=name)
+                        config.release.music_encoder_head_dim, name=name)
 
 
 def motion_style_encoder(config: ModelConfig, shared_embed=None, name: str = "motion_encoder") -> StyleEncoder:
     return StyleEncoder(config, config.model_dim, config.num_heads, config.ffn_dim,
-                        config.motion_encoder_layers, config.head_dim, shared_embed, name=name)
+                        config.motion_encoder_layers, config.release.head_dim, shared_embed, name=name)

@@ -41,7 +41,8 @@ class Generator(nn.Module):
     def block(self, name, conditional):
         c = self.config
         return TransformerBlock(c.num_heads, c.ffn_dim, c.dropout, conditional, c.cln_hidden_dim, c.layer_norm_eps,
-                                c.compute_dtype, c.head_dim, c.cln_affine_norm, not c.precise_layer_norm, name=name)
+                                c.compute_dtype, c.release.head_dim, c.release.cln_affine_norm,
+                                not c.release.precise_layer_norm, name=name)
 
     @nn.compact
     def __call__(self, motion_window, beats, style, history_embedding, *, deterministic: bool):
@@ -65,15 +66,15 @@ class Generator(nn.Module):
             embed = nn.Dense(c.model_dim, dtype=c.compute_dtype, name="embed")
         beat = nn.Embed(c.beat_rows, c.model_dim, name="beat_embedding")(jnp.clip(beats, 0, c.beat_cap))
         x = (embed(conditioning.window_input(c, padded))
-             + sinusoidal_positions(c.tokens, c.model_dim, c.zero_first_position)
-             + nn.Embed(c.padding_table_rows, c.model_dim, name="padding_embedding")(is_padded))
-        if c.use_beat_embedding:
+             + sinusoidal_positions(c.tokens, c.model_dim, c.release.zero_first_position)
+             + nn.Embed(c.release.padding_table_rows, c.model_dim, name="padding_embedding")(is_padded))
+        if c.release.use_beat_embedding:
             x = x + beat
         x = nn.Dropout(c.dropout)(x, deterministic=deterministic)
         acoustic = None
-        if c.acoustic_layers:  # every block sees the embedding; only the last one's output is used
+        if c.release.acoustic_layers:  # every block sees the embedding; only the last one's output is used
             acoustic = [self.block(f"acoustic_{i}", False)(x, deterministic=deterministic)
-                        for i in range(c.acoustic_layers)][-1]
+                        for i in range(c.release.acoustic_layers)][-1]
         conditional = c.fusion == "cln"
         if not conditional:
             x = jnp.concatenate([x, style.astype(x.dtype)], axis=1)

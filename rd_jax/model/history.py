@@ -98,7 +98,7 @@ class LongHistoryEncoder(nn.Module):
         the n padded tokens), or with history_rows="all" (B, L, d), the w real tokens' rows being
         the value of a zero frame (the release's values start with w zero frames)."""
         c = self.config
-        if c.history_rows == "padded":
+        if c.release.history_rows == "padded":
             rows = history_embedding
         else:
             zero_frame = self._value_embed(jnp.zeros((1, 1, c.frame_dim), history_embedding.dtype))

@@ -12,6 +12,7 @@ import dataclasses
 import jax.numpy as jnp
 
 from rd_jax import motion
+from rd_jax.model.config import check_range
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,6 +32,10 @@ class LossWeights:
     # back frame after frame that damping compounds to a standstill. This term asks the
     # prediction to move as much as the target, whatever its phase.
     speed: float = 0.0
+
+    def __post_init__(self):
+        for field in dataclasses.fields(self):
+            check_range(self, field.name, 0)
 
 
 def reconstruction_losses(prediction, target) -> dict:

@@ -3,7 +3,9 @@
 For each token z and its history row e:
   g = ReLU(W_g [z; e] + b_g),  h = g ⊙ (W_h e) + b_h,
   α = min(‖z‖₂ / (‖h‖₂ + eps) · β, 1),  out = Dropout(LN(z + α h)).
-b_h is a learned bias vector (d,). α bounds the history term to β times the token's norm.
+b_g and b_h are one learned number each with `mag_bias="scalar"`, as the paper has them ("b_g, b_h
+are scalar biases"), or (d,) vectors with `mag_bias="vector"` (the Dense layer's bias for b_g), as
+the release's Linear layers have them. α bounds the history term to β times the token's norm.
 
 The release's variant (`mag_variant="two_branch"`, SPEC §2b) sums a history and an acoustic
 branch, each gated by its own input and the token: h = ReLU(W_hv [e; z]) ⊙ W_v e +
@@ -55,18 +57,22 @@ class MultimodalAdaptationGate(nn.Module):
     def __call__(self, z, e, acoustic=None, *, deterministic: bool):
         c = self.config
         dim = z.shape[-1]
-        two_branch = c.mag_variant == "two_branch"
+        two_branch = c.release.mag_variant == "two_branch"
         if two_branch:
             if acoustic is None:
                 raise ValueError("the two-branch MAG needs the acoustic input")
             h = self.branch(z, e, "history") + self.branch(z, acoustic, "acoustic")
         else:
-            gate = nn.relu(nn.Dense(dim, dtype=c.compute_dtype, name="gate")(jnp.concatenate([z, e], axis=-1)))
+            scalar = c.mag_bias == "scalar"
+            bias_shape = () if scalar else (dim,)
+            gate = nn.Dense(dim, use_bias=not scalar, dtype=c.compute_dtype, name="gate")(jnp.concatenate([z, e], axis=-1))
+            if scalar:
+                gate = gate + self.param("gate_bias", nn.initializers.zeros, bias_shape)
             history = nn.Dense(dim, use_bias=False, dtype=c.compute_dtype, name="history")(e)
-            h = gate * history + self.param("history_bias", nn.initializers.zeros, (dim,))
+            h = nn.relu(gate) * history + self.param("history_bias", nn.initializers.zeros, bias_shape)
         alpha = mag_scale(z, h, c.mag_beta, c.mag_eps, zero_norm_as_one=two_branch)
         self.sow("intermediates", "h", h)  # for inspection (mutable=["intermediates"]); no effect otherwise
         self.sow("intermediates", "alpha", alpha)
         fused = z + alpha * h
-        out = nn.LayerNorm(epsilon=c.layer_norm_eps, use_fast_variance=not c.precise_layer_norm, name="norm")(fused)
+        out = nn.LayerNorm(epsilon=c.layer_norm_eps, use_fast_variance=not c.release.precise_layer_norm, name="norm")(fused)
         return nn.Dropout(c.dropout)(out, deterministic=deterministic)

@@ -27,7 +27,7 @@ class RobustDancer(nn.Module):
         c = self.config
         # The release's src_emb: one Dense for generator tokens, motion exemplar and history values.
         shared = None
-        if c.shared_frame_embedding:
+        if c.release.shared_frame_embedding:
             self.frame_embedding = nn.Dense(c.model_dim, dtype=c.compute_dtype)
             shared = self.frame_embedding
         self.music_encoder = music_style_encoder(c)
@@ -35,7 +35,7 @@ class RobustDancer(nn.Module):
         if c.use_long_history:
             self.history_encoder = LongHistoryEncoder(c, shared)
         self.generator = Generator(c, shared)
-        if c.latent_dim:
+        if c.extensions.latent_dim:
             self.latent_embedding = nn.Dense(c.model_dim, dtype=c.compute_dtype)
 
     def __call__(self, motion_window, beats, music_exemplar, motion_exemplar, history=None,
@@ -66,7 +66,7 @@ class RobustDancer(nn.Module):
                 raise ValueError(f"history has {plural(history.shape[1], 'frame')}; at least "
                                  f"{c.key_window + c.predict} are needed for one key")
             keys, values = self.history_keys(history), self.history_frame_values(history)
-            if c.history_query == "history":
+            if c.release.history_query == "history":
                 query = self.history_query(last_valid_frames(history, history_mask, c.key_window))
         return {**self.assemble_context(style, keys, values, history_mask, query), "music_style": music_style}
 
@@ -93,9 +93,9 @@ class RobustDancer(nn.Module):
 
         With config.latent_dim > 0 a latent is needed: (B, z) -> (B, n, 221), or (B, S, z) for S
         samples of each prediction -> (B, S, n, 221)."""
-        if self.config.latent_dim:
+        if self.config.extensions.latent_dim:
             if latent is None:
-                raise ValueError(f"this model samples: pass a latent (B, {self.config.latent_dim})")
+                raise ValueError(f"this model samples: pass a latent (B, {self.config.extensions.latent_dim})")
             if latent.ndim == 3:
                 batch, samples = latent.shape[:2]
                 tile = lambda x: jnp.repeat(x, samples, axis=0) if x.shape[0] == batch else x
@@ -178,15 +178,15 @@ def init_params(model: RobustDancer, rng: jax.Array, history_frames: int):
     inputs = dict(motion_window=zeros(c.window, c.frame_dim), beats=zeros(c.tokens, dtype=np.int32),
                   music_exemplar=zeros(c.window, c.music_dim), motion_exemplar=zeros(c.window, c.frame_dim),
                   history=zeros(history_frames, c.frame_dim), history_mask=np.ones((1, history_frames), bool))
-    if c.latent_dim:
-        inputs["latent"] = zeros(c.latent_dim)
+    if c.extensions.latent_dim:
+        inputs["latent"] = zeros(c.extensions.latent_dim)
     return model.init({"params": rng}, **inputs, deterministic=True)["params"]
 
 
 def latent_draw(config: ModelConfig, rng, index, batch: int):
     """The (batch, latent_dim) N(0, I) latent number `index` of the stream `rng`: the k-th
     self-fed call's in training, the k-th held latent of a rollout."""
-    return jax.random.normal(jax.random.fold_in(rng, index), (batch, config.latent_dim))
+    return jax.random.normal(jax.random.fold_in(rng, index), (batch, config.extensions.latent_dim))
 
 
 def feedback_frames(config: ModelConfig, predicted):
@@ -194,4 +194,4 @@ def feedback_frames(config: ModelConfig, predicted):
     and self-fed training): every rotation projected onto the nearest one (motion.rigid_frames),
     or the raw prediction when `config.orthonormalize_feedback` is off (the release); contacts
     are kept either way."""
-    return motion.rigid_frames(predicted) if config.orthonormalize_feedback else predicted
+    return motion.rigid_frames(predicted) if config.release.orthonormalize_feedback else predicted

@@ -48,7 +48,7 @@ def _abstract(tree, sharding):
 
 def _check_config(manager, step: int, config: dict):
     saved = manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore())).config
-    workdir.require_same_config(saved, config, f"checkpoint {manager.directory / str(step)} was written with a "
+    workdir.require_same_config(config_lib.grouped_dict(saved), config_lib.grouped_dict(config), f"checkpoint {manager.directory / str(step)} was written with a "
                                 "different config", "; use a new --workdir or the original settings",
                                 defaults=config_lib.field_defaults())
 

@@ -11,7 +11,9 @@ import json
 import pkgutil
 from typing import Sequence
 
-from rd_jax.model.config import ModelConfig, RolloutConfig
+from rd_jax.errors import ConfigError
+from rd_jax.model import config as model_config
+from rd_jax.model.config import ModelConfig, RolloutConfig, check_range
 from rd_jax.model.losses import LossWeights
 
 
@@ -32,24 +34,23 @@ class DataConfig:
     # rd_jax.data.sampler): 0 reads the dances as recorded, as the paper.
     time_warp: float = 0.0
 
+    def __post_init__(self):
+        check_range(self, "history_frames", 1)
+        check_range(self, "validation_batch_size", 1)
+        check_range(self, "time_warp", 0, 1, high_open=True)
+        if not self.validation_split:
+            raise ConfigError("validation_split must name a split of the cache, got ''")
+        if self.time_warp and self.paired:
+            raise ConfigError("time_warp applies to unpaired training only (data.paired=false)")
+
 
 @dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    model: ModelConfig
-    data: DataConfig = DataConfig()
+class ObjectiveConfig:
+    """The training objective (SPEC §3 by default), passed whole to
+    rd_jax.training.objective.make_loss_fn: the loss terms' weights and what the scored
+    prediction is made from."""
     # The loss terms' weights and triplet margin (SPEC §3 values by default).
     loss: LossWeights = LossWeights()
-    # How generation rolls the trained model out by default (stored with the checkpoint).
-    rollout: RolloutConfig = RolloutConfig()
-    batch_size: int = 128
-    steps: int = 100_000
-    seed: int = 0
-    # Adam with a piecewise-constant schedule (SPEC §3): learning_rate, times lr_decay at each
-    # boundary step. The boundaries are absolute, never rescaled to `steps`.
-    learning_rate: float = 1e-4
-    lr_boundaries: tuple = (35_000, 60_000)
-    lr_decay: float = 0.1
-    grad_clip_norm: float = 1.0
     # Std of Gaussian noise added to the input frames' pose values during training (see
     # rd_jax.training.objective.noisy_window); 0 trains on clean inputs as the paper does.
     input_noise: float = 0.0
@@ -76,6 +77,47 @@ class TrainConfig:
     # With model.latent_dim > 0: weight of the root MSE against the rotation MSE in choosing that
     # nearest latent (rd_jax.training.objective.nearest_index).
     latent_root_weight: float = 0.2
+
+    def __post_init__(self):
+        if not isinstance(self.loss, LossWeights):
+            raise ConfigError(f"loss must be a LossWeights, got {type(self.loss).__name__}")
+        for name in ("input_noise", "height_noise", "self_fed_steps", "latent_root_weight"):
+            check_range(self, name, 0)
+        check_range(self, "latent_samples", 1)
+        check_range(self, "self_fed_stride", 1)
+        if self.teacher_forced_weight < 0 or (self.teacher_forced_weight and not self.self_fed_steps):
+            raise ConfigError("teacher_forced_weight must be >= 0 and needs self_fed_steps > 0 (without them "
+                              f"the loss is teacher-forced already), got {self.teacher_forced_weight}")
+        if self.self_fed_steps % self.self_fed_stride:
+            raise ConfigError(f"self_fed_stride must divide self_fed_steps ({self.self_fed_steps}), "
+                              f"got {self.self_fed_stride}")
+        if self.anchor_self_fed_root and not self.self_fed_steps:
+            raise ConfigError("anchor_self_fed_root needs self_fed_steps > 0 (it moves the targets of the self-fed "
+                              "prediction)")
+
+
+# TrainConfig fields that moved into the objective group (a config stored before it existed
+# has them at the top level; `--set` takes them by their old names too).
+OBJECTIVE_FIELDS = tuple(field.name for field in dataclasses.fields(ObjectiveConfig))
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    model: ModelConfig
+    data: DataConfig = DataConfig()
+    # The training objective: loss weights, noise, self-fed frames, latent scoring.
+    objective: ObjectiveConfig = ObjectiveConfig()
+    # How generation rolls the trained model out by default (stored with the checkpoint).
+    rollout: RolloutConfig = RolloutConfig()
+    batch_size: int = 128
+    steps: int = 100_000
+    seed: int = 0
+    # Adam with a piecewise-constant schedule (SPEC §3): learning_rate, times lr_decay at each
+    # boundary step. The boundaries are absolute, never rescaled to `steps`.
+    learning_rate: float = 1e-4
+    lr_boundaries: tuple = (35_000, 60_000)
+    lr_decay: float = 0.1
+    grad_clip_norm: float = 1.0
     # A workdir whose best checkpoint's parameters start the run instead of a fresh
     # initialisation (fine-tuning, e.g. an imported release); "" = none. Its model config is the
     # run's (see rd_jax.training.train.build_config).
@@ -86,27 +128,37 @@ class TrainConfig:
     keep_checkpoints: int = 3
 
     def __post_init__(self):
-        positive = ("batch_size", "steps", "log_every", "eval_every", "checkpoint_every", "keep_checkpoints",
-                    "latent_samples")
-        for name in positive:
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if self.self_fed_steps < 0:
-            raise ValueError(f"self_fed_steps must be at least 0, got {self.self_fed_steps}")
-        if self.teacher_forced_weight < 0 or (self.teacher_forced_weight and not self.self_fed_steps):
-            raise ValueError("teacher_forced_weight must be >= 0 and needs self_fed_steps > 0 (without them "
-                             f"the loss is teacher-forced already), got {self.teacher_forced_weight}")
-        if not 1 <= self.self_fed_stride <= self.model.predict or self.self_fed_steps % self.self_fed_stride:
-            raise ValueError(f"self_fed_stride must be in 1..{self.model.predict} and divide self_fed_steps "
-                             f"({self.self_fed_steps}), got {self.self_fed_stride}")
-        if self.anchor_self_fed_root and not self.self_fed_steps:
-            raise ValueError("anchor_self_fed_root needs self_fed_steps > 0 (it moves the targets of the self-fed "
-                             "prediction)")
-        self.rollout.check_model(self.model)
-        if self.latent_root_weight < 0:
-            raise ValueError(f"latent_root_weight must be at least 0, got {self.latent_root_weight}")
+        object.__setattr__(self, "lr_boundaries", tuple(self.lr_boundaries))
+        for name, cls in (("model", ModelConfig), ("data", DataConfig), ("objective", ObjectiveConfig),
+                          ("rollout", RolloutConfig)):
+            if not isinstance(getattr(self, name), cls):
+                raise ConfigError(f"{name} must be a {cls.__name__}, got {type(getattr(self, name)).__name__}")
+        for name in ("batch_size", "steps", "log_every", "eval_every", "checkpoint_every", "keep_checkpoints"):
+            check_range(self, name, 1)
+        check_range(self, "seed", 0)
+        check_range(self, "learning_rate", 0, low_open=True)
+        check_range(self, "lr_decay", 0, 1, low_open=True)
+        check_range(self, "grad_clip_norm", 0, low_open=True)
+        if any(boundary < 0 for boundary in self.lr_boundaries):
+            raise ConfigError(f"lr_boundaries must be steps >= 0, got {self.lr_boundaries}")
         if list(self.lr_boundaries) != sorted(self.lr_boundaries):
-            raise ValueError(f"lr_boundaries must be increasing, got {self.lr_boundaries}")
+            raise ConfigError(f"lr_boundaries must be increasing, got {self.lr_boundaries}")
+        objective = self.objective
+        if not 1 <= objective.self_fed_stride <= self.model.predict:
+            raise ConfigError(f"self_fed_stride must be in 1..{self.model.predict} and divide self_fed_steps "
+                              f"({objective.self_fed_steps}), got {objective.self_fed_stride}")
+        shortest = self.model.key_window + self.model.predict
+        if self.model.use_long_history and self.data.history_frames < shortest:
+            raise ConfigError(f"data.history_frames must be at least {shortest} (key_window + predict: one "
+                              f"history key), got {self.data.history_frames}")
+        self.rollout.check_model(self.model)
+
+    def __getattr__(self, name):
+        """An objective field by its old top-level name (`config.self_fed_steps` is
+        `config.objective.self_fed_steps`)."""
+        if name in OBJECTIVE_FIELDS:
+            return getattr(object.__getattribute__(self, "objective"), name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -116,18 +168,41 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
-        d = dict(d)
+        """A to_dict() tree, or one stored before the groups existed (the objective's fields at
+        the top level, the model's flat: see grouped_dict); absent fields take their defaults."""
+        d = grouped_dict(d)
         _reject_unknown(cls, d, "training")
         _reject_unknown(DataConfig, d.get("data", {}), "data")
-        _reject_unknown(LossWeights, d.get("loss", {}), "loss")
+        _reject_unknown(ObjectiveConfig, d.get("objective", {}), "objective")
+        _reject_unknown(LossWeights, d.get("objective", {}).get("loss", {}), "loss")
         _reject_unknown(RolloutConfig, d.get("rollout", {}), "rollout")
         d["model"] = ModelConfig.from_dict(d["model"])
         d["data"] = DataConfig(**d.get("data", {}))
-        d["loss"] = LossWeights(**d.get("loss", {}))
+        objective = dict(d.get("objective", {}))
+        objective["loss"] = LossWeights(**objective.get("loss", {}))
+        d["objective"] = ObjectiveConfig(**objective)
         d["rollout"] = RolloutConfig(**d.get("rollout", {}))
-        if "lr_boundaries" in d:
-            d["lr_boundaries"] = tuple(d["lr_boundaries"])
         return cls(**d)
+
+
+def grouped_dict(d: dict) -> dict:
+    """A TrainConfig dict in today's layout: a config stored before the objective group existed
+    has `loss` and the other objective fields at the top level, and its model's release /
+    extensions fields at the model's top level; those move into their groups (the flat ->
+    grouped translation, here and in ModelConfig.from_dict only). Values are not checked.
+    A dict already grouped comes back equal."""
+    d = dict(d)
+    objective = dict(d.get("objective", {}))
+    for name in OBJECTIVE_FIELDS:
+        if name in d:
+            if name in objective:
+                raise ConfigError(f"training config field {name!r} given both at the top level and in objective")
+            objective[name] = d.pop(name)
+    if objective or "objective" in d:
+        d["objective"] = objective
+    if isinstance(d.get("model"), dict):
+        d["model"] = model_config.nest(d["model"])
+    return d
 
 
 def field_defaults() -> dict:
@@ -146,13 +221,13 @@ def with_feature_statistics(config: TrainConfig, stats: dict) -> TrainConfig:
         for moment in ("mean", "std"):
             name = f"{kind}_{moment}"
             fields[name] = tuple(float(value) for value in stats[name]) if wanted else ()
-    return dataclasses.replace(config, model=dataclasses.replace(config.model, **fields))
+    return dataclasses.replace(config, model=config.model.replace(**fields))
 
 
 def _reject_unknown(cls, d: dict, what: str):
     unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
     if unknown:
-        raise ValueError(f"unknown {what} config fields: {sorted(unknown)}")
+        raise ConfigError(f"unknown {what} config fields: {sorted(unknown)}")
 
 
 def preset_names() -> list[str]:
@@ -192,7 +267,20 @@ def _parse_value(text: str, current, key: str):
     return text
 
 
+def _aliased(node, path: Sequence[str]) -> list:
+    """`path` with a field's old name (before the config groups existed) led to its group:
+    `self_fed_steps` -> `objective.self_fed_steps`, `loss.root` -> `objective.loss.root`,
+    `model.head_dim` -> `model.release.head_dim`, `model.latent_dim` -> `model.extensions.latent_dim`."""
+    name = path[0]
+    if isinstance(node, TrainConfig) and name in OBJECTIVE_FIELDS:
+        return ["objective", *path]
+    if isinstance(node, ModelConfig) and name in model_config.GROUP_OF:
+        return [model_config.GROUP_OF[name], *path]
+    return list(path)
+
+
 def _replace(node, path: Sequence[str], text: str, key: str):
+    path = _aliased(node, path)
     name = path[0]
     if not dataclasses.is_dataclass(node) or name not in {f.name for f in dataclasses.fields(node)}:
         raise ValueError(f"--set {key}: no config field {name!r}")
@@ -205,7 +293,11 @@ def _replace(node, path: Sequence[str], text: str, key: str):
 
 
 def apply_overrides(config: TrainConfig, overrides: Sequence[str]) -> TrainConfig:
-    """Apply `key=value` strings, e.g. "model.fusion=mt", "data.paired=true", "batch_size=8"."""
+    """Apply `key=value` strings, e.g. "model.fusion=mt", "data.paired=true", "batch_size=8",
+    "objective.self_fed_steps=4", "model.release.head_dim=64": a dotted path through the
+    config's groups, in the order given. A field that moved into a group keeps its old name
+    too ("self_fed_steps=4", "loss.root=2", "model.head_dim=64", "model.latent_dim=16").
+    A value outside its field's range raises ConfigError naming the range."""
     for item in overrides:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():

@@ -1,6 +1,8 @@
 """Robust Dancer's training objective on a sampler batch (SPEC §3), as a pure loss function."""
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
@@ -10,6 +12,7 @@ from rd_jax.errors import plural
 from rd_jax.model import losses
 from rd_jax.model.config import ModelConfig
 from rd_jax.model.robust_dancer import RobustDancer, feedback_frames, latent_draw
+from rd_jax.training.config import ObjectiveConfig
 
 
 def example_batch(model_config: ModelConfig, history_frames: int, batch_size: int = 1,
@@ -72,12 +75,12 @@ def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, str
     context = model.apply(variables, batch["music_exemplar"], batch["motion_exemplar"], batch["history"],
                           batch["history_mask"], method=RobustDancer.context)
 
-    if model.config.latent_dim and rng is None:
+    if model.config.extensions.latent_dim and rng is None:
         raise ValueError("this model samples: self_fed_window needs an rng for its latents")
 
     def step(frames, k):
         beats = jax.lax.dynamic_slice_in_dim(batch["beats"], k * stride, window + predict, axis=1)
-        latent = latent_draw(model.config, rng, k, frames.shape[0]) if model.config.latent_dim else None
+        latent = latent_draw(model.config, rng, k, frames.shape[0]) if model.config.extensions.latent_dim else None
         prediction = model.apply(variables, frames, beats, context, True, latent, method=RobustDancer.predict)
         return jnp.concatenate([frames[:, stride:], feedback_frames(model.config, prediction[:, :stride])], axis=1), None
 
@@ -124,16 +127,15 @@ def nearest_latent(model: RobustDancer, variables, inputs: dict, targets, latent
     return jnp.take_along_axis(latents, best[:, None, None], axis=1)[:, 0]
 
 
-def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossWeights(),
-                 input_noise: float = 0.0, self_fed_steps: int = 0, height_noise: float = 0.0,
-                 self_fed_stride: int = 1, teacher_forced_weight: float = 0.0, latent_samples: int = 4,
-                 latent_root_weight: float = 0.2, anchor_self_fed_root: bool = False):
+def make_loss_fn(model: RobustDancer, objective: ObjectiveConfig = ObjectiveConfig(), **fields):
     """loss_fn(params, batch, rng, deterministic) -> (total loss, {"rotation", "root",
     "contact", "triplet"}): prediction of frames W+K..W+K+n-1 from the window of frames
     K..W+K-1, plus the triplet loss on the music style of the exemplar vs. the
-    positive/negative windows; the batch holds L = W + K + n frames.
+    positive/negative windows; the batch holds L = W + K + n frames. `objective`
+    (rd_jax.training.config.ObjectiveConfig) says how, with `fields` replacing its fields
+    (make_loss_fn(model, self_fed_steps=4)).
 
-    With K = `self_fed_steps` = 0 the window is the data's (teacher forcing, as the paper
+    The terms are weighted by objective.loss. With K = `self_fed_steps` = 0 the window is the data's (teacher forcing, as the paper
     trains). With K > 0 its last K frames are the model's own (self_fed_window) while the
     targets stay the data's, so the model learns to steer its own slightly wrong frames back
     to the dance instead of compounding them, which is what the autoregressive rollout needs
@@ -146,6 +148,11 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
     with `latent_root_weight`). When not deterministic, the input frames also get
     `input_noise` (see noisy_window) and `height_noise` (see height_shifted_window).
     """
+    objective = dataclasses.replace(objective, **fields)
+    weights, input_noise, height_noise = objective.loss, objective.input_noise, objective.height_noise
+    self_fed_steps, self_fed_stride = objective.self_fed_steps, objective.self_fed_stride
+    teacher_forced_weight, anchor_self_fed_root = objective.teacher_forced_weight, objective.anchor_self_fed_root
+    latent_samples, latent_root_weight = objective.latent_samples, objective.latent_root_weight
     window, predict = model.config.window, model.config.predict
 
     def loss_fn(params, batch, rng, deterministic):
@@ -153,8 +160,9 @@ def make_loss_fn(model: RobustDancer, weights: losses.LossWeights = losses.LossW
         generation_rng, style_rng, noise_rng = jax.random.split(rng, 3)
         height_rng, latent_rng = jax.random.fold_in(noise_rng, 1), jax.random.fold_in(noise_rng, 2)
         latents = None
-        if model.config.latent_dim:
-            latents = jax.random.normal(latent_rng, (batch["motion"].shape[0], latent_samples, model.config.latent_dim))
+        if model.config.extensions.latent_dim:
+            latents = jax.random.normal(latent_rng, (batch["motion"].shape[0], latent_samples,
+                                                     model.config.extensions.latent_dim))
         inputs = _model_inputs(batch, window)
         data_window = batch["motion"][:, self_fed_steps:self_fed_steps + window]
         if self_fed_steps:
@@ -220,6 +228,7 @@ def evaluate_batch(model: RobustDancer, variables, batch: dict,
     "total"}), the terms a validation step averages; a model with a latent predicts from z = 0."""
     window = model.config.window
     targets = batch["motion"][:, window:window + model.config.predict]
-    latent = jnp.zeros((targets.shape[0], model.config.latent_dim)) if model.config.latent_dim else None
+    latent_dim = model.config.extensions.latent_dim
+    latent = jnp.zeros((targets.shape[0], latent_dim)) if latent_dim else None
     return _predict_and_score(model, variables, _model_inputs(batch, window), batch, targets, weights, True,
                               None, None, latent=latent)

@@ -81,8 +81,9 @@ def check_workdir_config(workdir: pathlib.Path, config: dict):
     """A workdir belongs to one run: refuse a config that differs from the one it was started
     with (except the fields that may change on resume, see rd_jax.workdir.RESUMABLE_FIELDS)."""
     saved = workdir_lib.read_run_config(workdir)
-    if saved is not None:
-        workdir_lib.require_same_config(saved, config, f"{workdir} holds a run with a different config",
+    if saved is not None:  # in today's layout, also when written before the config groups existed
+        workdir_lib.require_same_config(config_lib.grouped_dict(saved), config_lib.grouped_dict(config),
+                                        f"{workdir} holds a run with a different config",
                                         "; use a new --workdir or the original settings",
                                         defaults=config_lib.field_defaults())
 
@@ -109,7 +110,7 @@ def make_sampler(dataset, config: config_lib.TrainConfig):
     c = config.model
     return training_sampler(dataset, validation_split=config.data.validation_split, batch_size=config.batch_size,
                             seed=config.seed, paired=config.data.paired, history_frames=config.data.history_frames,
-                            mirror=config.data.mirror, window=c.window, predict=c.predict + config.self_fed_steps,
+                            mirror=config.data.mirror, window=c.window, predict=c.predict + config.objective.self_fed_steps,
                             beat_cap=c.beat_cap, time_warp=config.data.time_warp)
 
 
@@ -130,13 +131,7 @@ def _removed_if_refused(workdir: pathlib.Path):
 
 def config_loss_fn(model: RobustDancer, config: config_lib.TrainConfig):
     """The training objective (rd_jax.training.objective.make_loss_fn) that `config` asks for."""
-    return objective.make_loss_fn(model, config.loss, input_noise=config.input_noise,
-                                  self_fed_steps=config.self_fed_steps, height_noise=config.height_noise,
-                                  self_fed_stride=config.self_fed_stride,
-                                  teacher_forced_weight=config.teacher_forced_weight,
-                                  latent_samples=config.latent_samples,
-                                  latent_root_weight=config.latent_root_weight,
-                                  anchor_self_fed_root=config.anchor_self_fed_root)
+    return objective.make_loss_fn(model, config.objective)
 
 
 def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
@@ -238,7 +233,8 @@ def train_and_evaluate(config: config_lib.TrainConfig, workdir, dataset,
 def initial_params(workdir, abstract_params):
     """The best checkpoint's parameters of `workdir` (--init-from), which must have the shapes
     of `abstract_params`; CheckpointError otherwise."""
-    loaded = workdir_lib.load_checkpoint_for_inference(workdir, config_defaults=config_lib.field_defaults())
+    loaded = workdir_lib.load_checkpoint_for_inference(workdir, config_defaults=config_lib.field_defaults(),
+                                                        normalize=config_lib.grouped_dict)
     shapes = lambda tree: {jax.tree_util.keystr(path): tuple(leaf.shape)
                            for path, leaf in jax.tree_util.tree_leaves_with_path(tree)}
     wanted, found = shapes(abstract_params), shapes(loaded.params)
@@ -256,7 +252,8 @@ def build_config(name: str, overrides: Sequence[str], steps: int | None = None,
     try:
         preset = config_lib.get_preset(name)
         if init_from is not None:
-            source = workdir_lib.load_checkpoint_for_inference(init_from, config_defaults=config_lib.field_defaults())
+            source = workdir_lib.load_checkpoint_for_inference(init_from, config_defaults=config_lib.field_defaults(),
+                                                               normalize=config_lib.grouped_dict)
             preset = dataclasses.replace(preset, model=source.model_config,
                                          init_from=str(pathlib.Path(init_from).absolute()))
         return config_lib.apply_overrides(preset, overrides)

@@ -13,7 +13,7 @@ import dataclasses
 
 from rd_jax.model.config import get_config as get_model_config
 from rd_jax.model.losses import LossWeights
-from rd_jax.training.config import TrainConfig
+from rd_jax.training.config import ObjectiveConfig, TrainConfig
 from rd_jax.training.configs import paper
 
 
@@ -23,5 +23,5 @@ def get_config() -> TrainConfig:
         base,
         model=get_model_config("released"),
         data=dataclasses.replace(base.data, history_frames=40),
-        loss=LossWeights(triplet_eps=1e-6),
+        objective=ObjectiveConfig(loss=LossWeights(triplet_eps=1e-6)),
     )

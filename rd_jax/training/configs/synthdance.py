@@ -42,17 +42,21 @@ the overrides apply in order).
 """
 import dataclasses
 
-from rd_jax.model.config import RolloutConfig, get_config as get_model_config
+from rd_jax.model.config import Extensions, RolloutConfig, get_config as get_model_config
 from rd_jax.model.losses import LossWeights
-from rd_jax.training.config import DataConfig, TrainConfig
+from rd_jax.training.config import DataConfig, ObjectiveConfig, TrainConfig
 
 
 def get_config() -> TrainConfig:
     return TrainConfig(
-        model=get_model_config("tiny", cln_hidden_dim=64, root_xz_relative=True, velocity_input=True, latent_dim=16),
+        model=get_model_config("tiny", cln_hidden_dim=64,
+                               extensions=Extensions(latent_dim=16, root_xz_relative=True, velocity_input=True)),
         data=DataConfig(paired=False, history_frames=120, mirror=True, validation_split="val",
                         validation_batch_size=32, normalize_motion=True, normalize_music=True),
-        loss=dataclasses.replace(LossWeights(), root=2.0, velocity=10.0, speed=10.0, contact=0.5),
+        objective=ObjectiveConfig(
+            loss=dataclasses.replace(LossWeights(), root=2.0, velocity=10.0, speed=10.0, contact=0.5),
+            self_fed_steps=56, self_fed_stride=1, height_noise=0.05, teacher_forced_weight=10.0,
+            anchor_self_fed_root=True, latent_samples=16),
         rollout=RolloutConfig(beat_source="beat_track", ground=True, plant_feet=True, plant_floor_feet=True,
                               upright_deg=12.0, joint_limit_sigmas=2.0, dropout_sampling=True,
                               sampling_dropout=0.1, latent_candidates=16),
@@ -62,12 +66,6 @@ def get_config() -> TrainConfig:
         lr_boundaries=(1200,),
         lr_decay=0.1,
         grad_clip_norm=1.0,
-        self_fed_steps=56,
-        self_fed_stride=1,
-        height_noise=0.05,
-        teacher_forced_weight=10.0,
-        anchor_self_fed_root=True,
-        latent_samples=16,
         log_every=25,
         eval_every=300,
         checkpoint_every=300,
