@@ -173,7 +173,8 @@ def beat_following(model_dir, songs, seconds: float, samples: int = 4) -> dict:
 
 def one_step_dynamics(config, params, model, dataset, training: TrainConfig, history_frames: int = 120) -> dict:
     """Measurement 5; `training` is the model's own training config (its self-fed horizon)."""
-    self_fed, stride = ((training.self_fed_steps, training.self_fed_stride) if training.self_fed_steps
+    self_fed, stride = ((training.objective.self_fed_steps, training.objective.self_fed_stride)
+                        if training.objective.self_fed_steps
                         else (config.window, 1))
     report = {}
     variables = {"params": params}

@@ -77,9 +77,12 @@ def ground_truth_rows(paths) -> list[dict]:
 def settings_record(paths, settings) -> dict:
     import json
     config = json.loads((paths.train("unpaired") / "config.json").read_text())
-    for name, values in config["model"].items():  # the cache's feature statistics: just say so
-        if name.endswith(("_mean", "_std")) and values:
-            config["model"][name] = f"{len(values)} values from the cache's training split"
+    # the cache's feature statistics (in model.extensions; at the model's top in a config stored
+    # before the config groups): just say so
+    for holder in (config["model"], config["model"].get("extensions", {})):
+        for name, values in holder.items():
+            if name.endswith(("_mean", "_std")) and values:
+                holder[name] = f"{len(values)} values from the cache's training split"
     return {"settings": {**settings.__dict__, "extra_overrides": list(settings.extra_overrides)},
             "protocol": common.PROTOCOL, "ground_truth": "test split of the SynthDance world",
             "train_config_unpaired": config,
