@@ -462,3 +462,30 @@ def test_the_objective_reaches_the_loss_whole():
     from_objective = objective.make_loss_fn(model, config.objective)(params, batch, jax.random.key(1), True)
     plain = objective.make_loss_fn(model)(params, batch, jax.random.key(1), True)
     assert float(from_config[0]) == float(from_objective[0]) != float(plain[0])
+
+
+def test_a_workdir_of_the_flat_layout_loads_resumes_and_mixes_with_todays(tmp_path):
+    """A run written before the config groups (config.json and checkpoint configs flat) loads
+    for inference and passes the resume check; resumed by this version its config.json is in
+    today's layout while the old checkpoint stays flat, and it still loads."""
+    from rd_jax.errors import CheckpointError
+    from rd_jax.model.robust_dancer import RobustDancer, init_params
+
+    config = config_lib.apply_overrides(config_lib.get_preset("tiny"), [
+        "model.mag_after_layer=1", "model.generator_layers=1", "self_fed_steps=2", "loss.root=2"])
+    params = init_params(RobustDancer(config.model), jax.random.key(0), 17)
+    flat = flat_layout(config.to_dict())
+    run = tmp_path / "old_run"
+    workdir.save_model(run, params, flat, step=3)
+    (run / workdir.CONFIG_FILE).write_text(json.dumps(flat))
+    load = lambda: workdir.load_checkpoint_for_inference(run, "latest", config_defaults=config_lib.field_defaults(),
+                                                          normalize=config_lib.grouped_dict)
+    loaded = load()
+    assert loaded.model_config == config.model and loaded.config == config.to_dict() and loaded.step == 3
+    train.check_workdir_config(run, config.to_dict())  # the same run: resumes
+    with pytest.raises(CheckpointError, match="objective.self_fed_steps: 2 -> 4"):
+        train.check_workdir_config(run, config_lib.apply_overrides(config, ["self_fed_steps=4"]).to_dict())
+    (run / workdir.CONFIG_FILE).write_text(json.dumps(config.to_dict()))  # resumed by this version
+    assert load().config == config.to_dict()
+    with pytest.raises(CheckpointError, match="does not match"):  # what the normalisation is for
+        workdir.load_checkpoint_for_inference(run, "latest", config_defaults=config_lib.field_defaults())

@@ -1,5 +1,6 @@
 """The paper's training run (SPEC §3): batch 128, 100k steps, Adam 1e-4 -> 1e-5 at 35k -> 1e-6 at
-60k, global-norm clip 1.0, unpaired data, CLN fusion, long-history encoder on.
+60k, global-norm clip 1.0, unpaired data, CLN fusion, long-history encoder on, the MAG with the
+paper's scalar biases b_g, b_h (model preset `paper`).
 
     python -m rd_jax train --config paper --data CACHE_DIR --workdir runs/paper
 
