@@ -40,15 +40,6 @@ def _labelling_rate(pose, fps: float) -> tuple[np.ndarray, float, int]:
     return pose, fps, int(round(ratio))
 
 
-def seed_frames_at_20fps(pose, fps: float, contact_threshold_m_s: float = labels.CONTACT_THRESHOLD_M_S):
-    """(T, 219) frame vectors at `fps` -> (T20, 221) float32 at 20 fps with foot contacts.
-
-    Rotation blocks are projected onto the nearest rotation, so the clip is exactly what the
-    rollout would feed back.
-    """
-    return _labelled(*_labelling_rate(np.asarray(pose, dtype=np.float64), fps), contact_threshold_m_s)
-
-
 def _labelled(pose, fps: float, step: int, contact_threshold_m_s: float) -> np.ndarray:
     """Frame vectors at a labelling rate (_labelling_rate) -> (T20, 221) float32 with contacts."""
     root, rotations, _ = motion.unpack_frames(pose)
