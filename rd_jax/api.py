@@ -31,8 +31,8 @@ from rd_jax.export import FORMATS, check_output_directory, output_paths, write_o
 from rd_jax.export.motion_files import check_motion_array, read_motion
 from rd_jax.generation import inputs, rollout
 from rd_jax.model import ModelConfig, RobustDancer
-from rd_jax.model.config import RolloutConfig
 from rd_jax.progress import progress_bar
+from rd_jax.rollout_config import RolloutConfig
 from rd_jax.training.config import field_defaults
 
 SEED_EXTENSIONS = (".npy", ".pkl", ".bvh")
@@ -228,9 +228,6 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
         settings = dataclasses.replace(settings, beat_source=beats)
     beats = settings.beat_source
     check_beat_source(beats)
-    if key is None and settings.dropout_sampling:
-        import jax
-        key = jax.random.key(0)
     config, window = model.config, model.config.window
     styles = _song_styles(model, songs, style, seeded=seed_motion is not None)
     stored = model.style_seeds

@@ -4,7 +4,7 @@ floor, the torso does not lean further than a dancer keeps balance.
 The first two are rigid root shifts, the third a rotation of the global orientation about the
 pelvis, so the body's own joint angles and contacts are untouched. They serve the post-hoc foot
 lock of exported dances (rd_jax.export.footlock) and the rollout's optional constraints
-(rd_jax.generation.rollout), where a corrected frame is what the model sees next. numpy or
+(rd_jax.generation.corrections), where a corrected frame is what the model sees next. numpy or
 jax arrays alike.
 """
 from __future__ import annotations

@@ -230,7 +230,7 @@ def test_rollout_settings_are_the_checkpoints_with_the_given_flags_applied():
     import types
 
     from rd_jax.cli import generate
-    from rd_jax.model.config import RolloutConfig
+    from rd_jax.rollout_config import RolloutConfig
 
     parser = argparse.ArgumentParser()
     generate.add_arguments(parser)

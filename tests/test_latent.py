@@ -11,7 +11,7 @@ from rd_jax import motion
 from rd_jax.data import music as music_module
 from rd_jax.generation import rollout as rollout_module
 from rd_jax.model import RobustDancer, losses
-from rd_jax.model.config import RolloutConfig
+from rd_jax.rollout_config import RolloutConfig
 from rd_jax.model.robust_dancer import latent_draw
 from rd_jax.training import objective
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from rd_jax import motion, plausibility, skeleton
-from rd_jax.generation.rollout import constrain_frames
+from rd_jax.generation.corrections import constrain_frames
 
 
 def rest_frame(root=(0.0, 1.0, 0.0), contacts=(1.0, 1.0)) -> np.ndarray:

@@ -23,7 +23,7 @@ from rd_jax import motion
 from rd_jax.generation import rollout as rollout_module
 from rd_jax.generation.rollout import _chunk_program, constrain_frames, rollout
 from rd_jax.model import RobustDancer
-from rd_jax.model.config import RolloutConfig
+from rd_jax.rollout_config import RolloutConfig
 
 SONG_FRAMES = 49
 BATCH = 2

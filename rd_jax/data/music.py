@@ -22,6 +22,7 @@ import numpy as np
 from rd_jax import motion
 from rd_jax.data import aist
 from rd_jax.errors import DataError
+from rd_jax.rollout_config import BEAT_SOURCES
 
 MUSIC_SR = 10240
 HOP = 512
@@ -33,7 +34,6 @@ SILENCE_PEAK = 1e-4       # peak amplitude (-80 dBFS) below which a track counts
 MIN_DURATION_S = 2.0      # one 40-frame window: anything shorter cannot condition the model
 BEAT_TIGHTNESS = 100
 DEFAULT_START_BPM = 120.0
-BEAT_SOURCES = ("onset", "beat_track")
 # librosa's modules whose numba kernels (guvectorize/vectorize with signatures) are compiled, or
 # read from numba's on-disk cache, when the module is imported
 LIBROSA_KERNEL_MODULES = ("librosa.util.utils", "librosa.core.audio", "librosa.core.pitch", "librosa.beat")

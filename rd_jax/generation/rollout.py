@@ -15,16 +15,9 @@ Capacities are rounded up to buckets of `chunk_steps` steps, so songs of similar
 one compiled program; the scan runs in chunks of `chunk_steps` steps between which a progress
 bar advances.
 
-Optional physical constraints (RolloutConfig.joint_limit_sigmas / upright_deg / plant_feet /
-plant_floor_feet / ground) correct each new frame before it is stored and fed back: every joint stays within the
-training data's range of its rotation, the torso leans at most upright_deg, a planted
-foot does not slide (rd_jax.plausibility.planted_shift against the previous frame) and the
-lowest joint is on the seed's floor (its lowest joint).
-
-With RolloutConfig.latent_candidates > 1 a latent model's rollout is guided to the beat: at
-each latent draw it predicts that many draws at once and holds the one whose predicted frames
-slow down most on the beat context's beats (beat_dip), so the dance's kinematic beats fall on
-the music's; a draw costs that many predictions, the steps between draws one.
+The settings (rd_jax.rollout_config.RolloutConfig) are read here alone: new frames are
+corrected before they are stored and fed back (generation.corrections), a latent is drawn or
+chosen by beat guidance (generation.guidance), dropout sampling uses the caller's key or key 0.
 """
 from __future__ import annotations
 
@@ -36,74 +29,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rd_jax import motion, plausibility
+from rd_jax import motion
+from rd_jax.generation import corrections, guidance
 from rd_jax.model import ModelConfig, RobustDancer
-from rd_jax.model.config import RolloutConfig
-from rd_jax.model.robust_dancer import feedback_frames, latent_draw
+from rd_jax.model.robust_dancer import feedback_frames
 from rd_jax.progress import progress_bar
-
-
-def constrain_frames(new_frames, previous_frame, floor, *, ground: bool, plant_feet: bool,
-                     upright_deg: float = 0.0, limits=None, plant_floor_feet: bool = False):
-    """(B, S, 221) new frames after (B, 221) the previous one -> the frames corrected one by one
-    (rd_jax.plausibility): with `limits` ((24, 3, 3) mean rotations, (24,) max angles) every
-    joint turned back within its limit; with `upright_deg` > 0 the global orientation turned about the pelvis
-    so the torso leans at most that far from vertical; with `plant_feet` the root shifted
-    horizontally so feet with predicted contact stay put, with `plant_floor_feet` so do feet on
-    the floor (plausibility.feet_on_floor) in both frames, by their toes; with `ground` shifted vertically so the lowest joint
-    is at (B,) `floor`. Contacts are unchanged, and the body's joint angles too except for limits."""
-    if not (ground or plant_feet or plant_floor_feet or upright_deg > 0 or limits is not None):
-        return new_frames
-    corrected = []
-    for s in range(new_frames.shape[1]):
-        frame = new_frames[:, s]
-        if limits is not None:
-            limited = plausibility.limit_joint_rotations(frame[:, 3:219].reshape(-1, 24, 3, 3), *limits)
-            frame = frame.at[:, 3:219].set(limited.reshape(-1, 216))
-        joints = motion.frames_to_joints(frame)
-        if upright_deg > 0:
-            orientation = plausibility.upright_rotation(joints, upright_deg) @ frame[:, 3:12].reshape(-1, 3, 3)
-            frame = frame.at[:, 3:12].set(orientation.reshape(-1, 9))
-            joints = motion.frames_to_joints(frame)
-        if plant_feet or plant_floor_feet:
-            joints_before = motion.frames_to_joints(previous_frame)
-            contacts = [f[:, motion.CONTACTS] * plant_feet for f in (previous_frame, frame)]  # 0: the floor decides
-            if plant_floor_feet:
-                contacts = [jnp.maximum(c, plausibility.feet_on_floor(j)) for c, j in zip(contacts, (joints_before, joints))]
-            # the toes when the floor decides: a foot rolling on its toes keeps them, not its ankle, in place
-            feet = list(plausibility.FEET if plant_floor_feet else plausibility.ANKLES)
-            shift = plausibility.planted_shift(joints_before[:, feet], joints[:, feet], *contacts)
-            frame = frame.at[:, list(plausibility.HORIZONTAL)].add(shift)
-            joints = joints.at[..., list(plausibility.HORIZONTAL)].add(shift[:, None])
-        if ground:
-            frame = frame.at[:, 1].add(plausibility.floor_shift(joints, floor))
-        corrected.append(frame)
-        previous_frame = frame
-    return jnp.stack(corrected, axis=1)
-
-
-def step_latent(config: ModelConfig, rng, generated: int, hold_frames: int, batch: int):
-    """The (batch, latent_dim) latent of the step that generates frame `generated` after the
-    seed (0 = the first): one draw (robust_dancer.latent_draw) per `hold_frames` frames from
-    `rng`, so that a sampled future is followed for as long as the training's self-fed calls
-    followed one."""
-    return latent_draw(config, rng, generated // hold_frames, batch)
-
-
-def beat_dip(predicted_frames, previous_frame, on_beat):
-    """How little a candidate future slows on the music's beats: (B, K, S, 221) predicted frames
-    of K candidates after (B, 221) the previous frame, and (B, S) bool beat frames among the S ->
-    (B, K) the mean root-relative joint speed of the beat frames over that of all S frames (speed
-    of frame s: from frame s - 1 to s, as kinematic beats are found); 0 without a beat among the
-    S. Lower is a clearer kinematic beat (a speed minimum) on the music's beat."""
-    frames = jnp.concatenate([jnp.broadcast_to(previous_frame[:, None, None], predicted_frames[:, :, :1].shape),
-                              predicted_frames], axis=2)
-    joints = motion.frames_to_joints(frames)
-    relative = joints - joints[..., :1, :]  # the pelvis is joint 0
-    speed = jnp.linalg.norm(jnp.diff(relative, axis=2), axis=-1).mean(axis=-1)  # (B, K, S)
-    beat = on_beat[:, None].astype(speed.dtype)
-    beat_speed = (speed * beat).sum(-1) / jnp.maximum(beat.sum(-1), 1.0)
-    return beat_speed / jnp.maximum(speed.mean(-1), 1e-6)
+from rd_jax.rollout_config import RolloutConfig
 
 
 def step_count(num_frames: int, window: int, stride: int) -> int:
@@ -123,12 +54,7 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
     # the dropout rate is no parameter: sampling may use another rate than training did
     model = RobustDancer(dataclasses.replace(config, dropout=settings.sampling_dropout)
                          if settings.sampling_dropout else config)
-    limits = None
-    if settings.joint_limit_sigmas > 0:
-        if not config.motion_std:
-            raise ValueError("joint limits need the model's motion statistics (data.normalize_motion)")
-        limits = tuple(jnp.asarray(a, jnp.float32) for a in
-                       plausibility.joint_limits(config.motion_mean, config.motion_std, settings.joint_limit_sigmas))
+    limits = corrections.joint_limits(config, settings.joint_limit_sigmas)
     w, m, n = config.window, config.key_window, config.predict
 
     def apply(params, method, *args, rng=None, **kwargs):
@@ -139,34 +65,8 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
 
     candidates, hold = settings.latent_candidates, settings.latent_hold_frames
 
-    def beat_guided_prediction(params, inputs, window, beats, context, rng, held_latent, t):
-        """At a latent draw, `candidates` draws predicted at once and the one whose future
-        slows most on the beats (beat_dip) kept, its latent held; between draws, the held
-        latent's prediction. Candidate 0 is the draw the rollout makes without guidance, kept
-        when no beat falls in the predicted frames. -> (B, 7, 221) prediction, (B, latent)."""
-        batch = window.shape[0]
-
-        def draw(_):
-            keys = [inputs["latent_rng"]] + [jax.random.fold_in(inputs["latent_rng"], k) for k in range(1, candidates)]
-            drawn = jnp.stack([step_latent(config, key, t - w, hold, batch) for key in keys], axis=1)  # (B, K, latent)
-            repeated = jax.tree.map(lambda x: jnp.repeat(x, candidates, axis=0) if x.shape[0] == batch else x,
-                                    (window, beats, context))
-            predicted = apply(params, RobustDancer.predict, *repeated, rng=rng,
-                              latent=drawn.reshape(batch * candidates, -1))
-            predicted = predicted.reshape(batch, candidates, *predicted.shape[1:])
-            previous = jax.lax.dynamic_index_in_dim(window, w - 1, axis=1, keepdims=False)
-            score = beat_dip(feedback_frames(config, predicted), previous, beats[:, w:] == 0)
-            best = jnp.argmin(score, axis=1)  # the first of equals: candidate 0 without a beat
-            rows = jnp.arange(batch)
-            return predicted[rows, best], drawn[rows, best]
-
-        def keep(_):
-            return apply(params, RobustDancer.predict, window, beats, context, rng=rng, latent=held_latent), held_latent
-
-        return jax.lax.cond((t - w) % hold == 0, draw, keep, None)
-
     def step(params, inputs, state, t):
-        frames, keys, values = state["frames"], state["keys"], state["values"]
+        frames, keys, values, latent_rng = state["frames"], state["keys"], state["values"], inputs["latent_rng"]
         rng = jax.random.fold_in(inputs["rng"], t) if stochastic else None
         window = jax.lax.dynamic_slice_in_dim(frames, t - w, w, axis=1)
         beats = jax.lax.dynamic_slice_in_dim(inputs["beats"], t - w, w + n, axis=1)
@@ -179,19 +79,22 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
         frame_mask = (jnp.arange(frames.shape[1]) < t)[None]
         context = model.apply(params, music_term + inputs["motion_term"], keys, values, frame_mask,
                               method=RobustDancer.assemble_context)
+
+        def predict(window, beats, context, latent):
+            return apply(params, RobustDancer.predict, window, beats, context, rng=rng, latent=latent)
+
         if candidates > 1:
-            predicted, latent = beat_guided_prediction(params, inputs, window, beats, context, rng, state["latent"], t)
+            predicted, latent = guidance.guided_prediction(config, predict, window, beats, context, latent_rng,
+                                                           state["latent"], t, candidates=candidates, hold=hold)
             state = {**state, "latent": latent}
         else:
-            latent = None
-            if config.latent_dim:
-                latent = step_latent(config, inputs["latent_rng"], t - w, hold, window.shape[0])
-            predicted = apply(params, RobustDancer.predict, window, beats, context, rng=rng, latent=latent)
+            latent = guidance.step_latent(config, latent_rng, t - w, hold, len(window)) if config.latent_dim else None
+            predicted = predict(window, beats, context, latent)
         new_frames = feedback_frames(config, predicted[:, :stride]).astype(frames.dtype)
         previous = jax.lax.dynamic_index_in_dim(frames, t - 1, axis=1, keepdims=False)
-        new_frames = constrain_frames(new_frames, previous, inputs["floor"], ground=settings.ground,
-                                      plant_feet=settings.plant_feet, upright_deg=settings.upright_deg,
-                                      limits=limits, plant_floor_feet=settings.plant_floor_feet)
+        new_frames = corrections.constrain_frames(
+            new_frames, previous, inputs["floor"], ground=settings.ground, plant_feet=settings.plant_feet,
+            upright_deg=settings.upright_deg, limits=limits, plant_floor_feet=settings.plant_floor_feet)
         frames = jax.lax.dynamic_update_slice_in_dim(frames, new_frames, t, axis=1)
         if config.use_long_history:
             # The keys whose window [j, j + m) ends in a new frame: j = t − m + 1 … t + stride − m.
@@ -274,6 +177,8 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
     """
     config = model.config
     w, n = config.window, config.predict
+    if rng is None and settings.dropout_sampling:
+        rng = jax.random.key(0)
     if not 1 <= stride <= n:
         raise ValueError(f"rollout: stride must be in 1..{n}, got {stride}")
     settings.check_model(config)
@@ -314,13 +219,9 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
     inputs = {"beats": jnp.asarray(beats_padded), "music": jnp.asarray(music_padded),
               "floor": jnp.asarray(floor, jnp.float32), "rng": key, "latent_rng": jax.random.fold_in(key, 0), **terms}
     chunk_starts = tuple(w + chunk * chunk_steps * stride for chunk in range(bucket_steps // chunk_steps))
-    # the fields the program does not read (the caller's beats and rng; the sampling rate of a
-    # deterministic rollout) do not key its cache
     program = _chunk_program(config, stride, chunk_steps, rng is not None, fixed_music,
-                             dataclasses.replace(settings, beat_source="onset", dropout_sampling=False,
-                                                 sampling_dropout=settings.sampling_dropout if rng is not None else 0.0))
-    return RolloutRun(program, state, inputs,
-                      chunk_starts, steps, lengths)
+                             settings.program_settings(rng is not None))
+    return RolloutRun(program, state, inputs, chunk_starts, steps, lengths)
 
 
 def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
@@ -337,13 +238,13 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
       num_frames: int or (B,) ints, 40 < num_frames ≤ T: each dance's length (default T).
       stride: frames kept from each step's 7 predicted frames (1 = SPEC default).
       rng: a jax PRNG key to sample with dropout on in the music encoder and generator at every
-        step (the motion exemplar stays deterministic); None = deterministic.
+        step (the motion exemplar stays deterministic); None = key 0 with settings.dropout_sampling,
+        else deterministic.
       music_exemplar: (B, 40, 32) fixed music exemplar; None = the music [t − 40, t) of each
         step's input frames.
       chunk_steps: bucket size (steps) of the compiled program; one progress update per chunk.
-      settings: the physical constraints of the module docstring and the dropout rate of sampling
-        with `rng` (0: the model's own); its beat_source and dropout_sampling are the caller's to
-        apply (the beats and the rng given here).
+      settings: the corrections, latent guidance and dropout sampling of the module docstring
+        (RolloutConfig); its beat_source names the events `frames_to_next_beat` was built from.
       progress: show a progress bar (on a terminal).
     Returns:
       (B, max(num_frames), 221) float32 frames, seed first; zeros past each dance's length.

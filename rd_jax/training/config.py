@@ -11,8 +11,9 @@ import json
 import pkgutil
 from typing import Sequence
 
-from rd_jax.model.config import ModelConfig, RolloutConfig
+from rd_jax.model.config import ModelConfig
 from rd_jax.model.losses import LossWeights
+from rd_jax.rollout_config import RolloutConfig
 
 
 @dataclasses.dataclass(frozen=True)

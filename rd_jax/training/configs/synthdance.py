@@ -42,8 +42,9 @@ the overrides apply in order).
 """
 import dataclasses
 
-from rd_jax.model.config import RolloutConfig, get_config as get_model_config
+from rd_jax.model.config import get_config as get_model_config
 from rd_jax.model.losses import LossWeights
+from rd_jax.rollout_config import RolloutConfig
 from rd_jax.training.config import DataConfig, TrainConfig
 
 
