@@ -9,7 +9,7 @@ import pytest
 from model_testing import random_inputs, random_params, small_config
 from rd_jax import motion
 from rd_jax.data import music as music_module
-from rd_jax.generation import rollout as rollout_module
+from rd_jax.generation import guidance, rollout as rollout_module
 from rd_jax.model import RobustDancer, losses
 from rd_jax.rollout_config import RolloutConfig
 from rd_jax.model.robust_dancer import latent_draw
@@ -123,7 +123,7 @@ def test_self_fed_window_draws_a_latent_per_call_from_its_key():
 def test_step_latent_holds_each_draw_for_its_frames():
     key = jax.random.key(3)
     config = small_config(latent_dim=LATENT)
-    draws = np.stack([rollout_module.step_latent(config, key, g, 7, 2) for g in range(15)])
+    draws = np.stack([guidance.step_latent(config, key, g, 7, 2) for g in range(15)])
     chex.assert_shape(draws, (15, 2, LATENT))
     for block in (range(0, 7), range(7, 14)):
         np.testing.assert_array_equal(draws[list(block)], np.broadcast_to(draws[block[0]], (7, 2, LATENT)))
@@ -146,7 +146,7 @@ def test_rollout_of_a_latent_model_equals_step_by_step_calls_with_its_latents():
     padded_beats = np.concatenate([beats, np.full((1, 7), 40, np.int32)], axis=1)
     frames = seed
     for t in range(40, frames_total):
-        latent = rollout_module.step_latent(model.config, latent_key, t - 40, hold, 1)
+        latent = latent_draw(model.config, latent_key, (t - 40) // hold, 1)
         prediction = call(frames[:, t - 40:t], padded_beats[:, t - 40:t + 7], music[:, t - 40:t], exemplar,
                           frames, np.ones((1, t), bool), latent=latent)
         frames = np.concatenate([frames, np.asarray(motion.rigid_frames(prediction[:, :1]))], axis=1)
@@ -177,7 +177,7 @@ def test_beat_dip_prefers_the_future_that_slows_on_the_beat():
     dip_off_beat = _frames_with_speeds([0.2, 0.02, 0.2, 0.2, 0.2, 0.2, 0.2])
     steady = _frames_with_speeds([0.2] * 7)
     predicted = np.stack([dip_off_beat[1:], steady[1:], dip_on_beat[1:]])[None]  # (1, 3, 7, 221)
-    score = np.asarray(rollout_module.beat_dip(predicted, dip_on_beat[0][None], on_beat))
+    score = np.asarray(guidance.beat_dip(predicted, dip_on_beat[0][None], on_beat))
     chex.assert_shape(score, (1, 3))
     # the beat frame's speed over the mean speed; a joint turned by a moves 2 sin(a / 2) times its radius
     fast, slow = 2 * np.sin(0.1), 2 * np.sin(0.01)
@@ -185,7 +185,7 @@ def test_beat_dip_prefers_the_future_that_slows_on_the_beat():
     np.testing.assert_allclose(score[0], [fast / mean, 1.0, slow / mean], rtol=1e-4)
     assert np.argmin(score[0]) == 2
     # no beat among the predicted frames: every candidate scores 0, so the first is kept
-    np.testing.assert_array_equal(rollout_module.beat_dip(predicted, dip_on_beat[0][None], np.zeros_like(on_beat)),
+    np.testing.assert_array_equal(guidance.beat_dip(predicted, dip_on_beat[0][None], np.zeros_like(on_beat)),
                                   np.zeros((1, 3)))
 
 

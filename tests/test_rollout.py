@@ -18,10 +18,11 @@ import jax
 import numpy as np
 import pytest
 
+import numpy_corrections as ref
 from model_testing import small_model
 from rd_jax import motion
 from rd_jax.generation import rollout as rollout_module
-from rd_jax.generation.rollout import _chunk_program, constrain_frames, rollout
+from rd_jax.generation.rollout import _chunk_program, rollout
 from rd_jax.model import RobustDancer
 from rd_jax.rollout_config import RolloutConfig
 
@@ -46,10 +47,28 @@ def song():
     return model, params, inputs, call
 
 
+@pytest.fixture(scope="module")
+def conditioned(song):
+    """(model, params, reference call, one song's inputs, statistics) of a model with standardised,
+    horizontally invariant inputs with velocities (rd_jax.model.conditioning); the seed stands 5 m
+    off the origin, far outside the random statistics."""
+    _, _, inputs, _ = song
+    rng = np.random.default_rng(8)
+    stats = dict(motion_mean=tuple(rng.normal(size=221)), motion_std=tuple(rng.uniform(0.05, 2, 221)),
+                 music_mean=tuple(rng.normal(size=32)), music_std=tuple(rng.uniform(0.5, 2, 32)))
+    model, params = small_model(seed=3, root_xz_relative=True, velocity_input=True, **stats)
+    x = one(inputs, 0)
+    x["seed_frames"] = x["seed_frames"] + np.float32(5.0) * np.eye(221, dtype=np.float32)[0]
+    call = jax.jit(lambda params, *args: model.apply(params, *args)["prediction"],
+                   compiler_options={"xla_backend_optimization_level": 0})
+    return model, params, call, x, stats
+
+
 def reference_rollout(call, params, inputs, num_frames, stride=1, music_exemplar=None, beat_cap=40,
                       constrain=None):
     """One song (batch axis of 1): one model call per step with the whole history so far;
-    `constrain(new_frames, previous_frame)` corrects each step's frames before they are kept."""
+    `constrain(new_frames, previous_frame)` (numpy, (1, stride, 221) and (1, 221)) corrects each
+    step's frames before they are kept."""
     beats = np.concatenate([inputs["frames_to_next_beat"][:, :num_frames], np.full((1, 14), beat_cap, np.int32)], 1)
     music = inputs["music_features"]
     frames = inputs["seed_frames"]
@@ -114,29 +133,58 @@ def test_stride_and_fixed_music_exemplar(song):
     np.testing.assert_allclose(frames, expected, rtol=1e-4, atol=1e-4)
 
 
-def test_rollout_settings_constrain_every_frame_as_step_by_step_calls_with_the_same_constraints(song):
-    """RolloutConfig's constraints reach each step: the rollout equals the reference whose every
-    step is corrected by constrain_frames with the same flags, and differs from an unconstrained
-    rollout; the fields the program does not read (beat source, dropout sampling) share its
-    compilation."""
-    model, params, inputs, call = song
+def test_rollout_corrects_every_frame_as_the_numpy_reference_corrects_each_step(conditioned):
+    """RolloutConfig's corrections reach each step: the rollout equals the reference whose every
+    step's frames are corrected by the numpy chain of tests/numpy_corrections.py (joint limits
+    from the model's statistics, upright, planted feet by contact and on the floor, the seed's
+    floor), at stride 1 and at stride 3 (three frames corrected one after the other)."""
+    model, params, call, x, stats = conditioned
+    sigmas = 0.1
+    settings = RolloutConfig(ground=True, plant_feet=True, plant_floor_feet=True, upright_deg=10.0,
+                             joint_limit_sigmas=sigmas)
+    limits = ref.joint_limits(stats["motion_mean"], stats["motion_std"], sigmas)
+    floor = np.stack([ref.joints_of(f) for f in x["seed_frames"][0]])[..., 1].min()
+    flags = dict(ground=True, plant_feet=True, plant_floor_feet=True, upright_deg=10.0, limits=limits)
+    constrain = lambda new, previous: ref.constrain(np.asarray(new)[0], previous[0], floor, **flags)[None].astype(
+        np.float32)
+    corrected = {}
+    for stride in (1, 3):
+        corrected[stride] = rollout(model, params, **x, num_frames=SONG_FRAMES, stride=stride, chunk_steps=CHUNK,
+                                    settings=settings)
+        expected = reference_rollout(call, params, x, SONG_FRAMES, stride=stride, constrain=constrain)
+        np.testing.assert_allclose(corrected[stride], expected, rtol=1e-4, atol=1e-4, err_msg=f"stride {stride}")
+    free = rollout(model, params, **x, num_frames=SONG_FRAMES, chunk_steps=CHUNK)  # the program of the test below
+    assert np.abs(free[0, 40:, :3] - corrected[1][0, 40:, :3]).max() > 1e-2  # the root moved
+    angles = lambda f: np.stack([[np.linalg.norm(ref.log_map(mean.T @ r)) for mean, r in
+                                  zip(limits[0][1:], ref.rotations_of(frame)[1:])] for frame in f[0, 40:]])
+    assert (angles(free) > limits[1][1:] + 1e-2).any()  # the limits had work to do
+    for frames in corrected.values():
+        assert (angles(frames) <= limits[1][1:] + 1e-4).all()
+        assert all(ref.tilt_deg(frame) <= 10.0 + 1e-3 for frame in frames[0, 40:])
+        lowest = np.stack([ref.joints_of(f) for f in frames[0, 40:]])[..., 1].min(axis=1)
+        np.testing.assert_allclose(lowest, floor, atol=1e-4)  # on the seed's floor
+
+
+def test_the_settings_the_program_does_not_read_share_its_compilation(song):
+    """beat_source (the caller's beats) does not key the compiled program; dropout_sampling is
+    sampling with key 0 when no key is given, and the sampling rate keys only stochastic ones."""
+    model, params, inputs, _ = song
     x = one(inputs, 0)
-    settings = RolloutConfig(ground=True, plant_feet=True, upright_deg=10.0)
-    floor = motion.frames_to_joints(x["seed_frames"].astype(np.float64))[..., 1].min(axis=(1, 2))
-    constrain = lambda new, previous: constrain_frames(new, previous, floor.astype(np.float32), ground=True,
-                                                       plant_feet=True, upright_deg=10.0)
-    frames = rollout(model, params, **x, num_frames=SONG_FRAMES, chunk_steps=CHUNK, settings=settings)
-    np.testing.assert_allclose(frames, reference_rollout(call, params, x, SONG_FRAMES, constrain=constrain),
-                               rtol=1e-4, atol=1e-4)
-    lowest = motion.frames_to_joints(frames[0, 40:].astype(np.float64))[..., 1].min(axis=1)
-    np.testing.assert_allclose(lowest, floor[0], atol=1e-4)  # on the seed's floor
-    free = rollout(model, params, **x, num_frames=SONG_FRAMES, chunk_steps=CHUNK)
-    assert np.abs(free[0, 40:] - frames[0, 40:]).max() > 1e-2
+    settings = RolloutConfig(ground=True, upright_deg=10.0)
+    run = lambda s, rng=None: rollout(model, params, **x, num_frames=44, chunk_steps=CHUNK, settings=s, rng=rng)
+    deterministic = run(settings)
     program = _chunk_program(model.config, 1, CHUNK, False, False, settings)
     compiled = program._cache_size()
-    rollout(model, params, **x, num_frames=SONG_FRAMES, chunk_steps=CHUNK,
-            settings=dataclasses.replace(settings, beat_source="beat_track", dropout_sampling=True))
+    np.testing.assert_array_equal(run(dataclasses.replace(settings, beat_source="beat_track", sampling_dropout=0.2)),
+                                  deterministic)
     assert program._cache_size() == compiled
+    assert settings.program_settings(False) == dataclasses.replace(settings, beat_source="beat_track",
+                                                                   dropout_sampling=True).program_settings(False)
+    sampled = run(dataclasses.replace(settings, dropout_sampling=True))
+    np.testing.assert_array_equal(sampled, run(settings, jax.random.key(0)))
+    assert np.abs(sampled - deterministic).max() > 1e-4
+    np.testing.assert_array_equal(run(dataclasses.replace(settings, dropout_sampling=True), jax.random.key(2)),
+                                  run(settings, jax.random.key(2)))  # the caller's key wins
 
 
 def test_dropout_sampling_is_reproducible_per_key(song):
@@ -167,22 +215,13 @@ def test_bad_inputs_are_rejected_with_the_reason(song):
         rollout(model, params, **inputs, stride=8)
 
 
-def test_rollout_of_a_conditioned_model_equals_step_by_step_calls(song):
+def test_rollout_of_a_conditioned_model_equals_step_by_step_calls(conditioned):
     """Standardised, horizontally invariant inputs with velocities (rd_jax.model.conditioning) are applied
     inside the model, so the buffered keys and values built frame by frame still match; the
     seed stands 5 m off the origin, far outside the random statistics."""
-    _, _, inputs, _ = song
-    rng = np.random.default_rng(8)
-    stats = dict(motion_mean=tuple(rng.normal(size=221)), motion_std=tuple(rng.uniform(0.05, 2, 221)),
-                 music_mean=tuple(rng.normal(size=32)), music_std=tuple(rng.uniform(0.5, 2, 32)))
-    model, params = small_model(seed=3, root_xz_relative=True, velocity_input=True, **stats)
-    x = one(inputs, 0)
-    x["seed_frames"] = x["seed_frames"] + np.float32(5.0) * np.eye(221, dtype=np.float32)[0]
-    call = jax.jit(lambda params, *args: model.apply(params, *args)["prediction"],
-                   compiler_options={"xla_backend_optimization_level": 0})
+    model, params, call, x, _ = conditioned
     frames = rollout(model, params, **x, num_frames=SONG_FRAMES, chunk_steps=CHUNK)
     np.testing.assert_allclose(frames, reference_rollout(call, params, x, SONG_FRAMES), rtol=1e-4, atol=1e-4)
-
 
 
 def test_music_window_of_step_t_is_the_paired_exemplar_of_targets_from_t(aist_cache, monkeypatch):
