@@ -1,1 +1,3 @@
-"""Dance generation: the jitted autoregressive rollout and what it conditions on (seed clips, looped music)."""
+"""Dance generation: the jitted autoregressive rollout (rollout), its per-frame physical corrections
+(corrections) and latent beat guidance (guidance), and what it conditions on (inputs: seed clips,
+looped music)."""
