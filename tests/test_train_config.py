@@ -16,6 +16,7 @@ from rd_jax.errors import ConfigError, UserError
 from rd_jax.model import config as model_config_lib
 from rd_jax.model.config import Extensions, ModelConfig, ReleaseVariant, get_config as get_model_config
 from rd_jax.model.losses import LossWeights
+from rd_jax.rollout_config import RolloutConfig
 from rd_jax.training import config as config_lib, state as state_lib, train
 
 BUNDLED_CONFIG = pathlib.Path(__file__).resolve().parents[1] / "rd_jax" / "assets" / "bundled_model" / "config.json"
@@ -70,7 +71,7 @@ def test_paper_preset_follows_the_paper_and_spec():
     # SPEC §1.2 / §1.4: standardised inputs are an option; the paper (and the release) used raw values
     assert (config.data.normalize_motion, config.data.normalize_music) == (False, False)
     # SPEC §4 / paper Sec. 3.3 "we identify the onsets of input music as the beat context"; no corrections
-    assert config.rollout == model_config_lib.RolloutConfig() and config.rollout.beat_source == "onset"
+    assert config.rollout == RolloutConfig() and config.rollout.beat_source == "onset"
     # SPEC §4 "Keep the first of the 7 predicted frames (stride 1)"
     from rd_jax.generation import rollout
     assert inspect.signature(rollout.rollout).parameters["stride"].default == 1

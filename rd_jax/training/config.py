@@ -13,8 +13,9 @@ from typing import Sequence
 
 from rd_jax.errors import ConfigError
 from rd_jax.model import config as model_config
-from rd_jax.model.config import ModelConfig, RolloutConfig, check_range
+from rd_jax.model.config import ModelConfig, check_range
 from rd_jax.model.losses import LossWeights
+from rd_jax.rollout_config import RolloutConfig
 
 
 @dataclasses.dataclass(frozen=True)

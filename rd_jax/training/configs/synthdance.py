@@ -42,8 +42,9 @@ the overrides apply in order).
 """
 import dataclasses
 
-from rd_jax.model.config import Extensions, RolloutConfig, get_config as get_model_config
+from rd_jax.model.config import Extensions, get_config as get_model_config
 from rd_jax.model.losses import LossWeights
+from rd_jax.rollout_config import RolloutConfig
 from rd_jax.training.config import DataConfig, ObjectiveConfig, TrainConfig
 
 
