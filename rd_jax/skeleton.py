@@ -141,25 +141,6 @@ def matrix_to_axis_angle(matrix):
     return quaternion_to_axis_angle(matrix_to_quaternion(matrix))
 
 
-def matrix_to_6d(matrix):
-    """(..., 3, 3) -> (..., 6): the first two columns (Zhou et al. 2019), column by column."""
-    xp = _xp(matrix)
-    m = _float(matrix)
-    return xp.concatenate([m[..., :, 0], m[..., :, 1]], axis=-1)
-
-
-def sixd_to_matrix(sixd):
-    """(..., 6) -> (..., 3, 3) by Gram-Schmidt on the two columns."""
-    xp = _xp(sixd)
-    d = _float(sixd)
-    a1, a2 = d[..., :3], d[..., 3:]
-    b1 = a1 / xp.linalg.norm(a1, axis=-1, keepdims=True)
-    a2 = a2 - xp.sum(b1 * a2, axis=-1, keepdims=True) * b1
-    b2 = a2 / xp.linalg.norm(a2, axis=-1, keepdims=True)
-    b3 = xp.cross(b1, b2)
-    return xp.stack([b1, b2, b3], axis=-1)
-
-
 def orthonormalize(matrix):
     """Nearest rotation (Frobenius norm) to each (..., 3, 3) matrix, via SVD with det fix.
 

@@ -5,6 +5,7 @@ import pytest
 
 from rd_jax import motion, skeleton
 from rd_jax.data import labels
+import slow_references
 
 
 def random_frames(rng, shape, with_contacts=True):
@@ -53,11 +54,11 @@ def test_mirrored_fk_equals_reflected_fk(monkeypatch):
     frames = random_frames(np.random.default_rng(2), (20,))
     # on the real (slightly asymmetric) SMPL skeleton the two agree to within a few cm
     gap = np.abs(motion.frames_to_joints(labels.mirror_frames(frames))
-                 - labels.mirror_joints(motion.frames_to_joints(frames))).max()
+                 - slow_references.mirror_joints(motion.frames_to_joints(frames))).max()
     assert gap < 0.06
     symmetric_skeleton(monkeypatch)
     mirrored_fk = motion.frames_to_joints(labels.mirror_frames(frames))
-    reflected_fk = labels.mirror_joints(motion.frames_to_joints(frames))
+    reflected_fk = slow_references.mirror_joints(motion.frames_to_joints(frames))
     chex.assert_shape(mirrored_fk, (20, 24, 3))
     np.testing.assert_allclose(mirrored_fk, reflected_fk, atol=1e-9)
 

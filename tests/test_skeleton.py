@@ -88,10 +88,9 @@ def test_axis_angle_round_trip_in_jit_float32():
     np.testing.assert_allclose(np.asarray(back), np.asarray(aa), atol=1e-5)
 
 
-def test_sixd_round_trip_and_orthonormalize():
+def test_orthonormalize():
     rng = np.random.default_rng(4)
     rotations = random_rotations(rng, (50,))
-    np.testing.assert_allclose(skeleton.sixd_to_matrix(skeleton.matrix_to_6d(rotations)), rotations, atol=1e-12)
     noisy = rotations + 0.05 * rng.normal(size=rotations.shape)
     fixed = skeleton.orthonormalize(noisy)
     np.testing.assert_allclose(fixed @ np.swapaxes(fixed, -1, -2), np.broadcast_to(np.eye(3), fixed.shape), atol=1e-12)

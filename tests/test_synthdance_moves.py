@@ -5,6 +5,7 @@ import chex
 import numpy as np
 import pytest
 
+import slow_references
 from rd_jax import skeleton
 from rd_jax.synthdance import moves
 from rd_jax.synthdance.styles import STYLES
@@ -21,7 +22,7 @@ def test_joint_limits_are_mirror_symmetric_and_ordered():
                                                                  limits[joint, 1] * moves.MIRROR_SIGN))
     wild = np.random.default_rng(0).normal(0, 3, (5, 24, 3))
     clipped = moves.clip_to_joint_limits(wild)
-    assert moves.within_joint_limits(clipped) and not moves.within_joint_limits(wild)
+    assert slow_references.within_joint_limits(clipped) and not slow_references.within_joint_limits(wild)
 
 
 @pytest.mark.parametrize("power", [1.6, 2.0, 3.5])
@@ -93,7 +94,7 @@ def test_every_style_move_combination_stays_within_joint_limits():
             amounts = {part: style.amount_range[1] * 1.15 for part in moves.BODY_PARTS}
             keys = moves.compose_phrase(style.stance, choice, amounts, rng)
             chex.assert_shape([keys.poses, keys.yaw, keys.travel], [(8, 24, 3), (9,), (9, 2)])
-            assert moves.within_joint_limits(keys.poses), (style.code, choice)
+            assert slow_references.within_joint_limits(keys.poses), (style.code, choice)
             # the phrase hands on whole turns and no net travel, so its repeats line up
             assert abs(np.sin(keys.yaw[-1] / 2)) < 1e-9 and np.allclose(keys.travel[-1], 0)
             # something moves between every pair of consecutive beats: each beat is an accent
@@ -136,11 +137,11 @@ def test_turns_pivot_on_the_supporting_foot_instead_of_sliding_it():
     smpl_poses, translation = moves.render_dance(key_times, keys.poses[beats % 8], yaw,
                                                  np.zeros((len(beats), 2)), 480, 60.0, 1.6)
     joints = skeleton.smpl_poses_to_joints(smpl_poses.astype(np.float64), translation.astype(np.float64))
-    planted = moves.planted_foot_speeds(joints)
+    planted = slow_references.planted_foot_speeds(joints)
     assert len(planted) > 200
     # the reference without pinning: the same body turning about a fixed pelvis position
     fixed_root = translation.astype(np.float64).copy()
     fixed_root[:, [0, 2]] = 0.0
-    sliding = moves.planted_foot_speeds(skeleton.smpl_poses_to_joints(smpl_poses.astype(np.float64), fixed_root))
+    sliding = slow_references.planted_foot_speeds(skeleton.smpl_poses_to_joints(smpl_poses.astype(np.float64), fixed_root))
     assert np.median(planted) < 0.02 and np.percentile(planted, 90) < 0.25
     assert np.percentile(sliding, 90) > 4 * np.percentile(planted, 90)

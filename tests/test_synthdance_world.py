@@ -6,6 +6,7 @@ import chex
 import numpy as np
 import pytest
 
+import slow_references
 from rd_jax import skeleton
 from rd_jax.data import aist, labels
 from rd_jax.data import music as music_features
@@ -160,7 +161,7 @@ def test_bodies_are_plausible(world_dir, manifest, dance_joints):
         feet = joints[:, moves.FOOT_JOINTS, 1]
         np.testing.assert_allclose(feet.min(axis=1), 0.0, atol=0.01, err_msg=name)
         # feet on the floor mostly stay put (the supporting foot is pinned)
-        assert np.median(moves.planted_foot_speeds(joints)) < 0.2, name
+        assert np.median(slow_references.planted_foot_speeds(joints)) < 0.2, name
         assert 0.6 < joints[:, 0, 1].min() and joints[:, 0, 1].max() < 1.05, name
         # hands stay clear of the trunk, knees and ankles of each other
         trunk = joints[:, [0, 3, 6, 9]]

@@ -32,6 +32,12 @@ FOUR_DEVICE_STEPS = 5
 CADENCE = ["--set", "eval_every=20", "--set", "checkpoint_every=20", "--set", "learning_rate=1e-3"]
 
 
+
+def read_metrics(workdir) -> list[dict]:
+    """Every record of `<workdir>/metrics.jsonl`, in order."""
+    path = pathlib.Path(workdir) / workdir_lib.METRICS_FILE
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
 def command(cache_dir, workdir, steps, *extra):
     return [sys.executable, "-m", "rd_jax", "train", "--config", "tiny", "--data", str(cache_dir),
             "--workdir", str(workdir), "--steps", str(steps), *extra]
@@ -56,11 +62,11 @@ def finish(process, timeout=300):
 
 
 def training_records(workdir):
-    return {r["step"]: r for r in train.read_metrics(workdir) if "loss" in r}
+    return {r["step"]: r for r in read_metrics(workdir) if "loss" in r}
 
 
 def validation_records(workdir):
-    return {r["step"]: r for r in train.read_metrics(workdir) if "validation_loss" in r}
+    return {r["step"]: r for r in read_metrics(workdir) if "validation_loss" in r}
 
 
 @pytest.fixture(scope="module")

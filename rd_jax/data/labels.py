@@ -119,12 +119,6 @@ def mirror_frames(frames):
     return frames[..., _MIRROR_INDEX[:dim]] * _MIRROR_SIGN[:dim].astype(frames.dtype)
 
 
-def mirror_joints(joints):
-    """Reflect joint positions in the x = 0 plane and swap left/right: (..., 24, 3) -> same."""
-    joints = np.asarray(joints)
-    return joints[..., skeleton.MIRROR_PERMUTATION, :] * np.array([-1.0, 1.0, 1.0], joints.dtype)
-
-
 def sequence_labels(joints60, fps: float = 60.0, contact_threshold_m_s: float = CONTACT_THRESHOLD_M_S):
     """(T60, 24, 3) source-rate FK joints -> (contacts (T20, 2) bool, beats (T20,) bool) pooled."""
     factor = int(round(fps / motion.FPS))

@@ -74,12 +74,6 @@ def clip_to_joint_limits(axis_angles: np.ndarray) -> np.ndarray:
     return np.clip(axis_angles, JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1])
 
 
-def within_joint_limits(axis_angles: np.ndarray, tolerance: float = 1e-6) -> bool:
-    """Whether every (..., 24, 3) axis-angle component lies inside JOINT_LIMITS."""
-    return bool(np.all(axis_angles >= JOINT_LIMITS[:, 0] - tolerance)
-                and np.all(axis_angles <= JOINT_LIMITS[:, 1] + tolerance))
-
-
 @dataclass
 class PhraseKeys:
     """Key values at the beats of one 8-beat phrase.
@@ -576,16 +570,3 @@ def render_dance(key_times: np.ndarray, key_poses: np.ndarray, key_yaw: np.ndarr
     translation = np.stack([horizontal[:, 0], height, horizontal[:, 1]], axis=-1)
     poses[:, 0] = skeleton.matrix_to_axis_angle(rotations[:, 0])
     return (poses.reshape(num_frames, -1).astype(np.float32), translation.astype(np.float32))
-
-
-def planted_foot_speeds(joints: np.ndarray, fps: float = 60.0, near_floor_m: float = 0.005,
-                        floor_height: float = 0.0) -> np.ndarray:
-    """Foot skating measure: horizontal speeds (m/s) of the ankle/toe joints over every frame
-    pair in which the joint touches the floor (within near_floor_m) at both ends.
-
-    joints (N, 24, 3) FK positions, y up -> (M,) speeds, M = number of such joint-frame pairs.
-    """
-    feet = joints[:, FOOT_JOINTS]
-    touching = feet[:, :, 1] - floor_height < near_floor_m
-    speed = np.linalg.norm(np.diff(feet[:, :, [0, 2]], axis=0), axis=-1) * fps
-    return speed[touching[1:] & touching[:-1]]

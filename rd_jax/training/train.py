@@ -71,12 +71,6 @@ def _tensorboard_writer(workdir: pathlib.Path):
     return SummaryWriter(str(workdir / "tensorboard"))
 
 
-def read_metrics(workdir) -> list[dict]:
-    """Every record of `<workdir>/metrics.jsonl`, in order."""
-    path = pathlib.Path(workdir) / workdir_lib.METRICS_FILE
-    return [json.loads(line) for line in path.read_text().splitlines()]
-
-
 def check_workdir_config(workdir: pathlib.Path, config: dict):
     """A workdir belongs to one run: refuse a config that differs from the one it was started
     with (except the fields that may change on resume, see rd_jax.workdir.RESUMABLE_FIELDS)."""
