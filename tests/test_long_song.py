@@ -1,4 +1,4 @@
-"""A 10-minute dance (12000 frames) from the tiny trained model: finite, never frozen, rigid
+"""A 10-minute dance (12000 frames) from the tiny trained model: finite, its body never frozen, rigid
 rotations fed back, and memory that is the history buffers plus a small constant.
 
 The song is a fixture track repeated to 10 minutes, as the paper's long-term experiment
@@ -53,23 +53,46 @@ def test_fed_back_rotations_are_rigid(long_run):
     np.testing.assert_allclose(np.linalg.det(rotations), 1.0, atol=1e-5)
 
 
-def window_speeds(joints):
-    """(T, 24, 3) joints -> mean joint speed (m/s) of each 20 s window, the last one ending at T."""
-    speed = np.linalg.norm(np.diff(joints, axis=0), axis=-1).mean(axis=-1) * motion.FPS  # (T - 1,)
-    windows = speed[:(FRAMES // WINDOW_FRAMES - 1) * WINDOW_FRAMES].reshape(-1, WINDOW_FRAMES).mean(axis=1)
+# Mean root-relative joint speed (m/s) below which a 20 s window counts as a frozen body: a body
+# held still is 0 to float rounding; the tiny 20-step model of this test moves ~2-3 mm/s.
+FROZEN_M_S = 1e-3
+
+
+def body_window_speeds(joints):
+    """(T, 24, 3) joints -> mean root-relative joint speed (m/s) of each 20 s window, the last one
+    ending at T: the body's own motion, without the root's travel (a gliding statue scores 0)."""
+    body = joints - joints[:, :1]
+    speed = np.linalg.norm(np.diff(body, axis=0), axis=-1).mean(axis=-1) * motion.FPS  # (T - 1,)
+    windows = speed[:(len(joints) // WINDOW_FRAMES - 1) * WINDOW_FRAMES].reshape(-1, WINDOW_FRAMES).mean(axis=1)
     return np.append(windows, speed[-WINDOW_FRAMES:].mean())
 
 
-def test_joint_speed_never_dies_out(long_run):
-    """The issue's criterion: every 20 s window's mean joint speed within 3x of the first one.
+def body_keeps_moving(joints) -> bool:
+    """The issue's criterion on the body: every 20 s window's mean root-relative joint speed is
+    above FROZEN_M_S and within 3x of the first window's."""
+    windows = body_window_speeds(joints)
+    ratio = windows / max(windows[0], 1e-12)
+    return bool(windows.min() > FROZEN_M_S and ratio.min() > 1 / 3 and ratio.max() < 3)
 
-    On world joints this includes the root's travel; `experiments/long_song.py` also prints
-    the root-relative (body) speed, which this criterion does not constrain.
-    """
-    windows = window_speeds(motion.frames_to_joints(long_run["dance"][0].astype(np.float64)))
+
+def test_joint_speed_never_dies_out(long_run):
+    joints = motion.frames_to_joints(long_run["dance"][0].astype(np.float64))
+    windows = body_window_speeds(joints)
     chex.assert_shape(windows, (FRAMES // WINDOW_FRAMES,))
-    ratio = windows / windows[0]
-    assert ratio.min() > 1 / 3 and ratio.max() < 3, np.round(windows, 3)
+    assert body_keeps_moving(joints), np.round(windows, 4)
+
+
+def test_the_criterion_fails_a_frozen_body_that_glides_and_passes_a_dancing_one():
+    """A statue carried across the floor (every joint moving at 1 m/s, the body still) fails;
+    the same pose with a limb swinging at a steady pace passes."""
+    t = np.arange(FRAMES) / motion.FPS
+    pose = np.random.default_rng(0).normal(scale=0.3, size=(24, 3))
+    glide = pose[None] + np.stack([t, 0 * t, 0 * t], axis=-1)[:, None, :]
+    assert np.linalg.norm(np.diff(glide, axis=0), axis=-1).mean() * motion.FPS == pytest.approx(1.0)
+    assert not body_keeps_moving(glide)
+    dancing = glide.copy()
+    dancing[:, 20] += 0.5 * np.stack([np.sin(2 * np.pi * t), np.cos(2 * np.pi * t), 0 * t], axis=-1)
+    assert body_keeps_moving(dancing)
 
 
 def test_memory_is_the_history_buffers_plus_a_small_constant(long_run):
