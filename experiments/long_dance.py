@@ -5,7 +5,7 @@ long-dance measure (rd_jax.evaluation.long_dance) with its pass/fail against iss
         [--model WORKDIR] [--out runs/long_dance] [--video] [--json OUT.json]
         [--beats onset|beat_track] [--[no-]ground] [--[no-]plant-feet] [--[no-]plant-floor-feet] [--[no-]dropout-sampling]
 
-For each song the demo's own code (rd_jax.cli.demo.make_demo) loops or cuts it to --seconds,
+For each song the demo's own code (rd_jax.demo.make_demo) loops or cuts it to --seconds,
 generates with the model (default: the bundled one) in the demo's style choice (GENRE, else
 the music id's genre, else the model's first style) and computes the beat_track beats of the
 looped audio (the rollout flags are the demo's, default the model's rollout config);
@@ -45,11 +45,11 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # run from anywhere
 
+from rd_jax import demo  # noqa: E402
 from rd_jax.bundled import BUNDLED_MODEL  # noqa: E402
-from rd_jax.cli import demo  # noqa: E402
-from rd_jax.cli.generate import add_rollout_arguments  # noqa: E402
 from rd_jax.data.files import atomic_write_json  # noqa: E402
 from rd_jax.evaluation import long_dance  # noqa: E402
+from rd_jax.generation import options  # noqa: E402
 
 
 def mix_tracks(out: pathlib.Path, tracks) -> pathlib.Path:
@@ -72,24 +72,12 @@ def parse_song(text: str):
     return (pathlib.Path(path), genre) if sep and len(genre) <= 12 and "/" not in genre else (pathlib.Path(text), None)
 
 
-ROLLOUT_ARGUMENTS = ("beats", "ground", "plant_feet", "plant_floor_feet", "dropout_sampling", "sampling_dropout", "joint_limits", "upright",
-                     "latent_candidates")
-
-
 def measure_song(model: pathlib.Path, path: pathlib.Path, genre, seconds: float, out: pathlib.Path,
                  video: bool, rollout=None, step: str = "latest") -> dict:
-    """The demo on one song (rollout: {argument: value} of the demo's rollout flags, None = the
-    model's defaults) -> the song's measures and pass/fail."""
-    parser = argparse.ArgumentParser()
-    demo.add_arguments(parser)
-    arguments = ["--music", str(path), "--seconds", repr(seconds), "--out", str(out), "--model", str(model),
-                 "--step", step]
-    if genre:
-        arguments += ["--style", genre]
-    demo_args = parser.parse_args(arguments)
-    for name, value in (rollout or {}).items():
-        setattr(demo_args, name, value)
-    result = demo.make_demo(demo_args, formats=("joints", "mp4") if video else ("joints",))
+    """The demo on one song (rollout: {RolloutConfig field: value} of the rollout flags given,
+    None = the model's defaults) -> the song's measures and pass/fail."""
+    result = demo.make_demo(model, music=path, style=genre or None, seconds=seconds, out=out, step=step,
+                            rollout=rollout, formats=("joints", "mp4") if video else ("joints",))
     measures = long_dance.long_dance_measures(result.joints, np.flatnonzero(result.music_beats))
     return {"music": str(path), "style": result.style, "files": {k: str(v) for k, v in result.paths.items()},
             "measures": measures, "passes": long_dance.passes(measures)}
@@ -105,7 +93,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/long_dance"))
     parser.add_argument("--video", action="store_true", help="also write the mp4")
     parser.add_argument("--json", type=pathlib.Path)
-    add_rollout_arguments(parser)
+    options.add_rollout_arguments(parser)
     parser.add_argument("--mix", nargs="+", type=pathlib.Path, metavar=("OUT", "IN"),
                         help="only write OUT.wav as the sum of the IN tracks and exit")
     args = parser.parse_args(argv)
@@ -114,8 +102,9 @@ def main(argv=None) -> int:
         return 0
     if not args.music:
         parser.error("--music is required")
-    rollout = {name: getattr(args, name) for name in ROLLOUT_ARGUMENTS if getattr(args, name) is not None}
-    report = {"model": str(args.model), "step": args.step, "seconds": args.seconds, "rollout_flags": rollout,
+    rollout = options.rollout_overrides(args)
+    flags = {flag: getattr(args, flag) for flag in options.ROLLOUT_FLAGS if getattr(args, flag) is not None}
+    report = {"model": str(args.model), "step": args.step, "seconds": args.seconds, "rollout_flags": flags,
               "targets": long_dance.TARGETS, "songs": []}
     for text in args.music:
         path, genre = parse_song(text)

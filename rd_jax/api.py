@@ -10,29 +10,29 @@
 
 Every command of the command line is this API plus argument parsing and printing. Bad input
 raises rd_jax.errors.UserError (DataError, ExportError and CheckpointError are kinds of it)
-with the one-line message the command line prints.
+with the one-line message the command line prints; every function checks its arguments first
+(ArgumentError, a UserError, naming the argument, what it got and what it takes).
 """
 from __future__ import annotations
 
 import dataclasses
 import pathlib
-import warnings
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
 from rd_jax import motion, workdir as workdir_lib
 from rd_jax.bundled import BUNDLED_MODEL
 from rd_jax.data import labels, seeds
-from rd_jax.data.music import analyze_music, check_beat_source
-from rd_jax.errors import UserError, plural
+from rd_jax.data.music import check_beat_source
+from rd_jax.errors import ArgumentError, CheckpointError, UserError
 from rd_jax.evaluation import inputs as evaluation_inputs, protocols, scoring
 from rd_jax.export import FORMATS, check_output_directory, output_paths, write_outputs
 from rd_jax.export.motion_files import check_motion_array, read_motion
-from rd_jax.generation import inputs, rollout
+from rd_jax.generation import inputs, planning, rollout
+from rd_jax.generation.planning import Music
 from rd_jax.model import ModelConfig, RobustDancer
 from rd_jax.model.config import RolloutConfig
-from rd_jax.progress import progress_bar
 from rd_jax.training.config import field_defaults
 
 SEED_EXTENSIONS = (".npy", ".pkl", ".bvh")
@@ -73,24 +73,35 @@ def load_model(path="bundled", step="best") -> Model:
     """A training workdir, or "bundled" (the model that ships with rd_jax) -> Model.
 
     step: "best" (lowest validation loss, else the latest), "latest" or a step number.
-    Raises CheckpointError when the workdir holds no usable checkpoint, UserError for a
-    malformed style_seeds.npz.
+    Raises CheckpointError when the workdir holds no usable checkpoint (a damaged file
+    included), UserError for a malformed style_seeds.npz.
     """
-    workdir = BUNDLED_MODEL if str(path) == "bundled" else pathlib.Path(path)
-    loaded = workdir_lib.load_checkpoint_for_inference(workdir, str(step), config_defaults=field_defaults())
+    workdir = BUNDLED_MODEL if str(path) == "bundled" else planning.check_path(path, "path", "a training workdir")
+    _check_step(step)
+    loaded = load_checkpoint(workdir, str(step))
     seeds_path = workdir / seeds.STYLE_SEEDS_FILE
     stored = seeds.load_style_seeds(seeds_path) if seeds_path.is_file() else None
     return Model(loaded.model_config, loaded.params, loaded.step, workdir, stored, loaded.config)
 
 
-class Music(NamedTuple):
-    """A song's conditioning at 20 fps, as music_features returns it."""
-    features: np.ndarray      # (T, 32) float32: 20 MFCC and 12 chroma (CENS) per frame
-    onset_frames: np.ndarray  # (K,) int64 onsets: the paper's beat events
-    beat_frames: np.ndarray   # (M,) int64 librosa beat_track beats
-    duration_s: float
-    name: str                 # names the dances made to it ("mBR0" for mBR0.wav)
-    path: pathlib.Path | None  # the audio, muxed into saved mp4s (None: silent mp4)
+def _check_step(step):
+    text = str(step)
+    if isinstance(step, bool) or not (isinstance(step, (str, int)) and (text in ("best", "latest") or text.isdigit())):
+        raise ArgumentError(f'step must be "best", "latest" or a step number, got {step!r}')
+
+
+def load_checkpoint(workdir, step: str = "best") -> workdir_lib.InferenceCheckpoint:
+    """workdir.load_checkpoint_for_inference, with a checkpoint file that cannot be read (truncated,
+    corrupt) as one CheckpointError naming it instead of the storage library's error."""
+    try:
+        return workdir_lib.load_checkpoint_for_inference(workdir, step, config_defaults=field_defaults())
+    except UserError:
+        raise
+    except Exception as error:  # orbax / TensorStore: a bare Exception whose cause names the file
+        cause = error.__cause__ or error.__context__ or error
+        first = str(cause).strip().splitlines()[0] if str(cause).strip() else type(cause).__name__
+        raise CheckpointError(f"{workdir}: a checkpoint file is damaged and cannot be read ({first[:400]}); "
+                              "restore the workdir or choose another --step") from None
 
 
 def music_features(path) -> Music:
@@ -98,10 +109,7 @@ def music_features(path) -> Music:
 
     Raises DataError naming the file when it is missing, undecodable, silent or under 2 s.
     """
-    path = pathlib.Path(path)
-    analysis = analyze_music(path)
-    return Music(analysis.features, analysis.onset_frames, analysis.beat_frames, analysis.duration_s,
-                 path.stem, path)
+    return planning.music_features(path)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,15 +144,6 @@ def load_seed_motion(seed_motion, contact_threshold_m_s: float = labels.CONTACT_
     return inputs.seed_clip(pose, fps, name, contact_threshold_m_s, min_frames)
 
 
-class _Song(NamedTuple):
-    music: Music
-    style: str | None
-    num_frames: int                       # T: seed included
-    conditioning: inputs.SongConditioning
-    seed_frames: np.ndarray               # (samples, W, 221)
-    motion_exemplars: np.ndarray          # (samples, W, 221)
-
-
 def choose_style(model: Model, song, style=None, song_style: str | None = None) -> seeds.StyleChoice:
     """The style `song` (an audio path or a Music) dances in from stored seeds: `style` (a genre
     code or name), else its own (`song_style`, or the genre of the AIST++ music id it is named
@@ -152,77 +151,65 @@ def choose_style(model: Model, song, style=None, song_style: str | None = None) 
     (rd_jax.data.seeds.choose_style, the rule of `generate` and `demo`). UserError when the
     model has no stored seeds of the style chosen.
     """
-    if isinstance(song, Music):
-        song = song.path if song.path is not None else song.name
-    stored = model.stored_seeds()
-    choice = seeds.choose_style(style, song, stored.genres, song_style)
-    stored.for_genre(choice.style)  # UserError when there is no seed of that style
-    return choice
-
-
-def _song_styles(model: Model, songs: list, style, seeded: bool) -> list:
-    """One genre code (or None: a seed clip that is its own exemplar) per song, as `generate`
-    documents; a note on a style that is not the song's own is a warning."""
-    if style is None or isinstance(style, str):
-        styles = [style] * len(songs)
-    else:
-        styles = list(style)
-        if len(styles) != len(songs):
-            raise UserError(f"style: {plural(len(styles), 'style')} for {plural(len(songs), 'song')}")
-    choices = [None if requested is None and seeded else choose_style(model, song, requested)
-               for requested, song in zip(styles, songs)]
-    for choice in choices:
-        if choice is not None and choice.note:
-            warnings.warn(choice.note, stacklevel=3)
-    return [None if choice is None else choice.style for choice in choices]
-
-
-def _song_name(song) -> str:
-    return song.name if isinstance(song, Music) else pathlib.Path(song).stem
+    return planning.choose_style(model.style_seeds, model.workdir / seeds.STYLE_SEEDS_FILE, song, style, song_style)
 
 
 def generate(model: Model, music, *, seconds: float | None = None, style=None, seed_motion=None,
              samples: int = 1, beats: str | None = None, rollout_config: RolloutConfig | None = None,
-             key=None, per_song_batches: bool = False,
-             progress: bool = True) -> Dances:
-    """Dances for songs (SPEC §4), all of them from one jitted batched rollout.
+             key=None, per_song_batches: bool = False, progress: bool = True) -> Dances:
+    """Dances for songs (SPEC §4) from one jitted batched rollout (rd_jax.generation.planning).
 
     Args:
-      model: a Model (load_model).
-      music: a song or a list of songs, each an audio path or a Music (music_features).
+      model: a Model (load_model). music: a song or a list of songs, each an audio path or a Music.
       seconds: length of every dance including the seed; None: each song's own length. A
         dance longer than its song loops the music (features and beat events).
       style: a genre code or name for every song, or a list with one per song. None: the genre
         of a song named after an AIST++ music id (mBR0.wav -> Break) when the model has
-        stored seeds of it, else the model's first style, with a warning that says so
+        stored seeds of it, else the model's first style, with a Note warning that says so
         (choose_style); with `seed_motion` and no style the seed clip is its own motion exemplar.
       seed_motion: None (stored seeds of the style), a motion file (.npy 20 fps frame vectors,
         AIST++ .pkl, SMPL-skeleton .bvh) or a (T, 219|221) array at 20 fps.
-      samples: dances per song. The model runs without dropout, so samples differ by seed and
-        motion exemplar: sample i takes stored seed i (mod K) of the style and its exemplar,
-        or with `seed_motion` the i-th of `samples` evenly spaced windows of the clip.
-      beats: the music events behind the beat context, "onset" (the paper) or "beat_track";
-        None: the rollout config's.
-      rollout_config: beat source, physical constraints and dropout sampling (RolloutConfig);
-        None: the model's own (Model.rollout: SPEC §4 unless its preset says otherwise).
-      key: a jax PRNG key for dropout sampling; None: key 0 when the rollout config samples,
-        else no sampling.
-      per_song_batches: one rollout per song (batch = samples) instead of one for all: what
-        the `generate` command does, so that its files repeat earlier runs bit for bit (XLA's
-        float rounding depends on the batch size and on the longest song in it; the dances
-        agree to that rounding, which a long rollout amplifies).
+      samples: dances per song, differing by seed and motion exemplar (no dropout): sample i
+        takes stored seed i (mod K) of the style and its exemplar, or with `seed_motion` the
+        i-th of `samples` evenly spaced windows of the clip.
+      beats: the music events of the beat context, "onset" (the paper) or "beat_track"; None:
+        the rollout config's. rollout_config: a RolloutConfig; None: Model.rollout.
+      key: a jax PRNG key for dropout sampling; None: key 0 when the rollout config samples.
+      per_song_batches: one rollout per song (batch = samples), as the `generate` command does so
+        its files repeat earlier runs bit for bit (XLA's rounding depends on the batch and its
+        longest song). A request too large for memory in one batch is rolled out in several.
       progress: show progress bars (on a terminal).
-    Returns:
-      Dances; the first W (= model.config.window) frames of each are its seed.
-    Every input is checked before anything is generated.
+    Returns Dances; the first W (= model.config.window) frames of each are its seed. Every
+    input is checked (ArgumentError, a UserError, naming it) before anything is generated.
     """
-    songs = [music] if isinstance(music, (str, pathlib.Path, Music)) else list(music)
-    if not songs:
-        raise UserError("music: no song given")
-    if samples < 1:
-        raise UserError(f"--samples must be at least 1, got {samples}")
-    if seconds is not None and not seconds > 0:
-        raise UserError(f"--seconds must be positive, got {seconds}")
+    _expect(model, Model, "model", "a Model (rd_jax.load_model)")
+    songs = planning.song_list(music)
+    planning.check_request(samples=samples, seconds=seconds, key=key)
+    settings, key = _rollout_settings(model, rollout_config, beats, key)
+    config, stored = model.config, model.style_seeds
+    styles = planning.song_styles(stored, model.workdir / seeds.STYLE_SEEDS_FILE, songs, style,
+                                  seeded=seed_motion is not None)
+    seed_clip = None if seed_motion is None else load_seed_motion(seed_motion, planning.contact_threshold(stored),
+                                                                  config.window)
+    plan = planning.plan_songs(config, stored, songs, styles, seed_clip, samples=samples, seconds=seconds,
+                               beats=settings.beat_source, per_song_batches=per_song_batches, progress=progress)
+    generated = np.zeros((len(plan.lengths), plan.lengths.max(), config.frame_dim), np.float32)
+    for batch in plan.batches:
+        dances = rollout.rollout(model.module, {"params": model.params}, **plan.batch_inputs(batch, config),
+                                 rng=key, settings=settings, progress=progress)
+        generated[plan.batch_rows(batch), :dances.shape[1]] = dances
+    return _dances(plan, generated)
+
+
+def _expect(value, kind, name: str, takes: str):
+    if not isinstance(value, kind):
+        raise ArgumentError(f"{name} must be {takes}, got {planning._shown(value)}")
+
+
+def _rollout_settings(model: Model, rollout_config, beats, key):
+    """The rollout config `generate` runs (its `beats` applied) and the key it samples with."""
+    if rollout_config is not None:
+        _expect(rollout_config, RolloutConfig, "rollout_config", "a RolloutConfig or None")
     settings = model.rollout if rollout_config is None else rollout_config
     if beats is not None:
         settings = dataclasses.replace(settings, beat_source=beats)
@@ -231,86 +218,45 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
     if key is None and settings.dropout_sampling:
         import jax
         key = jax.random.key(0)
-    config, window = model.config, model.config.window
-    styles = _song_styles(model, songs, style, seeded=seed_motion is not None)
-    stored = model.style_seeds
-    seed_clip = None
-    if seed_motion is not None:
-        threshold = stored.contact_threshold_m_s if stored is not None else labels.CONTACT_THRESHOLD_M_S
-        seed_clip = load_seed_motion(seed_motion, threshold, window)
-    named = {}
-    for song in songs:
-        name = _song_name(song)
-        if name in named:
-            raise UserError(f"{song} and {named[name]} would write the same output files")
-        named[name] = song
+    return settings, key
 
-    planned = []
-    for song, song_style in progress_bar(list(zip(songs, styles)), enabled=progress and len(songs) > 1,
-                                         desc="analyse music", unit="song"):
-        song = song if isinstance(song, Music) else music_features(song)
-        where = song.path if song.path is not None else song.name
-        num_frames = len(song.features) if seconds is None else int(round(seconds * motion.FPS))
-        if num_frames <= window:
-            cause = "the song's length" if seconds is None else f"--seconds {seconds:g}"
-            raise UserError(f"{where}: the dance would have {plural(num_frames, 'frame')} ({cause}); it must be "
-                            f"longer than its {window}-frame seed")
-        conditioning = inputs.loop_music(song, num_frames, beats, config.beat_cap)
-        seed_frames, exemplars = inputs.seeds_and_exemplars(song_style, samples, seed_clip, stored, window)
-        planned.append(_Song(song, song_style, num_frames, conditioning, seed_frames, exemplars))
-    first = planned[0]
-    distinct = len({(s.tobytes(), e.tobytes()) for s, e in zip(first.seed_frames, first.motion_exemplars)})
-    if distinct < samples:
-        warnings.warn(f"only {plural(distinct, 'distinct seed')} for the {samples} samples per song: the model "
-                      "is deterministic, so some dances repeat (use a longer --seed-motion)")
 
-    lengths = np.repeat([song.num_frames for song in planned], samples)
-    batches = [[song] for song in planned] if per_song_batches else [planned]
-    generated = np.zeros((len(lengths), lengths.max(), config.frame_dim), np.float32)
-    first_row = 0
-    for batch in batches:
-        dances = _roll_out(model, batch, samples, key, settings, progress)
-        generated[first_row:first_row + len(dances), :dances.shape[1]] = dances
-        first_row += len(dances)
+def _dances(plan: planning.Plan, generated: np.ndarray) -> Dances:
+    """Rolled-out frames (N, T, 221) of a plan -> Dances, with the joints write_outputs computes."""
+    lengths, samples = plan.lengths, plan.samples
     joints = np.zeros(generated.shape[:2] + (24, 3), np.float32)
     for index, length in enumerate(lengths):  # as rd_jax.export.write_outputs computes them
         pose = motion.rigid_frames(generated[index, :length].astype(np.float64))[:, :motion.POSE_DIM]
         joints[index, :length] = motion.frames_to_joints(pose)
     names = [song.music.name if samples == 1 else f"{song.music.name}_sample{i}"
-             for song in planned for i in range(samples)]
-    per_dance = lambda value: tuple(value(song) for song in planned for _ in range(samples))
+             for song in plan.songs for i in range(samples)]
     return Dances(generated[..., :motion.POSE_DIM], generated[..., motion.POSE_DIM:], joints, lengths,
-                  tuple(names), per_dance(lambda song: song.music.name), per_dance(lambda song: song.style),
-                  per_dance(lambda song: song.music.path))
+                  tuple(names), plan.per_dance(lambda song: song.music.name), plan.per_dance(lambda song: song.style),
+                  plan.per_dance(lambda song: song.music.path))
 
 
-def _roll_out(model: Model, songs: list[_Song], samples: int, key, settings: RolloutConfig,
-              progress: bool) -> np.ndarray:
-    """The dances of `songs` (song-major) from one rollout -> (N, max frames, 221), zero-padded."""
-    lengths = np.repeat([song.num_frames for song in songs], samples)
-    features = np.zeros((len(lengths), lengths.max(), model.config.music_dim), np.float32)
-    frames_to_next_beat = np.full((len(lengths), lengths.max()), model.config.beat_cap, np.int32)
-    for index, song in enumerate(songs):
-        rows = slice(index * samples, (index + 1) * samples)
-        features[rows, :song.num_frames] = song.conditioning.features
-        frames_to_next_beat[rows, :song.num_frames] = song.conditioning.frames_to_next_beat
-    return rollout.rollout(model.module, {"params": model.params}, np.concatenate([song.seed_frames for song in songs]),
-                           features, frames_to_next_beat, np.concatenate([song.motion_exemplars for song in songs]),
-                           lengths, rng=key, settings=settings, progress=progress)
-
-
-def check_save(out_dir, formats=FORMATS):
-    """UserError when `save` could not write `formats` into `out_dir` (nothing is created)."""
+def check_save(out_dir, formats=FORMATS) -> tuple[pathlib.Path, tuple[str, ...]]:
+    """UserError when `save` could not write `formats` into `out_dir` (nothing is created);
+    -> (out_dir, formats) as save takes them."""
+    out_dir = planning.check_path(out_dir, "out_dir", "a folder to write into")
+    names = ", ".join(FORMATS)
+    if isinstance(formats, str) or not isinstance(formats, (list, tuple, set, frozenset)) or \
+            not all(isinstance(name, str) for name in formats):
+        raise ArgumentError(f"formats must be a list of output format names ({names}), got {planning._shown(formats)}")
+    if not formats:
+        raise ArgumentError(f"formats is empty: give at least one of {names}")
+    formats = tuple(formats)
     output_paths("dance", formats)  # ExportError for unknown names
     check_output_directory(out_dir)
+    return out_dir, formats
 
 
 def save(dances: Dances, out_dir, formats=FORMATS, *, lock_feet: bool = False,
          progress: bool = True) -> list[dict[str, pathlib.Path]]:
     """Write every dance as `<out_dir>/<name>.<ext>` (rd_jax.export.write_outputs: pkl, npy,
     joints, bvh, mp4 with its song muxed in) -> per dance, format -> path written."""
-    formats, out_dir = tuple(formats), pathlib.Path(out_dir)
-    check_save(out_dir, formats)
+    _expect(dances, Dances, "dances", "Dances (rd_jax.generate)")
+    out_dir, formats = check_save(out_dir, formats)
     written = []
     for index, name in enumerate(dances.names):
         length = dances.lengths[index]
@@ -348,6 +294,11 @@ def evaluate(pred, gt, protocol="robustdancer", *, gt_split=None, music_dir=None
       dances, the files not scored; the generated dances shorter than the protocol's crop)
       and every metric. Dances shorter than the crop also give a warning.
     """
+    if not isinstance(pred, Dances):
+        planning.check_path(pred, "pred", "Dances (rd_jax.generate) or a folder of generated motion files")
+    planning.check_path(gt, "gt", "a folder of ground-truth motion files or the AIST++ root")
+    _expect(protocol, (str, protocols.Protocol), "protocol", f"a protocol name ({', '.join(protocols.PROTOCOLS)}) "
+            "or a rd_jax.evaluation.protocols.Protocol")
     protocol = protocols.get_protocol(protocol) if isinstance(protocol, str) else protocol
     if isinstance(pred, Dances):
         pred = [evaluation_inputs.GeneratedMotion(name, pred.joints[i, :pred.lengths[i]], pred.fps)

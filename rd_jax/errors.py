@@ -11,6 +11,16 @@ class UserError(Exception):
     """Bad input from the user: printed as one clear line, exit status 2, no traceback."""
 
 
+class ArgumentError(UserError, ValueError):
+    """An argument a public function cannot take; the message names the argument, what it got
+    and what it takes."""
+
+
+class Note(UserWarning):
+    """A note for the user, not a problem (such as the style a song dances in when its own is
+    not available); the command line prints it as one `note:` line."""
+
+
 class DataError(UserError, ValueError):
     """A data file is missing, unreadable or malformed; the message names the file."""
 

@@ -15,11 +15,12 @@ import functools
 import jax
 import numpy as np
 
-from rd_jax import motion, workdir as workdir_lib
-from rd_jax.generation import rollout
+from rd_jax import api, motion
+from rd_jax.errors import ArgumentError
+from rd_jax.generation import planning, rollout
 from rd_jax.model import ModelConfig, RobustDancer
 from rd_jax.training import objective
-from rd_jax.training.config import field_defaults, get_preset
+from rd_jax.training.config import get_preset
 
 BATCH_KEYS = ("targets", "beats", "styles", "contexts", "style_music", "same_style_music", "other_style_music")
 LOSS_NAMES = {"loss": "total", "l2_loss": "rotation", "root_loss": "root", "contact_loss": "contact",
@@ -29,18 +30,26 @@ LOSS_NAMES = {"loss": "total", "l2_loss": "rotation", "root_loss": "root", "cont
 def load_released(workdir):
     """(RobustDancer, params) of a workdir written by `import-release` (or any training workdir:
     its best checkpoint); params is the "params" collection. CheckpointError (a UserError)
-    when it holds no usable checkpoint."""
-    loaded = workdir_lib.load_checkpoint_for_inference(workdir, config_defaults=field_defaults())
+    when it holds no usable checkpoint (a damaged file included)."""
+    workdir = planning.check_path(workdir, "workdir", "a workdir written by import-release")
+    loaded = api.load_checkpoint(workdir)
     return RobustDancer(loaded.model_config), loaded.params
 
 
 def _array(batch, name, ndim, dtype=np.float32):
     array = np.asarray(batch[name])
-    if array.ndim != ndim:
-        raise ValueError(f"{name} must have {ndim} dimensions, got shape {array.shape}")
+    if array.ndim != ndim or not np.issubdtype(array.dtype, np.number):
+        raise ArgumentError(f"{name} must be a numeric array of {ndim} dimensions, got shape {array.shape} {array.dtype}")
     if np.issubdtype(array.dtype, np.floating) and not np.isfinite(array).all():
-        raise ValueError(f"{name} contains NaN or infinite values")
+        raise ArgumentError(f"{name} contains NaN or infinite values")
     return array.astype(dtype)
+
+
+def _check_model(model, params):
+    if not isinstance(model, RobustDancer):
+        raise ArgumentError(f"model must be the RobustDancer of load_released, got {planning._shown(model)}")
+    if not isinstance(params, dict) and not hasattr(params, "keys"):
+        raise ArgumentError(f"params must be the parameter tree of load_released, got {planning._shown(params)}")
 
 
 @functools.lru_cache(maxsize=8)
@@ -60,9 +69,12 @@ def released_forward(model: RobustDancer, params, batch: dict) -> dict:
     -> {"pred": (B, 7, 221), "loss", "l2_loss", "root_loss", "contact_loss", "triplet_loss"}
     as float32 numpy arrays (the losses 0-d).
     """
+    _check_model(model, params)
+    if not hasattr(batch, "keys"):
+        raise ArgumentError(f"batch must be a dict of arrays ({', '.join(BATCH_KEYS)}), got {planning._shown(batch)}")
     missing = [k for k in BATCH_KEYS if k not in batch]
     if missing:
-        raise ValueError(f"batch lacks {', '.join(missing)}")
+        raise ArgumentError(f"batch lacks {', '.join(missing)}")
     c = model.config
     arrays = {k: _array(batch, k, 2 if k == "beats" else 3, np.int32 if k == "beats" else np.float32)
               for k in BATCH_KEYS}
@@ -72,10 +84,10 @@ def released_forward(model: RobustDancer, params, batch: dict) -> dict:
               "same_style_music": (size, c.window, c.music_dim), "other_style_music": (size, c.window, c.music_dim)}
     for name, shape in shapes.items():
         if arrays[name].shape != shape:
-            raise ValueError(f"{name} must have shape {shape}, got {arrays[name].shape}")
+            raise ArgumentError(f"{name} must have shape {shape}, got {arrays[name].shape}")
     history = arrays["contexts"]
     if history.shape[0] != size or history.shape[2] != c.frame_dim or history.shape[1] < c.key_window + c.predict:
-        raise ValueError(f"contexts must have shape ({size}, H >= {c.key_window + c.predict}, {c.frame_dim}), "
+        raise ArgumentError(f"contexts must have shape ({size}, H >= {c.key_window + c.predict}, {c.frame_dim}), "
                          f"got {history.shape}")
     sampler_batch = {"motion": arrays["targets"], "beats": arrays["beats"], "motion_exemplar": arrays["styles"],
                      "music_exemplar": arrays["style_music"], "music_positive": arrays["same_style_music"],
@@ -98,14 +110,21 @@ def released_generate(model: RobustDancer, params, seed, beats, music, style) ->
     the whole history, and feeds its first predicted frame back unchanged, contacts included.
     -> (B, 40 + steps, 219): the seed and the generated frames without contacts.
     """
+    _check_model(model, params)
     c = model.config
-    music = np.asarray(music, np.float32)
-    if music.ndim != 3 or music.shape[1] < c.window or music.shape[2] != c.music_dim:
-        raise ValueError(f"music must have shape (B, >= {c.window}, {c.music_dim}), got {music.shape}")
+    music = _array({"music": music}, "music", 3)
+    if music.shape[1] < c.window or music.shape[2] != c.music_dim:
+        raise ArgumentError(f"music must have shape (B, >= {c.window}, {c.music_dim}), got {music.shape}")
     batch, music_frames = music.shape[:2]
     beats = np.asarray(beats)
     if beats.ndim != 2 or beats.shape[0] != batch or not np.issubdtype(beats.dtype, np.integer):
-        raise ValueError(f"beats must be ({batch}, N) integers, got {beats.shape} {beats.dtype}")
+        raise ArgumentError(f"beats must be ({batch}, N) integers, got {beats.shape} {beats.dtype}")
+    for name, frames in (("seed", seed), ("style", style)):
+        frames = _array({name: frames}, name, 3)
+        if frames.shape != (batch, c.window, c.frame_dim):
+            what = "seed_frames" if name == "seed" else "motion exemplar"
+            raise ArgumentError(f"{name}: the {what} must have shape ({batch}, {c.window}, {c.frame_dim}), "
+                                f"got {frames.shape}")
     steps = music_frames - (c.window - 1)
     num_frames = c.window + steps  # frame t needs music up to t - 1 only: one frame more than the music
     padded_music = np.concatenate([music, np.zeros((batch, 1, c.music_dim), np.float32)], axis=1)

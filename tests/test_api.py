@@ -82,3 +82,228 @@ def test_evaluate_scores_dances_as_it_scores_their_saved_joints(dances, aist_tre
     assert in_memory["counts"] == saved["counts"] == {"generated": 4, "ground_truth": 3, "beat_scored": 4}
     for key in ("FID_k", "FID_g", "Dist_k", "Dist_g", "BeatAlign", "Acc_S"):
         assert in_memory[key] == saved[key], key
+
+
+# ---- every public function checks its arguments first (issue 31.1) and the memory a request needs (31.2)
+
+def fake_music(features=None, onsets=(0, 20, 40), beats=(10, 30), name="mBR0"):
+    features = np.zeros((100, 32), np.float32) if features is None else features
+    return rd_jax.Music(features, np.asarray(onsets, np.int64), np.asarray(beats, np.int64), 5.0, name, None)
+
+
+@pytest.fixture(scope="module")
+def damaged_checkpoint(tiny_checkpoint, tmp_path_factory):
+    """A copy of the tiny run whose largest parameter data file is cut to 100 bytes."""
+    import shutil
+
+    workdir = tmp_path_factory.mktemp("damaged") / "run"
+    shutil.copytree(tiny_checkpoint, workdir)
+    chunks = [path for path in (workdir / "checkpoints").rglob("*") if path.is_file() and path.parent.name == "d"]
+    largest = max(chunks, key=lambda path: path.stat().st_size)
+    largest.write_bytes(largest.read_bytes()[:100])
+    return workdir
+
+
+def bad_calls(model, songs, dances, damaged, out):
+    """name -> (call, what the message must say): the cases of issue 31, item 1."""
+    from rd_jax import released
+
+    song = songs[1]
+    return {
+        "generate_music_none": (lambda: rd_jax.generate(model, None), "music must be an audio path, a Music"),
+        "generate_music_int": (lambda: rd_jax.generate(model, 12345), "music must be an audio path, a Music"),
+        "generate_music_list_of_int": (lambda: rd_jax.generate(model, [song, 7]), "music[1] must be an audio path"),
+        "generate_style_7": (lambda: rd_jax.generate(model, song, style=7), "style must be a genre code or name"),
+        "generate_style_99": (lambda: rd_jax.generate(model, song, style=99), "got 99"),
+        "generate_samples_2.5": (lambda: rd_jax.generate(model, song, samples=2.5),
+                                 "--samples must be a whole number of at least 1, got 2.5"),
+        "generate_seconds_str": (lambda: rd_jax.generate(model, song, seconds="4"),
+                                 "--seconds must be a number of seconds (or None: each song's length), got '4'"),
+        "generate_seconds_inf": (lambda: rd_jax.generate(model, song, seconds=float("inf")),
+                                 "--seconds must be positive and finite, got inf"),
+        "generate_seconds_nan": (lambda: rd_jax.generate(model, song, seconds=float("nan")),
+                                 "--seconds must be positive and finite, got nan"),
+        "generate_key_int": (lambda: rd_jax.generate(model, song, key=42), "key must be one jax PRNG key"),
+        "generate_key_str": (lambda: rd_jax.generate(model, song, key="abc"), "got 'abc'"),
+        "generate_key_array": (lambda: rd_jax.generate(model, song, key=np.array([1, 2, 3])),
+                               "key must be one jax PRNG key"),
+        "generate_music_features_100x5": (lambda: rd_jax.generate(model, fake_music(np.zeros((100, 5), np.float32))),
+                                          "music: features must be a (frames, 32) array (rd_jax.music_features), "
+                                          "got shape (100, 5)"),
+        "generate_onset_negative": (lambda: rd_jax.generate(model, fake_music(onsets=(-5, 20))),
+                                    "music: onset_frames must be frames in [0, 100) (its features' length), got -5"),
+        "generate_onset_huge": (lambda: rd_jax.generate(model, fake_music(onsets=(20, 10 ** 6))),
+                                "onset_frames must be frames in [0, 100) (its features' length), got 1000000"),
+        "generate_beats_out_of_range": (lambda: rd_jax.generate(model, [song, fake_music(beats=(100,))]),
+                                        "music[1]: beat_frames must be frames in [0, 100)"),
+        "generate_model_str": (lambda: rd_jax.generate("bundled", song), "model must be a Model (rd_jax.load_model)"),
+        "generate_rollout_config": (lambda: rd_jax.generate(model, song, rollout_config={"ground": True}),
+                                    "rollout_config must be a RolloutConfig or None"),
+        "music_features_none": (lambda: rd_jax.music_features(None),
+                                "path must be an audio file (a str or pathlib.Path), got None"),
+        "save_formats_empty": (lambda: rd_jax.save(dances, out, formats=[]), "formats is empty: give at least one of"),
+        "save_formats_str": (lambda: rd_jax.save(dances, out, formats="npy"),
+                             "formats must be a list of output format names (pkl, npy, joints, bvh, mp4), got 'npy'"),
+        "save_dances_none": (lambda: rd_jax.save(None, out), "dances must be Dances (rd_jax.generate), got None"),
+        "save_out_none": (lambda: rd_jax.save(dances, None), "out_dir must be a folder to write into"),
+        "evaluate_pred_none": (lambda: rd_jax.evaluate(None, out),
+                               "pred must be Dances (rd_jax.generate) or a folder of generated motion files"),
+        "evaluate_gt_none": (lambda: rd_jax.evaluate(dances, None), "gt must be a folder of ground-truth motion files"),
+        "evaluate_protocol_int": (lambda: rd_jax.evaluate(dances, out, protocol=3), "protocol must be a protocol name"),
+        "load_model_none": (lambda: rd_jax.load_model(None), "path must be a training workdir"),
+        "load_model_step": (lambda: rd_jax.load_model(model.workdir, step="first"),
+                            'step must be "best", "latest" or a step number, got \'first\''),
+        "load_model_damaged": (lambda: rd_jax.load_model(damaged), f"{damaged}: a checkpoint file is damaged"),
+        "load_released_none": (lambda: released.load_released(None), "workdir must be a workdir written by import-release"),
+        "load_released_damaged": (lambda: released.load_released(damaged), "a checkpoint file is damaged"),
+        "released_generate_model_none": (lambda: released.released_generate(None, model.params, 0, 0, 0, 0),
+                                         "model must be the RobustDancer of load_released, got None"),
+        "released_generate_seed": (lambda: released.released_generate(
+            model.module, model.params, np.zeros((1, 30, 221)), np.zeros((1, 50), int), np.zeros((1, 50, 32)),
+            np.zeros((1, 40, 221))), "seed: the seed_frames must have shape (1, 40, 221), got (1, 30, 221)"),
+        "released_generate_style_nan": (lambda: released.released_generate(
+            model.module, model.params, np.zeros((1, 40, 221)), np.zeros((1, 50), int), np.zeros((1, 50, 32)),
+            np.full((1, 40, 221), np.nan)), "style contains NaN or infinite values"),
+    }
+
+
+BAD_CALLS = ["generate_music_none", "generate_music_int", "generate_music_list_of_int", "generate_style_7",
+             "generate_style_99", "generate_samples_2.5", "generate_seconds_str", "generate_seconds_inf",
+             "generate_seconds_nan", "generate_key_int", "generate_key_str", "generate_key_array",
+             "generate_music_features_100x5", "generate_onset_negative", "generate_onset_huge",
+             "generate_beats_out_of_range", "generate_model_str", "generate_rollout_config", "music_features_none",
+             "save_formats_empty", "save_formats_str", "save_dances_none", "save_out_none", "evaluate_pred_none",
+             "evaluate_gt_none", "evaluate_protocol_int", "load_model_none", "load_model_step", "load_model_damaged",
+             "load_released_none", "load_released_damaged", "released_generate_model_none", "released_generate_seed",
+             "released_generate_style_nan"]
+
+
+@pytest.mark.parametrize("case", BAD_CALLS)
+def test_a_bad_argument_is_one_user_error_naming_it(model, songs, dances, damaged_checkpoint, tmp_path, case):
+    """Each public function refuses a bad argument with a UserError that names the argument,
+    what it got and what it takes, before it computes or writes anything."""
+    out = tmp_path / "out"
+    call, message = bad_calls(model, songs, dances, damaged_checkpoint, out)[case]
+    with pytest.raises(UserError) as error:
+        call()
+    assert message in str(error.value)
+    assert len(str(error.value).splitlines()) == 1 and len(str(error.value)) < 600
+    assert not out.exists()
+
+
+def test_the_table_covers_every_case():
+    assert sorted(BAD_CALLS) == sorted(bad_calls(None, (None, None), None, None, None))
+
+
+def test_valid_keys_and_whole_numbers_are_still_taken(model, songs):
+    """The checks refuse only what cannot be meant: numpy integers, a legacy uint32 key."""
+    import jax
+
+    song = songs[0]
+    typed = rd_jax.generate(model, song, seconds=2.5, samples=np.int64(1), key=jax.random.key(3), progress=False)
+    legacy = rd_jax.generate(model, song, seconds=np.float32(2.5), key=jax.random.PRNGKey(3), progress=False)
+    np.testing.assert_array_equal(typed.frames, legacy.frames)
+
+
+def test_the_memory_estimate_counts_the_rollouts_buffers(model, songs):
+    """The per-row device bytes of planning.MemoryModel are the rollout's own state and inputs
+    (prepare_rollout's arrays, measured), to within the model's few per-dance constants."""
+    from rd_jax.generation import planning, rollout
+
+    config = model.config
+    plan = planning.plan_songs(config, model.style_seeds, [songs[0]], ["BR"], None, samples=3, seconds=7.0,
+                               beats="onset", per_song_batches=False, progress=False)
+    run = rollout.prepare_rollout(model.module, {"params": model.params}, **plan.batch_inputs(plan.batches[0], config))
+    measured = sum(np.asarray(leaf).nbytes for leaf in jax_leaves([run.state, run.inputs]))
+    capacity = planning.buffer_frames(140, config.window)
+    assert capacity == run.state["frames"].shape[1] == 140
+    estimated = 3 * planning.MemoryModel.of(config).device_per_frame * capacity
+    assert estimated * 0.95 <= measured <= estimated * 1.05, (measured, estimated)
+
+
+def jax_leaves(tree):
+    import jax
+    return [leaf for leaf in jax.tree.leaves(tree) if hasattr(leaf, "shape") and leaf.shape]
+
+
+def test_a_request_larger_than_memory_is_refused_before_anything_is_computed(model, songs, capsys, tmp_path):
+    """seconds=1e9 needs terabytes: one UserError with the estimate and the largest request that
+    fits, at once (before the music is read or looped), from the API and the command line."""
+    from rd_jax import cli
+    from rd_jax.generation import planning
+
+    with pytest.raises(UserError) as error:
+        rd_jax.generate(model, [songs[1]], seconds=1e9, progress=False)
+    message = str(error.value)
+    assert message.startswith("1 dance of up to 20000000000 frames (1e+09 s) needs about ") and " TB of memory" in message
+    largest = float(message.split("the largest request that fits: seconds=")[1].split()[0])
+    host, device = planning.available_memory()
+    assert 10 < largest < 1e9
+    status = cli.main(["generate", "--checkpoint", str(model.workdir), "--music", str(songs[1]), "--seconds", "1e9",
+                       "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert status == 2 and err.count("error:") == 1 and "the largest request that fits" in err, err
+    assert not (tmp_path / "out").exists()
+
+
+def budget_for(config, lengths, samples, rows, per_song_batches=False):
+    """(host bytes, None) in which `rows` rows of a batch of these dances fit, but not rows + 1."""
+    from rd_jax.generation import planning
+
+    cost = planning.MemoryModel.of(config)
+    fixed = cost.output_per_frame * samples * sum(lengths) + cost.song_per_frame * sum(lengths)
+    row = (cost.host_per_frame + cost.device_per_frame) * planning.buffer_frames(max(lengths), config.window)
+    return int((fixed + (rows + 0.5) * row) / planning.MEMORY_SHARE), None
+
+
+def test_the_largest_request_named_fits_and_a_little_more_does_not(model):
+    from rd_jax.generation import planning
+
+    config = model.config
+    available = budget_for(config, [2000], 2, 0.2)  # not even one row of 2000 frames
+    with pytest.raises(UserError, match="the largest request that fits") as error:
+        planning.memory_batches(config, [2000, 2000], 2, False, available)
+    seconds = float(str(error.value).split("seconds=")[1].split()[0])
+    frames = int(round(seconds * 20))
+    assert 41 <= frames < 2000
+    assert planning.memory_batches(config, [frames, frames], 2, False, available)  # fits, in some batches
+    with pytest.raises(UserError):
+        planning.memory_batches(config, [frames + 101, frames + 101], 2, False, available)  # one bucket more
+
+
+def test_ten_thousand_short_dances_are_planned_in_batches_that_cover_every_dance_once(model):
+    from rd_jax.generation import planning
+
+    config = model.config
+    available = budget_for(config, [80], 10000, 900)
+    batches = planning.memory_batches(config, [80], 10000, True, available)
+    sizes = [sum(end - start for _, start, end in batch) for batch in batches]
+    assert sizes == [900] * 11 + [100]
+    rows = np.concatenate([np.arange(start, end) for batch in batches for _, start, end in batch])
+    np.testing.assert_array_equal(rows, np.arange(10000))
+    assert planning.memory_batches(config, [80], 10000, True, budget_for(config, [80], 10000, 10000)) == [[(0, 0, 10000)]]
+
+
+@pytest.mark.parametrize("per_song_batches", [False, True])
+def test_dances_rolled_out_in_batches_are_the_dances_of_one_batch(model, songs, monkeypatch, per_song_batches):
+    """Where memory asks for batches (here: room for 3 of the 4 dances of two songs), every
+    dance is the one of the single batch: the same rows, the same frames."""
+    from rd_jax.generation import planning, rollout
+
+    whole = rd_jax.generate(model, list(songs), samples=2, seconds=5.0, per_song_batches=per_song_batches,
+                            progress=False)
+    batch_sizes = []
+    original = rollout.rollout
+
+    def counted(*args, **kwargs):
+        batch_sizes.append(len(kwargs["seed_frames"]))
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(planning, "available_memory", lambda: budget_for(model.config, [100, 100], 2, 1 if per_song_batches else 3))
+    monkeypatch.setattr(rollout, "rollout", counted)
+    pieces = rd_jax.generate(model, list(songs), samples=2, seconds=5.0, per_song_batches=per_song_batches,
+                             progress=False)
+    assert batch_sizes == ([1, 1, 1, 1] if per_song_batches else [3, 1])
+    assert pieces.names == whole.names and pieces.styles == whole.styles
+    np.testing.assert_allclose(pieces.frames, whole.frames, atol=1e-5)
+    np.testing.assert_allclose(pieces.joints, whole.joints, atol=1e-5)

@@ -4,6 +4,7 @@ import json
 import shutil
 import subprocess
 import sys
+import types
 
 import chex
 import imageio_ffmpeg
@@ -227,29 +228,31 @@ def test_sample_seeds_and_exemplars_follow_the_documented_choice(tiny_checkpoint
 
 def test_rollout_settings_are_the_checkpoints_with_the_given_flags_applied():
     import argparse
-    import types
 
     from rd_jax.cli import generate
+    from rd_jax.errors import UserError
+    from rd_jax.generation import options
     from rd_jax.model.config import RolloutConfig
 
     parser = argparse.ArgumentParser()
     generate.add_arguments(parser)
     base = ["--checkpoint", "x", "--music", "y.wav"]
-    model = types.SimpleNamespace(rollout=RolloutConfig(beat_source="beat_track", ground=True, upright_deg=12.0),
-                                  config=types.SimpleNamespace(latent_dim=16))
-    assert generate.rollout_settings(parser.parse_args(base), model) == model.rollout
-    flags = parser.parse_args(base + ["--beats", "onset", "--no-ground", "--plant-feet", "--plant-floor-feet", "--upright", "0",
-                                      "--joint-limits", "2.5", "--dropout-sampling", "--sampling-dropout", "0.05",
-                                      "--latent-candidates", "16"])
-    assert generate.rollout_settings(flags, model) == RolloutConfig(
+    rollout = RolloutConfig(beat_source="beat_track", ground=True, upright_deg=12.0)
+
+    def settings(flags, latent_dim=16):
+        overrides = options.rollout_overrides(parser.parse_args(base + flags))
+        return options.apply_rollout_overrides(rollout, types.SimpleNamespace(latent_dim=latent_dim), overrides)
+
+    assert settings([]) == rollout
+    assert settings(["--beats", "onset", "--no-ground", "--plant-feet", "--plant-floor-feet", "--upright", "0",
+                     "--joint-limits", "2.5", "--dropout-sampling", "--sampling-dropout", "0.05",
+                     "--latent-candidates", "16"]) == RolloutConfig(
         beat_source="onset", ground=False, plant_feet=True, plant_floor_feet=True, upright_deg=0.0, joint_limit_sigmas=2.5,
         dropout_sampling=True, sampling_dropout=0.05, latent_candidates=16)
-    from rd_jax.errors import UserError
     with pytest.raises(UserError, match="upright_deg"):
-        generate.rollout_settings(parser.parse_args(base + ["--upright", "200"]), model)
+        settings(["--upright", "200"])
     with pytest.raises(UserError, match="latent_candidates"):
-        generate.rollout_settings(parser.parse_args(base + ["--latent-candidates", "0"]), model)
-    without_latent = types.SimpleNamespace(rollout=model.rollout, config=types.SimpleNamespace(latent_dim=0))
-    assert generate.rollout_settings(parser.parse_args(base + ["--latent-candidates", "1"]), without_latent).latent_candidates == 1
+        settings(["--latent-candidates", "0"])
+    assert settings(["--latent-candidates", "1"], latent_dim=0).latent_candidates == 1
     with pytest.raises(UserError, match="needs a model with a latent"):
-        generate.rollout_settings(parser.parse_args(base + ["--latent-candidates", "4"]), without_latent)
+        settings(["--latent-candidates", "4"], latent_dim=0)

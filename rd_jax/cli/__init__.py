@@ -5,7 +5,7 @@ declares its options, `run(args)` parses them, calls the Python API (rd_jax.api,
 library function of a command the API does not cover) and prints. A UserError from below
 becomes one `error:` line and exit status 2. Modules are imported only when their command
 runs, so `--help` stays fast. A new command is one entry below plus its module. Warnings
-from below are printed as one `warning:` line each.
+from below are printed as one `warning:` line each (a rd_jax.errors.Note as `note:`).
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ import sys
 import threading
 import warnings
 
-from rd_jax.errors import UserError
+from rd_jax.errors import Note, UserError
 
 # command -> (module, one-line help)
 COMMANDS = {
@@ -51,8 +51,9 @@ def build_parser(commands=COMMANDS) -> argparse.ArgumentParser:
 
 
 def _print_warning(message, category, filename, lineno, file=None, line=None):
-    """warnings.showwarning for the commands: the message alone, not the source line."""
-    print(f"warning: {message}", file=sys.stderr if file is None else file)
+    """warnings.showwarning for the commands: the message alone, not the source line (a Note as `note:`)."""
+    kind = "note" if issubclass(category, Note) else "warning"
+    print(f"{kind}: {message}", file=sys.stderr if file is None else file)
 
 
 @contextlib.contextmanager

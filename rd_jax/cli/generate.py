@@ -25,15 +25,13 @@ Every input (checkpoint, style, seed, each song) is checked before anything is g
 """
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import pathlib
-import sys
 
 from rd_jax import api
-from rd_jax.data import aist, music
+from rd_jax.data import aist
 from rd_jax.errors import UserError, plural
 from rd_jax.export import FORMATS, output_paths
+from rd_jax.generation import options, planning
 
 
 def add_arguments(parser):
@@ -57,50 +55,7 @@ def add_arguments(parser):
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("generated"), help="output directory")
     parser.add_argument("--formats", default=",".join(FORMATS),
                         help=f"comma-separated subset of {','.join(FORMATS)} (default: all)")
-    add_rollout_arguments(parser)
-
-
-def add_rollout_arguments(parser):
-    """--beats, --ground / --plant-feet / --plant-floor-feet / --dropout-sampling (each with a --no- form),
-    --sampling-dropout RATE, --upright DEG, --joint-limits SIGMAS and --latent-candidates N: RolloutConfig fields,
-    default the checkpoint's."""
-    parser.add_argument("--beats", choices=music.BEAT_SOURCES,
-                        help="music events driving the beat context (default: the checkpoint's rollout "
-                             "config; onset, as the paper, unless its preset says otherwise)")
-    for name, text in (("ground", "keep the lowest joint on the seed's floor at every step"),
-                       ("plant-feet", "stop a foot with predicted contact from sliding at every step"),
-                       ("plant-floor-feet", "stop a foot on the floor (within 3 cm) from sliding at every step"),
-                       ("dropout-sampling", "sample with dropout on (a stochastic rollout)")):
-        parser.add_argument(f"--{name}", action=argparse.BooleanOptionalAction, default=None,
-                            help=f"{text} (default: the checkpoint's rollout config)")
-    parser.add_argument("--sampling-dropout", type=float, metavar="RATE",
-                        help="dropout rate of --dropout-sampling, 0 = the model's training rate "
-                             "(default: the checkpoint's rollout config)")
-    parser.add_argument("--joint-limits", type=float, metavar="SIGMAS",
-                        help="keep every joint within SIGMAS spreads of its training mean rotation at every "
-                             "step, 0 = off (default: the checkpoint's rollout config)")
-    parser.add_argument("--upright", type=float, metavar="DEG",
-                        help="turn a torso leaning more than DEG from vertical back to DEG at every step, "
-                             "0 = off (default: the checkpoint's rollout config)")
-    parser.add_argument("--latent-candidates", type=int, metavar="N",
-                        help="for a model with a latent: try N latent draws at each draw and hold the one "
-                             "whose predicted frames slow down most on the beats, 1 = off (default: the "
-                             "checkpoint's rollout config)")
-
-
-def rollout_settings(args, model: api.Model):
-    """The model's RolloutConfig with the flags that were given applied."""
-    given = {"beat_source": args.beats, "ground": args.ground, "plant_feet": args.plant_feet,
-             "plant_floor_feet": args.plant_floor_feet,
-             "dropout_sampling": args.dropout_sampling, "upright_deg": args.upright,
-             "joint_limit_sigmas": args.joint_limits, "sampling_dropout": args.sampling_dropout,
-             "latent_candidates": args.latent_candidates}
-    try:
-        settings = dataclasses.replace(model.rollout, **{k: v for k, v in given.items() if v is not None})
-        settings.check_model(model.config)
-    except ValueError as error:
-        raise UserError(str(error)) from None
-    return settings
+    options.add_rollout_arguments(parser)
 
 
 def parse_formats(text: str) -> tuple[str, ...]:
@@ -111,29 +66,15 @@ def parse_formats(text: str) -> tuple[str, ...]:
     return formats
 
 
-def song_styles(model: api.Model, songs, style, song_style=None) -> list[str]:
-    """The style of each song (rd_jax.api.choose_style), printing its note as one line."""
-    choices = [api.choose_style(model, song, style, song_style) for song in songs]
-    for choice in choices:
-        if choice.note:
-            print(f"note: {choice.note}", file=sys.stderr)
-    return [choice.style for choice in choices]
-
-
 def run(args):
-    if args.samples < 1:
-        raise UserError(f"--samples must be at least 1, got {args.samples}")
-    if args.seconds is not None and not args.seconds > 0:
-        raise UserError(f"--seconds must be positive, got {args.seconds}")
+    planning.check_request(samples=args.samples, seconds=args.seconds)
     style = None if args.style is None else aist.parse_style(args.style)
     formats = parse_formats(args.formats)
     api.check_save(args.out, formats)
     model = api.load_model(args.checkpoint, args.step)
-    if args.seed_motion is None:
-        style = song_styles(model, args.music, style)
+    rollout = options.apply_rollout_overrides(model.rollout, model.config, options.rollout_overrides(args))
     dances = api.generate(model, args.music, seconds=args.seconds, style=style, seed_motion=args.seed_motion,
-                          samples=args.samples, rollout_config=rollout_settings(args, model),
-                          per_song_batches=True)
+                          samples=args.samples, rollout_config=rollout, per_song_batches=True)
     api.save(dances, args.out, formats)
     print(f"{plural(len(dances.names), 'dance')} of {plural(len(args.music), 'song')} -> {args.out}")
     return 0
