@@ -1,5 +1,10 @@
-"""A 10-minute dance (12000 frames) from the tiny trained model: finite, its body never frozen, rigid
-rotations fed back, and memory that is the history buffers plus a small constant.
+"""A 10-minute dance (12000 frames) from the bundled model, rolled out without corrections:
+finite, its body never frozen, rigid rotations fed back, and memory that is the history buffers
+plus a small constant.
+
+The bundled model (the size of the `tiny` preset) and not the tests' 20-step tiny run: that
+run's body nearly stops within 40 s (root-relative joint speed 0.065 -> 0.003 m/s) while its
+root glides on, which only a criterion on world joints let pass.
 
 The song is a fixture track repeated to 10 minutes, as the paper's long-term experiment
 repeats its test music (and as `generate --seconds` does).
@@ -11,6 +16,7 @@ import numpy as np
 import pytest
 
 from rd_jax import motion, workdir
+from rd_jax.bundled import BUNDLED_MODEL
 from rd_jax.data import music, seeds
 from rd_jax.generation import inputs, rollout
 from rd_jax.model import RobustDancer
@@ -21,14 +27,14 @@ WINDOW_FRAMES = 20 * motion.FPS
 
 
 @pytest.fixture(scope="module")
-def long_run(tiny_checkpoint, aist_tree):
+def long_run(aist_tree):
     """{"run": the prepared RolloutRun, "compiled": its chunk program, "dance": (1, 12000, 221),
     "config": the ModelConfig} for one 10-minute dance."""
-    loaded = workdir.load_checkpoint_for_inference(tiny_checkpoint)
+    loaded = workdir.load_checkpoint_for_inference(BUNDLED_MODEL)
     model = RobustDancer(loaded.model_config)
     analysis = music.analyze_music(aist_tree.music_dir / "mBR1.wav")
     song = inputs.loop_music(analysis, FRAMES, "onset", loaded.model_config.beat_cap)
-    seed, exemplar = seeds.load_style_seeds(tiny_checkpoint / seeds.STYLE_SEEDS_FILE).for_genre("BR")
+    seed, exemplar = seeds.load_style_seeds(BUNDLED_MODEL / seeds.STYLE_SEEDS_FILE).for_genre("BR")
     variables = {"params": loaded.params}
     args = (model, variables, seed[:1], song.features[None], song.frames_to_next_beat[None], exemplar[:1])
     run = rollout.prepare_rollout(*args)
@@ -54,8 +60,8 @@ def test_fed_back_rotations_are_rigid(long_run):
 
 
 # Mean root-relative joint speed (m/s) below which a 20 s window counts as a frozen body: a body
-# held still is 0 to float rounding; the tiny 20-step model of this test moves ~2-3 mm/s.
-FROZEN_M_S = 1e-3
+# held still is 0 to float rounding, the bundled model dances at 0.13-0.19 m/s (seed excluded).
+FROZEN_M_S = 0.02
 
 
 def body_window_speeds(joints):
@@ -76,9 +82,10 @@ def body_keeps_moving(joints) -> bool:
 
 
 def test_joint_speed_never_dies_out(long_run):
-    joints = motion.frames_to_joints(long_run["dance"][0].astype(np.float64))
+    """On the generated frames (after the seed): the body keeps moving at the pace it starts with."""
+    joints = motion.frames_to_joints(long_run["dance"][0, long_run["config"].window:].astype(np.float64))
     windows = body_window_speeds(joints)
-    chex.assert_shape(windows, (FRAMES // WINDOW_FRAMES,))
+    chex.assert_shape(windows, (len(joints) // WINDOW_FRAMES,))
     assert body_keeps_moving(joints), np.round(windows, 4)
 
 
