@@ -192,7 +192,8 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
     seed_clip = None if seed_motion is None else load_seed_motion(seed_motion, planning.contact_threshold(stored),
                                                                   config.window)
     plan = planning.plan_songs(config, stored, songs, styles, seed_clip, samples=samples, seconds=seconds,
-                               beats=settings.beat_source, per_song_batches=per_song_batches, progress=progress)
+                               beats=settings.beat_source, per_song_batches=per_song_batches, progress=progress,
+                               latent_candidates=settings.latent_candidates)
     generated = np.zeros((len(plan.lengths), plan.lengths.max(), config.frame_dim), np.float32)
     for batch in plan.batches:
         dances = rollout.rollout(model.module, {"params": model.params}, **plan.batch_inputs(batch, config),

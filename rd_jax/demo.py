@@ -82,7 +82,8 @@ def make_demo(model=BUNDLED_MODEL, *, music=None, clip: str = DEFAULT_CLIP, styl
                                     seeded=False, song_style=clip_style)
     settings = options.apply_rollout_overrides(loaded.rollout, loaded.config, rollout or {})
     api.check_save(out, formats)
-    planning.memory_batches(loaded.config, [round(seconds * motion.FPS)], 1, False)  # before the music is looped
+    planning.memory_batches(loaded.config, [round(seconds * motion.FPS)], 1, False,  # before the music is looped
+                            settings.latent_candidates)
 
     with tempfile.TemporaryDirectory(prefix="rd_jax_demo_") as folder:
         looped, source_seconds = music_lib.write_looped_audio(source, seconds, folder)

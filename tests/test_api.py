@@ -207,7 +207,8 @@ def test_valid_keys_and_whole_numbers_are_still_taken(model, songs):
 
 def test_the_memory_estimate_counts_the_rollouts_buffers(model, songs):
     """The per-row device bytes of planning.MemoryModel are the rollout's own state and inputs
-    (prepare_rollout's arrays, measured), to within the model's few per-dance constants."""
+    (prepare_rollout's arrays, measured), to within the model's few per-dance constants, and its
+    scratch bound covers the compiled chunk's temporaries (XLA's memory analysis)."""
     from rd_jax.generation import planning, rollout
 
     config = model.config
@@ -217,8 +218,13 @@ def test_the_memory_estimate_counts_the_rollouts_buffers(model, songs):
     measured = sum(np.asarray(leaf).nbytes for leaf in jax_leaves([run.state, run.inputs]))
     capacity = planning.buffer_frames(140, config.window)
     assert capacity == run.state["frames"].shape[1] == 140
-    estimated = 3 * planning.MemoryModel.of(config).device_per_frame * capacity
+    cost = planning.MemoryModel.of(config)
+    estimated = 3 * cost.device_per_frame * capacity
     assert estimated * 0.95 <= measured <= estimated * 1.05, (measured, estimated)
+    import jax.numpy as jnp
+    compiled = run.run_chunk.lower({"params": model.params}, run.state, run.inputs, jnp.int32(config.window)).compile()
+    scratch = compiled.memory_analysis().temp_size_in_bytes
+    assert scratch <= 3 * cost.scratch_per_row <= 3 * scratch, (scratch, cost.scratch_per_row)
 
 
 def jax_leaves(tree):
@@ -252,7 +258,8 @@ def budget_for(config, lengths, samples, rows, per_song_batches=False):
 
     cost = planning.MemoryModel.of(config)
     fixed = cost.output_per_frame * samples * sum(lengths) + cost.song_per_frame * sum(lengths)
-    row = (cost.host_per_frame + cost.device_per_frame) * planning.buffer_frames(max(lengths), config.window)
+    row = (cost.host_per_frame + cost.device_per_frame) * planning.buffer_frames(max(lengths), config.window) \
+        + cost.scratch_per_row
     return int((fixed + (rows + 0.5) * row) / planning.MEMORY_SHARE), None
 
 
@@ -262,13 +269,13 @@ def test_the_largest_request_named_fits_and_a_little_more_does_not(model):
     config = model.config
     available = budget_for(config, [2000], 2, 0.2)  # not even one row of 2000 frames
     with pytest.raises(UserError, match="the largest request that fits") as error:
-        planning.memory_batches(config, [2000, 2000], 2, False, available)
+        planning.memory_batches(config, [2000, 2000], 2, False, available=available)
     seconds = float(str(error.value).split("seconds=")[1].split()[0])
     frames = int(round(seconds * 20))
     assert 41 <= frames < 2000
-    assert planning.memory_batches(config, [frames, frames], 2, False, available)  # fits, in some batches
+    assert planning.memory_batches(config, [frames, frames], 2, False, available=available)  # fits, in some batches
     with pytest.raises(UserError):
-        planning.memory_batches(config, [frames + 101, frames + 101], 2, False, available)  # one bucket more
+        planning.memory_batches(config, [frames + 101, frames + 101], 2, False, available=available)  # one bucket more
 
 
 def test_ten_thousand_short_dances_are_planned_in_batches_that_cover_every_dance_once(model):
@@ -276,12 +283,13 @@ def test_ten_thousand_short_dances_are_planned_in_batches_that_cover_every_dance
 
     config = model.config
     available = budget_for(config, [80], 10000, 900)
-    batches = planning.memory_batches(config, [80], 10000, True, available)
+    batches = planning.memory_batches(config, [80], 10000, True, available=available)
     sizes = [sum(end - start for _, start, end in batch) for batch in batches]
     assert sizes == [900] * 11 + [100]
     rows = np.concatenate([np.arange(start, end) for batch in batches for _, start, end in batch])
     np.testing.assert_array_equal(rows, np.arange(10000))
-    assert planning.memory_batches(config, [80], 10000, True, budget_for(config, [80], 10000, 10000)) == [[(0, 0, 10000)]]
+    assert planning.memory_batches(config, [80], 10000, True, available=budget_for(config, [80], 10000, 10000)) == [
+        [(0, 0, 10000)]]
 
 
 @pytest.mark.parametrize("per_song_batches", [False, True])

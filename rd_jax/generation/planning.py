@@ -203,7 +203,7 @@ class Plan(NamedTuple):
 
 
 def plan_songs(config, stored, songs: list, styles: list, seed_clip, *, samples: int, seconds, beats: str,
-               per_song_batches: bool, progress: bool) -> Plan:
+               per_song_batches: bool, progress: bool, latent_candidates: int = 1) -> Plan:
     """Each song's music (analysed when a path), length, looped conditioning, seeds and
     exemplars, and the batches to roll them out in (one, or one per song; smaller where memory
     asks). UserError for a dance no longer than its seed, two songs of one name, a request
@@ -216,7 +216,7 @@ def plan_songs(config, stored, songs: list, styles: list, seed_clip, *, samples:
             raise UserError(f"{song} and {named[name]} would write the same output files")
         named[name] = song
     if seconds is not None:  # refused before any song is read when no length can fit
-        memory_batches(config, [_frames(seconds)] * len(songs), samples, per_song_batches)
+        memory_batches(config, [_frames(seconds)] * len(songs), samples, per_song_batches, latent_candidates)
     planned, music = [], []
     for index, song in enumerate(progress_bar(songs, enabled=progress and len(songs) > 1, desc="analyse music",
                                               unit="song")):
@@ -231,7 +231,7 @@ def plan_songs(config, stored, songs: list, styles: list, seed_clip, *, samples:
             cause = "the song's length" if seconds is None else f"--seconds {seconds:g}"
             raise UserError(f"{song.path if song.path is not None else song.name}: the dance would have "
                             f"{plural(num_frames, 'frame')} ({cause}); it must be longer than its {window}-frame seed")
-    batches = memory_batches(config, lengths, samples, per_song_batches)
+    batches = memory_batches(config, lengths, samples, per_song_batches, latent_candidates)
     for song, song_style, num_frames in zip(music, styles, lengths):
         conditioning = inputs.loop_music(song, num_frames, beats, config.beat_cap)
         seed_frames, exemplars = inputs.seeds_and_exemplars(song_style, samples, seed_clip, stored, window)
@@ -256,13 +256,18 @@ class MemoryModel(NamedTuple):
     song_per_frame: int       # per song and frame: its looped features and beats
     device_per_frame: int     # per batch row and frame of buffer capacity: the rollout's state and inputs
     host_per_frame: int       # per batch row and frame: the arrays built around the rollout
+    scratch_per_row: int      # per batch row: a step's activations (XLA's temporaries of the chunk program)
 
     @classmethod
-    def of(cls, config) -> "MemoryModel":
+    def of(cls, config, latent_candidates: int = 1) -> "MemoryModel":
         history = 2 * config.model_dim if config.use_long_history else 0  # keys and per-frame values
         music = config.music_dim + 1  # features and frames-to-next-beat
+        # Measured (memory_analysis of the compiled chunk): 245 kB a row for the tiny preset's
+        # sizes, 1.5 MB for the paper's, about 20x with 16 latent candidates; this bound is
+        # 1.4x, 3.2x and 1.2x of those.
+        scratch = 4 * config.tokens * 8 * (config.model_dim + config.ffn_dim) * max(1.0, 1.25 * latent_candidates)
         return cls(4 * (config.frame_dim + 24 * 3), 4 * music, 4 * (config.frame_dim + history + music),
-                   4 * (config.frame_dim + 2 * music))
+                   4 * (config.frame_dim + 2 * music), int(scratch))
 
 
 def buffer_frames(num_frames: int, window: int) -> int:
@@ -300,12 +305,12 @@ def _size(count: float) -> str:
         count /= 1000
 
 
-def memory_batches(config, lengths: list[int], samples: int, per_song_batches: bool,
+def memory_batches(config, lengths: list[int], samples: int, per_song_batches: bool, latent_candidates: int = 1,
                    available: tuple[int, int | None] | None = None) -> list[list[tuple[int, int, int]]]:
     """The rollouts of `samples` dances of each song of `lengths` frames: one for all (or one per
     song), or where that does not fit in memory, batches of as many dances as fit. UserError
     when even one dance at a time does not fit, with the estimate and the longest that fits."""
-    cost, window = MemoryModel.of(config), config.window
+    cost, window = MemoryModel.of(config, latent_candidates), config.window
     host, device = available_memory() if available is None else available
     host, device = MEMORY_SHARE * host, None if device is None else MEMORY_SHARE * device
     dances = len(lengths) * samples
@@ -314,7 +319,7 @@ def memory_batches(config, lengths: list[int], samples: int, per_song_batches: b
 
     def per_row(song_indices) -> tuple[int, int]:  # (host, device) bytes of one row of a batch of these songs
         capacity = buffer_frames(max(lengths[i] for i in song_indices), window)
-        return cost.host_per_frame * capacity, cost.device_per_frame * capacity
+        return cost.host_per_frame * capacity, cost.device_per_frame * capacity + cost.scratch_per_row
 
     def rows_that_fit(song_indices) -> float:
         row_host, row_device = per_row(song_indices)
@@ -362,6 +367,7 @@ def _fits(cost: MemoryModel, samples: int, songs: int, frames: int, window: int,
     """Whether `songs` x `samples` dances of `frames` frames fit, rolled out one at a time."""
     fixed = (cost.output_per_frame * samples + cost.song_per_frame) * songs * frames
     capacity = buffer_frames(frames, window)
+    row_device = cost.device_per_frame * capacity + cost.scratch_per_row
     if device is None:
-        return fixed + (cost.host_per_frame + cost.device_per_frame) * capacity <= host
-    return fixed + cost.host_per_frame * capacity <= host and cost.device_per_frame * capacity <= device
+        return fixed + cost.host_per_frame * capacity + row_device <= host
+    return fixed + cost.host_per_frame * capacity <= host and row_device <= device
