@@ -98,6 +98,8 @@ def load_checkpoint(workdir, step: str = "best") -> workdir_lib.InferenceCheckpo
     except UserError:
         raise
     except Exception as error:  # orbax / TensorStore: a bare Exception whose cause names the file
+        if not (type(error) is Exception or isinstance(error, (ValueError, OSError))):
+            raise
         cause = error.__cause__ or error.__context__ or error
         first = str(cause).strip().splitlines()[0] if str(cause).strip() else type(cause).__name__
         raise CheckpointError(f"{workdir}: a checkpoint file is damaged and cannot be read ({first[:400]}); "

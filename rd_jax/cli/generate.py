@@ -29,8 +29,8 @@ import pathlib
 
 from rd_jax import api
 from rd_jax.data import aist
-from rd_jax.errors import UserError, plural
-from rd_jax.export import FORMATS, output_paths
+from rd_jax.errors import plural
+from rd_jax.export import FORMATS
 from rd_jax.generation import options, planning
 
 
@@ -58,19 +58,10 @@ def add_arguments(parser):
     options.add_rollout_arguments(parser)
 
 
-def parse_formats(text: str) -> tuple[str, ...]:
-    formats = tuple(part.strip() for part in text.split(",") if part.strip())
-    if not formats:
-        raise UserError("--formats is empty")
-    output_paths("dance", formats)  # ExportError (a UserError) for unknown names
-    return formats
-
-
 def run(args):
     planning.check_request(samples=args.samples, seconds=args.seconds)
     style = None if args.style is None else aist.parse_style(args.style)
-    formats = parse_formats(args.formats)
-    api.check_save(args.out, formats)
+    _, formats = api.check_save(args.out, [part.strip() for part in args.formats.split(",") if part.strip()])
     model = api.load_model(args.checkpoint, args.step)
     rollout = options.apply_rollout_overrides(model.rollout, model.config, options.rollout_overrides(args))
     dances = api.generate(model, args.music, seconds=args.seconds, style=style, seed_motion=args.seed_motion,
