@@ -93,12 +93,14 @@ def fake_music(features=None, onsets=(0, 20, 40), beats=(10, 30), name="mBR0"):
 
 @pytest.fixture(scope="module")
 def damaged_checkpoint(tiny_checkpoint, tmp_path_factory):
-    """A copy of the tiny run whose largest parameter data file is cut to 100 bytes."""
+    """A copy of the tiny run whose largest parameter data file (not the optimiser state's, which
+    inference does not read) is cut to 100 bytes."""
     import shutil
 
     workdir = tmp_path_factory.mktemp("damaged") / "run"
     shutil.copytree(tiny_checkpoint, workdir)
-    chunks = [path for path in (workdir / "checkpoints").rglob("*") if path.is_file() and path.parent.name == "d"]
+    chunks = [path for path in (workdir / "checkpoints").rglob("*")
+              if path.is_file() and path.parent.name == "d" and "params" in path.relative_to(workdir).parts]
     largest = max(chunks, key=lambda path: path.stat().st_size)
     largest.write_bytes(largest.read_bytes()[:100])
     return workdir
