@@ -11,9 +11,8 @@ the release feeds back its raw prediction).
 The history lives in fixed-capacity buffers (frames, keys, per-frame values) with a validity
 mask, so every step has the same shapes: a step embeds only its new frames and computes only
 the keys whose 10-frame window ends in them, instead of re-running CNN_k over the past.
-Capacities are rounded up to buckets of `chunk_steps` steps, so songs of similar length share
-one compiled program; the scan runs in chunks of `chunk_steps` steps between which a progress
-bar advances.
+Capacities round up to buckets of `chunk_steps` steps, so songs of similar length share one
+compiled program; the scan runs in chunks of that many steps, a progress bar between them.
 
 The settings (rd_jax.rollout_config.RolloutConfig) are read here alone: new frames are
 corrected before they are stored and fed back (generation.corrections), a latent is drawn or
@@ -36,6 +35,7 @@ from rd_jax.model.robust_dancer import feedback_frames
 from rd_jax.progress import progress_bar
 from rd_jax.rollout_config import RolloutConfig
 
+CHUNK_STEPS = 100  # steps per compiled chunk; buffer capacities round up to buckets of it
 
 def step_count(num_frames: int, window: int, stride: int) -> int:
     """Steps needed to extend a `window`-frame seed to `num_frames` frames."""
@@ -170,7 +170,7 @@ class RolloutRun(NamedTuple):
 
 def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat,
                     motion_exemplar, num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None,
-                    chunk_steps: int = 100, settings: RolloutConfig = RolloutConfig()) -> RolloutRun:
+                    chunk_steps: int = CHUNK_STEPS, settings: RolloutConfig = RolloutConfig()) -> RolloutRun:
     """Validate the inputs, pad them to the bucketed capacity and build the initial state.
 
     Arguments as for `rollout`.
@@ -225,7 +225,7 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
 
 
 def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
-            num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None, chunk_steps: int = 100,
+            num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None, chunk_steps: int = CHUNK_STEPS,
             settings: RolloutConfig = RolloutConfig(), progress: bool = False) -> np.ndarray:
     """Generate B dances (B songs, or B samples of one song with its inputs repeated) at once.
 
