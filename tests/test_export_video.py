@@ -15,6 +15,7 @@ import soundfile
 
 from rd_jax import motion, skeleton
 from rd_jax.export import ExportError, write_stick_figure_video
+from rd_jax.export import video
 from rd_jax.export.video import HEIGHT, WIDTH
 
 FPS = 20
@@ -157,6 +158,132 @@ def test_axes_are_fixed_for_the_whole_dance(video_with_music):
     grey = np.all(np.abs(frames.astype(int) - 187) < 25, axis=-1)  # the floor line #bbbbbb
     rows = [np.bincount(np.argwhere(g)[:, 0], minlength=HEIGHT).argmax() for g in grey]
     assert len(set(rows)) == 1
+
+
+def posed_joints(num_frames):
+    """(T, 24, 3) FK joints of a still figure turned 40 degrees (so the side view shows both
+    sides apart), its left arm raised and its right knee bent."""
+    aa = np.zeros((num_frames, 24, 3))
+    aa[:, 0, 1] = 0.7  # the root turned about the vertical
+    aa[:, 16, 2] = 0.9  # left shoulder
+    aa[:, 5, 0] = 0.8  # right knee
+    root = np.zeros((num_frames, 3))
+    return motion.frames_to_joints(motion.pack_frames(root, skeleton.axis_angle_to_matrix(aa)))
+
+
+def expected_pixels(joints):
+    """Per panel (24, 2) (column, row) where the first frame's joints must be drawn, from the
+    documented camera alone: a still dancer is filmed centred on the pelvis horizontally, with
+    the floor (the lowest joint) a fifth up the panel, at PANEL pixels per 2 * VIEW_SCALE body
+    heights."""
+    size = 2 * video.VIEW_SCALE * video.body_height()
+    scale = video.PANEL / size
+    floor = joints[:, :, 1].min()
+    pixels = []
+    for (left, _), (_, axis, sign) in zip(PANELS, video.VIEWS):
+        horizontal = sign * joints[0, :, axis]
+        columns = left + video.PANEL / 2 + (horizontal - horizontal[0]) * scale
+        rows = PANEL_ROWS[1] - 0.2 * video.PANEL - (joints[0, :, 1] - floor) * scale
+        pixels.append(np.stack([columns, rows], axis=-1))
+    return pixels, scale
+
+
+def distance_to_segment(point, start, end):
+    direction = end - start
+    t = np.clip(np.dot(point - start, direction) / max(np.dot(direction, direction), 1e-12), 0, 1)
+    return np.linalg.norm(point - start - t * direction)
+
+
+def colour_class(rgb):
+    r, g, b = (int(c) for c in rgb)
+    if b > 140 and r < 90:
+        return "left"
+    if r > 160 and g < 90 and b < 90:
+        return "right"
+    if max(r, g, b) < 110:
+        return "centre"
+    if min(r, g, b) > 230:
+        return "white"
+    return "mixed"
+
+
+def test_each_bone_is_drawn_in_its_colour_where_its_joints_project(tmp_path):
+    """Decoded from the mp4: every point along every bone that is not near another bone is in
+    that bone's side colour, the head's circle is where the head joint projects, and what is
+    away from the figure, the floor and its marks is white."""
+    joints = posed_joints(10)
+    _, frames = read_rgb_frames(write_stick_figure_video(tmp_path / "pose.mp4", joints, FPS, progress=False))
+    assert np.abs(frames[:, 30:].astype(int) - frames[:1, 30:]).max() <= 40  # a still figure (the clock aside)
+    frame = frames[5]
+    pixels, scale = expected_pixels(joints)
+    left = {a for a, _ in skeleton.MIRROR_PAIRS}
+    right = {b for _, b in skeleton.MIRROR_PAIRS}
+    side = {j: "left" if j in left else "right" if j in right else "centre" for j in range(1, 24)}
+    radius = video.HEAD_RADIUS * scale
+    for points, (panel_left, panel_right) in zip(pixels, PANELS):
+        bones = [(j, points[skeleton.SMPL_PARENTS[j]], points[j]) for j in range(1, 24)]
+        checked = 0
+        for joint, start, end in bones:
+            for t in np.linspace(0.15, 0.85, 5):
+                point = start + t * (end - start)
+                others = [distance_to_segment(point, a, b) for j, a, b in bones if side[j] != side[joint]]
+                head = abs(np.linalg.norm(point - points[video.HEAD]) - radius)
+                if min(others) < 7 or head < 6:
+                    continue
+                column, row = (int(np.floor(v)) for v in point)
+                assert colour_class(frame[row, column]) == side[joint], (joint, t, frame[row, column])
+                checked += 1
+        assert checked >= 40
+        # the head: dark on its circle, away from the bones
+        rings = 0
+        for angle in np.linspace(0, 2 * np.pi, 16, endpoint=False):
+            point = points[video.HEAD] + radius * np.array([np.cos(angle), np.sin(angle)])
+            if min(distance_to_segment(point, a, b) for _, a, b in bones) < 6:
+                continue
+            column, row = (int(np.floor(v)) for v in point)
+            assert colour_class(frame[row, column]) == "centre", (angle, frame[row, column])
+            rings += 1
+        assert rings >= 8
+        # white away from the figure, above the floor line
+        floor_row = points[:, 1].max()
+        rng = np.random.default_rng(0)
+        whites = 0
+        for column, row in zip(rng.uniform(panel_left + 3, panel_right - 3, 400),
+                               rng.uniform(PANEL_ROWS[0] + 3, floor_row - 6, 400)):
+            point = np.array([column, row])
+            if (min(distance_to_segment(point, a, b) for _, a, b in bones) < 8
+                    or abs(np.linalg.norm(point - points[video.HEAD]) - radius) < 6):
+                continue
+            assert colour_class(frame[int(row), int(column)]) == "white", (column, row)
+            whites += 1
+        assert whites > 200
+
+
+def test_the_clock_digits_are_the_fonts_rendering_of_the_whole_text():
+    """The clock is composed per digit slot; composed, it is matplotlib's font rasteriser's
+    rendering of the whole string (so no digit pair is kerned or overlaps its slot)."""
+    clock = video._Clock(FPS, 1000 * FPS)
+    assert clock.length == 8
+    for frame in [0, 1, 19, 20 * 7 + 3, 20 * 12 + 7, 20 * 98 + 19, 20 * 123 + 9, 20 * 456 + 17, 20 * 999 + 19]:
+        text = clock.text(frame)
+        full = video._text_sprite(clock.font, text.lstrip())
+        strip = clock.strip(text)
+        assert np.array_equal(strip[:, strip.shape[1] - full.shape[1]:], full), text
+        assert not strip[:, :strip.shape[1] - full.shape[1]].any()
+    digits = "".join(str(d) for d in range(10))
+    for a, b in zip(digits, digits[1:] + digits[:1]):
+        for text in (f"{a}{b}{a}.{b}{a} s", f"{b}{a}{b}.{a}{b} s"):
+            assert np.array_equal(clock.strip(text), video._text_sprite(clock.font, text)), text
+
+
+def test_the_clock_shows_the_time(video_with_music):
+    """The clock region changes from frame to frame, and frames one second apart that show
+    the same hundredths differ only in the seconds digit's columns."""
+    _, frames = read_rgb_frames(video_with_music)
+    region = frames[:, :24, WIDTH - 80:].astype(int).sum(-1)
+    assert all(np.abs(region[i] - region[i + 1]).max() > 100 for i in range(len(region) - 1))
+    changed = np.nonzero(np.abs(region[3] - region[3 + FPS]).max(axis=0) > 100)[0]
+    assert 0 < changed.max() - changed.min() < 12  # one digit wide
 
 
 def test_missing_music_and_bad_joints_raise_and_leave_nothing(tmp_path):

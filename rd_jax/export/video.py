@@ -7,22 +7,27 @@ dance in place is shot by a still camera and one that travels 100 m stays in vie
 marks every FLOOR_SPACING metres move under the dancer as the camera follows, and the head
 is drawn as a circle.
 
-Frames are drawn with matplotlib (Agg) by updating one set of bone lines in place (blitting
-over a pre-rendered background) and piped as raw RGB to the ffmpeg binary that ships with
-imageio-ffmpeg, so no image files are written and 600 frames take seconds.
+How it is fast (well over 1,000 frames/s for the drawing; the H.264 encoder sets the pace):
+matplotlib draws only the still parts once (white page, panel frames, titles); the clock's
+digits are drawn once per digit and slot with matplotlib's own font rasteriser. The moving
+parts are drawn with numpy straight into the encoder's picture format (YUV 4:2:0, BT.601
+limited range, the conversion ffmpeg would otherwise do per frame): every stroke (a bone, the
+floor line, a floor mark, the head's circle) is an anti-aliased round-capped line whose
+coverage is its distance field, computed in a small window around it for a chunk of frames
+at once, and composited over what is drawn before it in the order matplotlib used. Chunks
+are piped by a writer thread as raw yuv420p to the ffmpeg binary that ships with
+imageio-ffmpeg while the next chunk is drawn, so no image files are written.
 """
 from __future__ import annotations
 
+import queue
 import subprocess
 import tempfile
+import threading
 from pathlib import Path
 
 import imageio_ffmpeg
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.collections import LineCollection
-from matplotlib.figure import Figure
-from matplotlib.patches import Circle
 
 from rd_jax import skeleton
 from rd_jax.data.files import atomic_path
@@ -31,10 +36,20 @@ from rd_jax.progress import progress_bar
 
 WIDTH, HEIGHT = 640, 360  # even sizes: yuv420p needs them
 _DPI = 100
-_LEFT, _RIGHT, _CENTRE = "#1f77b4", "#d62728", "#333333"
+_LEFT, _RIGHT, _CENTRE, _FLOOR = "#1f77b4", "#d62728", "#333333", "#bbbbbb"
 # (horizontal axis, sign) of each view; y is up in both. SMPL faces +z with its left at +x,
 # so seen from the front its left appears on the right of the screen (-x to the right).
 VIEWS = (("front", 0, -1.0), ("side", 2, 1.0))
+# Square panels of PANEL pixels, their left columns and the row just below them (image rows
+# count down from the top); every coordinate here is even, so a 2x2 chroma block never
+# straddles a panel's edge.
+PANEL = 300
+PANEL_LEFTS = (10, 330)
+PANEL_TOP = HEIGHT - 12 - PANEL
+# Line widths in pixels (matplotlib's points at _DPI).
+_POINT = _DPI / 72.0
+BONE_WIDTH, HEAD_WIDTH, FLOOR_WIDTH = 3 * _POINT, 2 * _POINT, 1 * _POINT
+CHUNK = 48  # frames drawn (and piped) together
 
 
 def _bone_colours() -> list[str]:
@@ -66,12 +81,13 @@ def body_height() -> float:
 def follow(positions: np.ndarray, dead_zone: float) -> np.ndarray:
     """(T,) pelvis coordinate -> (T,) camera centre that starts on it and moves only when the
     pelvis would be more than `dead_zone` from the centre, just enough to keep it there."""
-    centres = np.empty_like(positions)
-    centre = positions[0]
-    for t, position in enumerate(positions):
-        centre = np.clip(centre, position - dead_zone, position + dead_zone)
-        centres[t] = centre
-    return centres
+    values = np.asarray(positions, dtype=np.float64).tolist()  # Python floats: 20x numpy scalars
+    centres = []
+    centre = values[0] if values else 0.0
+    for position in values:
+        centre = min(max(centre, position - dead_zone), position + dead_zone)
+        centres.append(centre)
+    return np.asarray(centres, dtype=np.float64).reshape(np.shape(positions))
 
 
 def _camera_limits(views: list[np.ndarray], floor: float):
@@ -89,24 +105,234 @@ def _camera_limits(views: list[np.ndarray], floor: float):
     return corners, size
 
 
-def _floor_marks(x0: float, size: float, floor: float) -> np.ndarray:
-    """(K, 2, 2) short vertical segments below the floor line at every FLOOR_SPACING metres in
-    [x0, x0 + size]: they slide by as the camera follows."""
-    first = np.ceil(x0 / FLOOR_SPACING) * FLOOR_SPACING
-    marks = np.arange(first, x0 + size + 1e-9, FLOOR_SPACING)
-    return np.stack([np.stack([marks, np.full_like(marks, floor)], -1),
-                     np.stack([marks, np.full_like(marks, floor - 0.04 * size)], -1)], axis=1)
+def rgb_to_yuv(rgb) -> np.ndarray:
+    """(..., 3) RGB in 0..255 -> (..., 3) float Y, Cb, Cr (BT.601, limited range: what ffmpeg
+    converts rgb24 to yuv420p with, and what decoders assume for an untagged stream)."""
+    rgb = np.asarray(rgb, dtype=np.float64) / 255.0
+    matrix = np.array([[65.481, 128.553, 24.966], [-37.797, -74.203, 112.0], [112.0, -93.786, -18.214]])
+    return rgb @ matrix.T + np.array([16.0, 128.0, 128.0])
 
 
-def _bone_segments(points: np.ndarray) -> np.ndarray:
-    """(24, 2) joint positions of one frame -> (23, 2, 2) parent-child segments."""
-    parents = np.asarray(skeleton.SMPL_PARENTS[1:])
-    return np.stack([points[parents], points[1:]], axis=1)
+def _hex_yuv(colour: str) -> np.ndarray:
+    return rgb_to_yuv([int(colour[i:i + 2], 16) for i in (1, 3, 5)])
 
 
-class _StickFigureCanvas:
-    """One figure whose bone lines, head, floor marks and camera are moved for each frame;
-    `render(t)` gives (H, W, 3) uint8."""
+class _Frames:
+    """The planes of one frame (Y, then Cb and Cr at half size), several frames in one flat
+    uint8 buffer: `buffer[f]` is frame f exactly as ffmpeg's rawvideo yuv420p reads it."""
+
+    LUMA = WIDTH * HEIGHT
+    CHROMA = LUMA // 4
+    SIZE = LUMA + 2 * CHROMA
+
+    def __init__(self, background: np.ndarray, count: int):
+        self.buffer = np.empty((count, self.SIZE), np.uint8)
+        self.buffer[:] = background
+        self.flat = self.buffer.reshape(-1)
+        self.starts = np.arange(count, dtype=np.int64) * self.SIZE
+        self.count = count
+
+    def luma(self) -> np.ndarray:
+        """(F, H, W) view of the Y planes."""
+        return self.buffer[:, :self.LUMA].reshape(self.count, HEIGHT, WIDTH)
+
+
+_PATTERNS: dict = {}
+
+
+def _window_offsets(rows: int, columns: int, stride: int) -> np.ndarray:
+    """(rows, columns) offsets of a window's pixels in a plane `stride` pixels wide."""
+    key = (rows, columns, stride)
+    if key not in _PATTERNS:
+        _PATTERNS[key] = np.arange(rows, dtype=np.int64)[:, None] * stride + np.arange(columns, dtype=np.int64)
+    return _PATTERNS[key]
+
+
+def _composite(frames: _Frames, coverage: np.ndarray, top: np.ndarray, left: np.ndarray, yuv: np.ndarray,
+               chroma: bool = True) -> None:
+    """Blend colour `yuv` with per-pixel `coverage` (F, h, w) (h, w even) over the windows whose
+    upper-left pixels are (top, left) (F,) (even) in each frame's planes."""
+    count, rows, columns = coverage.shape
+    flat = frames.flat
+    index = (frames.starts[:count] + top * WIDTH + left)[:, None, None] + _window_offsets(rows, columns, WIDTH)
+    old = flat.take(index).astype(np.float32)
+    old += (np.float32(yuv[0]) - old) * coverage
+    old += 0.5
+    flat[index] = old.astype(np.uint8)  # truncating the + 0.5: rounded to nearest
+    if not chroma:
+        return
+    # a 2x2 block's chroma: the mean of its four blends, i.e. the blend by the mean coverage
+    # (exact over a block of one colour, as the background and every stroke's interior are)
+    block = coverage[:, 0::2, 0::2] + coverage[:, 1::2, 0::2]
+    block += coverage[:, 0::2, 1::2]
+    block += coverage[:, 1::2, 1::2]
+    block *= 0.25
+    index = ((frames.starts[:count] + frames.LUMA + (top // 2) * (WIDTH // 2) + left // 2)[:, None, None]
+             + _window_offsets(rows // 2, columns // 2, WIDTH // 2))
+    for plane in (1, 2):
+        old = flat.take(index).astype(np.float32)
+        old += (np.float32(yuv[plane]) - old) * block
+        old += 0.5
+        flat[index] = old.astype(np.uint8)
+        index += frames.CHROMA
+
+
+def _window(low: np.ndarray, high: np.ndarray, panel_left: int):
+    """Per frame (F, 2) lower and upper (x, y) pixel bounds of a stroke -> a window of one
+    even size (h, w) for every frame and its even upper-left corners (top, left) (F,), inside
+    the panel: it holds every pixel of the stroke that lies in the panel (a stroke is clipped
+    to its panel, as matplotlib clips to the axes)."""
+    origin = np.floor(np.clip(low, -1e9, 1e9) / 2.0) * 2.0
+    extent = np.minimum(np.max(np.clip(high, -1e9, 1e9) - origin, axis=0), PANEL)
+    columns, rows = (int(value) for value in np.ceil(extent / 2.0) * 2.0)
+    left = np.clip(origin[:, 0], panel_left, panel_left + PANEL - columns).astype(np.int64)
+    top = np.clip(origin[:, 1], PANEL_TOP, PANEL_TOP + PANEL - rows).astype(np.int64)
+    return (rows, columns), top, left
+
+
+def draw_segments(frames: _Frames, start: np.ndarray, end: np.ndarray, width: float, yuv: np.ndarray,
+                  panel_left: int, chroma: bool = True) -> None:
+    """One anti-aliased round-capped line per frame from `start` to `end` (F, 2) (x = column,
+    y = row, pixel units: pixel (r, c) covers [c, c + 1) x [r, r + 1)), `width` pixels wide."""
+    half = 0.5 * width
+    (rows, columns), top, left = _window(np.minimum(start, end) - half - 1.0, np.maximum(start, end) + half + 1.0,
+                                         panel_left)
+    if rows == 0 or columns == 0:
+        return
+    # pixel centres relative to the start, (F, w) and (F, h)
+    x = (left[:, None] + np.arange(columns) + 0.5 - start[:, :1]).astype(np.float32)
+    y = (top[:, None] + np.arange(rows) + 0.5 - start[:, 1:]).astype(np.float32)
+    direction = end - start
+    length2 = np.sum(direction * direction, axis=1)
+    inverse = np.divide(1.0, length2, out=np.zeros_like(length2), where=length2 > 0)
+    dx, dy = (direction[:, i].astype(np.float32)[:, None, None] for i in (0, 1))
+    # the nearest point of the segment: start + t * direction, t in [0, 1]
+    t = (x * (direction[:, :1] * inverse[:, None]).astype(np.float32))[:, None, :] \
+        + (y * (direction[:, 1:] * inverse[:, None]).astype(np.float32))[:, :, None]
+    np.clip(t, 0.0, 1.0, out=t)
+    across = x[:, None, :] - t * dx
+    along = y[:, :, None] - t * dy
+    across *= across
+    along *= along
+    across += along
+    np.sqrt(across, out=across)
+    # coverage: 1 within the half width, falling to 0 over one pixel
+    coverage = np.subtract(np.float32(half + 0.5), across, out=across)
+    np.clip(coverage, 0.0, 1.0, out=coverage)
+    _composite(frames, coverage, top, left, yuv, chroma)
+
+
+def draw_rings(frames: _Frames, centre: np.ndarray, radius: float, width: float, yuv: np.ndarray,
+               panel_left: int) -> None:
+    """One anti-aliased circle per frame around `centre` (F, 2) (pixels, as draw_segments)."""
+    half = 0.5 * width
+    reach = radius + half + 1.0
+    (rows, columns), top, left = _window(centre - reach, centre + reach, panel_left)
+    if rows == 0 or columns == 0:
+        return
+    x = (left[:, None] + np.arange(columns) + 0.5 - centre[:, :1]).astype(np.float32)
+    y = (top[:, None] + np.arange(rows) + 0.5 - centre[:, 1:]).astype(np.float32)
+    distance = np.sqrt((x * x)[:, None, :] + (y * y)[:, :, None])
+    distance -= np.float32(radius)
+    np.abs(distance, out=distance)
+    coverage = np.subtract(np.float32(half + 0.5), distance, out=distance)
+    np.clip(coverage, 0.0, 1.0, out=coverage)
+    _composite(frames, coverage, top, left, yuv)
+
+
+def _text_sprite(font, text: str) -> np.ndarray:
+    """(h, w) uint8 coverage of `text` as matplotlib's Agg renderer rasterises it."""
+    from matplotlib.backends.backend_agg import get_hinting_flag
+
+    font.clear()
+    font.set_text(text, 0, flags=get_hinting_flag())
+    font.draw_glyphs_to_bitmap(antialiased=True)
+    return np.asarray(font.get_image()).copy()
+
+
+class _Clock:
+    """The "  12.34 s" clock at the upper right, drawn as matplotlib drew it (9 pt, right
+    aligned): DejaVu's digits all have one advance, so each digit slot is a fixed column
+    range; each slot's ten digits are rasterised once and copied into the frames."""
+
+    FONT_SIZE = 9
+
+    def __init__(self, fps: float, num_frames: int):
+        from matplotlib.backends.backend_agg import get_hinting_flag
+        from matplotlib.font_manager import FontProperties, findfont, get_font
+
+        self.fps = fps
+        self.font = get_font(findfont(FontProperties(size=self.FONT_SIZE)))
+        self.font.set_size(self.FONT_SIZE, _DPI)
+        self.length = max(len(self.text(frame)) for frame in (0, num_frames - 1))
+        last = self.text(num_frames - 1).rjust(self.length)
+        # every slot a leading blank or digit can take, as a digit
+        template = "0" * (len(last) - len(last.lstrip())) + "".join("0" if c.isdigit() else c for c in last.lstrip())
+        advances = [self.font.load_char(ord(c), flags=get_hinting_flag()).horiAdvance // 64 for c in template]
+        self.pens = np.concatenate([[0], np.cumsum(advances)]).astype(int)
+        self.template = template
+        # glyphs fit in their advances, so a slot's column range of the whole string rendered
+        # with digit d in every digit slot is digit d in that slot
+        self.digits = np.stack([_text_sprite(self.font, template.replace("0", str(d))) for d in range(10)])
+        self.slots = [i for i, c in enumerate(template) if c == "0"]
+
+    def text(self, frame: int) -> str:
+        return f"{frame / self.fps:6.2f} s"
+
+    def strip(self, text: str) -> np.ndarray:
+        """(h, w) coverage of `text` right-aligned in the template's width."""
+        text = text.rjust(self.length)
+        image = self.digits[0].copy()
+        for i, c in enumerate(text):
+            columns = slice(self.pens[i], self.pens[i + 1])
+            image[:, columns] = self.digits[int(c), :, columns] if c.isdigit() else 0 if c == " " else image[:, columns]
+        return image
+
+    def place(self, reference: np.ndarray) -> None:
+        """Position the strip so that its ink lands where matplotlib's rendering of the first
+        frame's clock did (`reference`: (H, W) bool ink of that rendering)."""
+        ink = self.strip(self.text(0)) > 96
+        rows, columns = np.nonzero(ink)
+        ref_rows, ref_columns = np.nonzero(reference)
+        self.top = int(ref_rows.max() - rows.max())
+        self.left = int(ref_columns.max() - columns.max())
+        height, width = self.digits.shape[1:]
+        if not (0 <= self.top and self.top + height <= HEIGHT and 0 <= self.left and self.left + width <= WIDTH):
+            raise RuntimeError("the clock does not fit in the frame")
+
+    def bake(self, luma: np.ndarray) -> np.ndarray:
+        """Per digit slot (11, h, w) luma sprites over `luma` (the background's Y plane), index
+        10 the background (a leading blank), with the fixed characters drawn into `luma`."""
+        height, width = self.digits.shape[1:]
+        region = luma[self.top:self.top + height, self.left:self.left + width]
+        black = _hex_yuv("#000000")[0]
+        fixed = self.strip(self.template)  # '.', ' s': the same in every frame
+        for i in self.slots:
+            fixed[:, self.pens[i]:self.pens[i + 1]] = 0
+        base = region.astype(np.float64)
+        region[...] = np.rint(base + (black - base) * fixed / 255.0).astype(np.uint8)
+        base = region.astype(np.float64)
+        self.sprites = []
+        for i in self.slots:
+            columns = slice(self.pens[i], self.pens[i + 1])
+            alpha = np.concatenate([self.digits[:, :, columns], np.zeros_like(self.digits[:1, :, columns])]) / 255.0
+            self.sprites.append(np.rint(base[:, columns] + (black - base[:, columns]) * alpha).astype(np.uint8))
+        return luma
+
+    def draw(self, frames: _Frames, first: int) -> None:
+        texts = [self.text(frame).rjust(self.length) for frame in range(first, first + frames.count)]
+        codes = np.frombuffer("".join(texts).encode("ascii"), np.uint8).reshape(frames.count, self.length)
+        digits = np.where(codes == ord(" "), 10, codes.astype(np.int64) - ord("0"))
+        luma = frames.luma()
+        height = self.digits.shape[1]
+        for slot, sprites in zip(self.slots, self.sprites):
+            columns = slice(self.left + self.pens[slot], self.left + self.pens[slot + 1])
+            luma[:, self.top:self.top + height, columns] = sprites[digits[:, slot]]
+
+
+class _StickFigureVideo:
+    """The still background drawn once by matplotlib and every moving part drawn per chunk of
+    frames with numpy; `render(first, count)` gives (count, frame bytes) uint8 yuv420p."""
 
     def __init__(self, joints: np.ndarray, fps: float, title: str | None):
         self.fps = fps
@@ -114,65 +340,112 @@ class _StickFigureCanvas:
         # the floor: the lowest joint over the first second (the seed stands on it)
         self.floor = float(joints[:max(1, int(round(fps))), :, 1].min())
         self.corners, self.size = _camera_limits(self.views, self.floor)
+        self.scale = PANEL / self.size  # pixels per metre
+        self.parents = np.asarray(skeleton.SMPL_PARENTS[1:])
+        self.colours = [_hex_yuv(colour) for colour in _bone_colours()]
+        self.grey, self.dark = _hex_yuv(_FLOOR), _hex_yuv(_CENTRE)
+        # the most floor marks a panel can hold
+        self.num_marks = int(np.floor(self.size / FLOOR_SPACING)) + 2
+        self.clock = _Clock(fps, len(joints))
+        self.background = self._background(title)
+
+    def _background(self, title: str | None) -> np.ndarray:
+        """The still parts in one frame's yuv420p bytes, drawn by matplotlib (Agg)."""
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
         # a bare Agg canvas: no pyplot, so no global figure registry or GUI backend involved
-        self.figure = Figure(figsize=(WIDTH / _DPI, HEIGHT / _DPI), dpi=_DPI)
-        FigureCanvasAgg(self.figure)
-        self.figure.patch.set_facecolor("white")
-        self.panels = []
-        box = 300  # pixels per square panel
-        for index, ((name, _, _), points) in enumerate(zip(VIEWS, self.views)):
-            axes = self.figure.add_axes([(10 + index * (box + 20)) / WIDTH, 12 / HEIGHT, box / WIDTH, box / HEIGHT])
+        figure = Figure(figsize=(WIDTH / _DPI, HEIGHT / _DPI), dpi=_DPI)
+        FigureCanvasAgg(figure)
+        figure.patch.set_facecolor("white")
+        for index, (name, _, _) in enumerate(VIEWS):
+            axes = figure.add_axes([PANEL_LEFTS[index] / WIDTH, (HEIGHT - PANEL_TOP - PANEL) / HEIGHT,
+                                    PANEL / WIDTH, PANEL / HEIGHT])
             axes.set_xticks([])
             axes.set_yticks([])
             axes.set_title(name, fontsize=9)
-            axes.set_xlim(0.0, self.size)
-            axes.set_ylim(0.0, self.size)
-            # drawn in panel coordinates (metres from the lower-left corner), so the axes never
-            # change and only the animated artists move
-            floor_line = axes.axhline(0.0, color="#bbbbbb", linewidth=1, animated=True)
-            marks = LineCollection([], colors="#bbbbbb", linewidths=1, animated=True)
-            bones = LineCollection(_bone_segments(points[0]), colors=_bone_colours(), linewidths=3,
-                                   capstyle="round", animated=True)
-            head = Circle((0.0, 0.0), HEAD_RADIUS, facecolor="none", edgecolor=_CENTRE, linewidth=2,
-                          animated=True)
-            for artist in (marks, bones):
-                axes.add_collection(artist)
-            axes.add_patch(head)
-            self.panels.append((axes, floor_line, marks, bones, head))
         if title:
-            self.figure.text(0.5, 1 - 12 / HEIGHT, title, ha="center", va="center", fontsize=10)
-        self.clock = self.figure.text(1 - 10 / WIDTH, 1 - 12 / HEIGHT, "", ha="right", va="center",
-                                      fontsize=9, animated=True)
-        self.figure.canvas.draw()
-        self.background = self.figure.canvas.copy_from_bbox(self.figure.bbox)
+            figure.text(0.5, 1 - 12 / HEIGHT, title, ha="center", va="center", fontsize=10)
+        clock = figure.text(1 - 10 / WIDTH, 1 - 12 / HEIGHT, self.clock.text(0), ha="right", va="center",
+                            fontsize=self.clock.FONT_SIZE)
+        figure.canvas.draw()
+        with_clock = np.asarray(figure.canvas.buffer_rgba())[..., :3].astype(np.int64)
+        clock.remove()
+        figure.canvas.draw()
+        rgb = np.asarray(figure.canvas.buffer_rgba())[..., :3].astype(np.float64)
+        self.clock.place(np.abs(with_clock - rgb).sum(axis=-1) > 300)
+        yuv = rgb_to_yuv(rgb)
+        luma = np.clip(np.rint(yuv[..., 0]), 0, 255).astype(np.uint8)
+        luma = self.clock.bake(luma)
+        # chroma of each 2x2 block: the mean of its pixels'
+        chroma = yuv[..., 1:].reshape(HEIGHT // 2, 2, WIDTH // 2, 2, 2).mean(axis=(1, 3))
+        chroma = np.clip(np.rint(chroma), 0, 255).astype(np.uint8)
+        return np.concatenate([luma.reshape(-1), chroma[..., 0].reshape(-1), chroma[..., 1].reshape(-1)])
 
-    def render(self, frame: int) -> np.ndarray:
-        canvas = self.figure.canvas
-        canvas.restore_region(self.background)
-        for (axes, floor_line, marks, bones, head), points, (x0, y0) in zip(self.panels, self.views, self.corners):
-            corner = np.array([x0[frame], y0[frame]])
-            floor = self.floor - corner[1]
-            floor_line.set_ydata([floor, floor])
-            marks.set_segments(_floor_marks(x0[frame], self.size, self.floor) - corner)
-            bones.set_segments(_bone_segments(points[frame] - corner))
-            head.center = tuple(points[frame, HEAD] - corner)
-            for artist in (floor_line, marks, bones, head):
-                axes.draw_artist(artist)
-        self.clock.set_text(f"{frame / self.fps:6.2f} s")
-        self.figure.draw_artist(self.clock)
-        return np.asarray(canvas.buffer_rgba())[..., :3]
+    def render(self, first: int, count: int) -> np.ndarray:
+        frames = _Frames(self.background, count)
+        index = np.arange(first, first + count)
+        bottom = PANEL_TOP + PANEL
+        for panel_left, points, (x0, y0) in zip(PANEL_LEFTS, self.views, self.corners):
+            corner_x, corner_y = x0[index, None], y0[index, None]
+            # metres in the panel -> pixels: column from the panel's left, row up from its bottom
+            columns = panel_left + (points[index, :, 0] - corner_x) * self.scale
+            rows = bottom - (points[index, :, 1] - corner_y) * self.scale
+            pixels = np.stack([columns, rows], axis=-1)  # (F, 24, 2)
+            # horizontal and vertical lines snapped to pixel centres, as matplotlib snaps them
+            floor_row = np.floor(bottom - (self.floor - corner_y[:, 0]) * self.scale) + 0.5
+            # under the figure: the floor line across the panel and the marks below it
+            line = np.stack([np.full(count, panel_left - 2.0), floor_row], axis=-1)
+            draw_segments(frames, line, line + [PANEL + 4.0, 0.0], FLOOR_WIDTH, self.grey, panel_left, chroma=False)
+            first_mark = np.ceil(x0[index] / FLOOR_SPACING) * FLOOR_SPACING
+            for k in range(self.num_marks):
+                mark = first_mark + k * FLOOR_SPACING
+                visible = mark <= x0[index] + self.size + 1e-9
+                column = np.floor(panel_left + (mark - x0[index]) * self.scale) + 0.5
+                top = np.stack([np.where(visible, column, -1e6), floor_row], -1)
+                draw_segments(frames, top, top + [0.0, 0.04 * PANEL], FLOOR_WIDTH, self.grey, panel_left,
+                              chroma=False)
+            # the bones in skeleton order (each over the ones before), then the head
+            for bone, joint in enumerate(range(1, skeleton.NUM_JOINTS)):
+                draw_segments(frames, pixels[:, self.parents[bone]], pixels[:, joint], BONE_WIDTH, self.colours[bone],
+                              panel_left)
+            draw_rings(frames, pixels[:, HEAD], HEAD_RADIUS * self.scale, HEAD_WIDTH, self.dark, panel_left)
+        self.clock.draw(frames, first)
+        return frames.buffer
 
 
 def _ffmpeg_command(output: Path, fps: float, duration: float, music_path: Path | None) -> list[str]:
     command = [imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-y",
-               "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{WIDTH}x{HEIGHT}", "-framerate", f"{fps}",
+               "-f", "rawvideo", "-pix_fmt", "yuv420p", "-s", f"{WIDTH}x{HEIGHT}", "-framerate", f"{fps}",
                "-i", "pipe:0"]
     if music_path is not None:
         command += ["-i", str(music_path), "-map", "0:v:0", "-map", "1:a:0", "-c:a", "aac", "-b:a", "128k"]
     # -t trims the music to the dance; the video stream has exactly that length already.
+    # the frames are BT.601 limited range (rgb_to_yuv): said in the stream, so that players
+    # that would guess BT.709 do not shift the colours
     command += ["-c:v", "libx264", "-preset", "veryfast", "-crf", "23", "-pix_fmt", "yuv420p",
+                "-colorspace", "smpte170m", "-color_range", "tv",
                 "-t", f"{duration:.6f}", "-movflags", "+faststart", "-f", "mp4", str(output)]
     return command
+
+
+class _Writer(threading.Thread):
+    """Writes queued chunks to a pipe, so that drawing the next chunk overlaps the encoder
+    reading this one; after a broken pipe (ffmpeg stopped) it drops what comes."""
+
+    def __init__(self, pipe):
+        super().__init__(daemon=True)
+        self.pipe = pipe
+        self.chunks: queue.Queue = queue.Queue(maxsize=2)
+        self.broken = False
+
+    def run(self) -> None:
+        while (chunk := self.chunks.get()) is not None:
+            if not self.broken:
+                try:
+                    self.pipe.write(memoryview(chunk).cast("B"))
+                except (BrokenPipeError, ValueError, OSError):
+                    self.broken = True
 
 
 def write_stick_figure_video(path, joints, fps: float, music_path=None, title: str | None = None,
@@ -195,20 +468,30 @@ def write_stick_figure_video(path, joints, fps: float, music_path=None, title: s
     if music is not None and not music.is_file():
         raise ExportError(f"{music}: music file not found")
 
-    canvas = _StickFigureCanvas(joints, fps, title)
+    video = _StickFigureVideo(joints, fps, title)
     with atomic_path(path, keep_suffix=True) as temporary, tempfile.TemporaryFile() as log:
         command = _ffmpeg_command(temporary, fps, len(joints) / fps, music)
         encoder = subprocess.Popen(command, stdin=subprocess.PIPE, stderr=log)
+        writer = _Writer(encoder.stdin)
+        writer.start()
         try:
-            for frame in progress_bar(range(len(joints)), enabled=progress, desc=f"video {path.name}",
-                                      unit="frame", leave=False):
-                encoder.stdin.write(canvas.render(frame).tobytes())
-        except BrokenPipeError:
-            pass  # ffmpeg stopped early; its exit status and log below say why
+            with progress_bar(total=len(joints), enabled=progress, desc=f"video {path.name}", unit="frame",
+                              leave=False) as bar:
+                for first in range(0, len(joints), CHUNK):
+                    if writer.broken:
+                        break  # ffmpeg stopped early; its exit status and log below say why
+                    count = min(CHUNK, len(joints) - first)
+                    writer.chunks.put(video.render(first, count))
+                    bar.update(count)
+        except BaseException:
+            encoder.kill()  # interrupted: no use encoding what is queued
+            raise
         finally:
+            writer.chunks.put(None)
+            writer.join()
             try:
                 encoder.stdin.close()
-            except BrokenPipeError:
+            except (BrokenPipeError, OSError):
                 pass
             status = encoder.wait()
         if status != 0:
