@@ -116,3 +116,27 @@ def test_eval_step_is_deterministic_and_matches_the_loss():
     assert float(first["loss"]) == float(second["loss"]) == float(first["mse"])
     expected = np.mean(np.square(np.asarray(batch["x"]) @ np.asarray(state.params["w"]) - np.asarray(batch["y"])))
     assert float(first["loss"]) == pytest.approx(expected, rel=1e-5)
+
+
+def test_clip_is_optax_clip_by_global_norm_up_to_rounding_with_the_same_state():
+    """state.clip_by_global_norm (a multiplication XLA fuses into Adam) against optax's: the
+    same state tree (checkpoints of either load into the other), bitwise the same updates below
+    the clip norm, the same to float rounding above it."""
+    import optax
+
+    rng = np.random.default_rng(3)
+    tree = {"a": jnp.asarray(rng.standard_normal((64, 48), np.float32)),
+            "b": {"c": jnp.asarray(rng.standard_normal((7,), np.float32))}}
+    ours, theirs = state_lib.clip_by_global_norm(1.0), optax.clip_by_global_norm(1.0)
+    assert (jax.tree_util.tree_structure(ours.init(tree)) == jax.tree_util.tree_structure(theirs.init(tree)))
+    for scale, exact in ((1e-3, True), (10.0, False)):
+        updates = jax.tree.map(lambda x: x * scale, tree)
+        mine = jax.jit(lambda u: ours.update(u, ours.init(u))[0])(updates)
+        reference = jax.jit(lambda u: theirs.update(u, theirs.init(u))[0])(updates)
+        for x, y in zip(jax.tree_util.tree_leaves(mine), jax.tree_util.tree_leaves(reference)):
+            if exact:
+                np.testing.assert_array_equal(x, y)
+            else:
+                np.testing.assert_allclose(x, y, rtol=3e-7, atol=0)
+        assert float(optax.global_norm(mine)) == pytest.approx(1.0 if not exact else 1e-3 * float(
+            optax.global_norm(tree)), rel=1e-6)

@@ -31,10 +31,30 @@ def learning_rate_schedule(config) -> optax.Schedule:
         config.learning_rate, {int(boundary): config.lr_decay for boundary in config.lr_boundaries})
 
 
+def clip_by_global_norm(max_norm: float) -> optax.GradientTransformation:
+    """optax.clip_by_global_norm (same empty state, same trigger ‖g‖ < max_norm) with the clip
+    applied as one multiplication, g · (max_norm / ‖g‖), where optax computes
+    (g / ‖g‖) · max_norm behind a select.
+
+    Why: XLA does not duplicate a division into several consumers, so optax's clipped gradient
+    is materialised as one more parameter-sized array and read again by both of Adam's moment
+    updates; a multiplication by a scalar fuses into them. The whole update then moves about a
+    third of the memory (released model, 124.5 M parameters, same process: 0.41 -> 0.15 CPU-s
+    per update). Unclipped steps are bitwise optax's; a clipped gradient differs by rounding
+    (one rounding of max_norm / ‖g‖ more, at most an ulp or so per element).
+    """
+    def update(updates, state, params=None):
+        del params
+        norm = optax.global_norm(updates)
+        scale = jnp.where(norm < max_norm, 1.0, max_norm / norm)
+        return jax.tree.map(lambda t: t * scale.astype(t.dtype), updates), state
+
+    return optax.GradientTransformation(optax.init_empty_state, update)
+
+
 def make_optimizer(config) -> optax.GradientTransformation:
     """Global-norm clipping, then Adam on the schedule (SPEC §3)."""
-    return optax.chain(optax.clip_by_global_norm(config.grad_clip_norm),
-                       optax.adam(learning_rate_schedule(config)))
+    return optax.chain(clip_by_global_norm(config.grad_clip_norm), optax.adam(learning_rate_schedule(config)))
 
 
 def create_train_state(params, optimizer: optax.GradientTransformation) -> TrainState:
