@@ -2,7 +2,10 @@
 utilisation against this machine's float32 matmul peak (measured in the same run), memory.
 
 usage: python experiments/bench_rollout.py [--configs tiny paper released] [--batches 1 8 32]
-                                           [--seconds 20 60] [--timed-chunks 2]
+                                           [--seconds 20 60 600] [--timed-chunks 2]
+
+The 600-s songs (issue 28) show that the cost per frame does not grow with the song (the
+history buffers span it).
 
 `released` (the authors' model at its default size, rd_jax.released) is printed next to the
 authors' PyTorch generate_old measured on the same CPU kinds (see PYTORCH_RELEASE), e.g.
@@ -117,7 +120,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--configs", nargs="+", default=["tiny", "paper"])
     parser.add_argument("--batches", nargs="+", type=int, default=[1, 8, 32])
-    parser.add_argument("--seconds", nargs="+", type=int, default=[20, 60])
+    parser.add_argument("--seconds", nargs="+", type=int, default=[20, 60, 600])
     parser.add_argument("--timed-chunks", type=int, default=3)
     args = parser.parse_args()
     print(benchlib.describe_machine(), f"| {cpu_model()} | {os.cpu_count()} CPUs | utilisation against the "

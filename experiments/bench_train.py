@@ -9,12 +9,18 @@ implied by the same machine's measured float32 matmul peak.
 Each case compiles the real jitted train step (forward, backward, clipped Adam) with the
 preset's own objective (self-fed steps, latent samples, ... as `train` builds it) on a random
 batch, then times `--steps` steps. FLOPs per step come from XLA's cost analysis of that
-compiled step.
+compiled step. The float32 matmul peak (2048^3, jitted, best of 10) is measured again right
+after each case and its utilisation quoted against that figure, with the load average and the
+step's CPU seconds (all threads: unlike wall time it barely depends on what else runs), since
+on a shared machine the peak moves with the load. The `released` rows print the authors'
+PyTorch release on the same CPU kind next to them (issue 28).
 """
 from __future__ import annotations
 
 import argparse
+import os
 import pathlib
+import resource
 import sys
 import time
 
@@ -29,7 +35,20 @@ from rd_jax.model.robust_dancer import RobustDancer, init_params  # noqa: E402
 from rd_jax.training import config as config_lib, objective, parallel, state as state_lib  # noqa: E402
 from rd_jax.training.train import config_loss_fn  # noqa: E402
 
-DEFAULT_CASES = ("tiny:4", "tiny:16", "tiny:64", "paper:1", "paper:4", "paper:8")
+DEFAULT_CASES = ("tiny:4", "tiny:16", "tiny:64", "paper:1", "paper:4", "paper:8", "released:8")
+# The authors' PyTorch release's training step at batch 8 (samples/s), by CPU model (issue 28).
+PYTORCH_TRAIN = {"AMD EPYC": 3.82}
+TARGETS = "targets (issue 28): released and paper at batch 8 >= 70 % of the peak; released >= 1.5 x PyTorch"
+
+
+def cpu_model() -> str:
+    with open("/proc/cpuinfo") as info:
+        return next((line.split(":", 1)[1].strip() for line in info if line.startswith("model name")), "unknown")
+
+
+def process_cpu_seconds() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
 
 
 def random_batch(config: config_lib.TrainConfig, batch_size: int, seed: int = 0) -> dict:
@@ -43,7 +62,7 @@ def random_batch(config: config_lib.TrainConfig, batch_size: int, seed: int = 0)
     return batch
 
 
-def bench_case(preset: str, batch_size: int, steps: int, peak: float, overrides=()) -> dict:
+def bench_case(preset: str, batch_size: int, steps: int, overrides=()) -> dict:
     config = config_lib.apply_overrides(config_lib.get_preset(preset), [*overrides, f"batch_size={batch_size}"])
     mesh = parallel.make_mesh(jax.devices()[:1])
     model = RobustDancer(config.model)
@@ -61,14 +80,16 @@ def bench_case(preset: str, batch_size: int, steps: int, peak: float, overrides=
     flops_per_step = benchlib.flops_of(compiled)
     train_state, metrics = compiled(train_state, batch, base_rng)  # warm-up step
     jax.block_until_ready(metrics)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), process_cpu_seconds()
     for _ in range(steps):
         train_state, metrics = compiled(train_state, batch, base_rng)
     jax.block_until_ready(metrics)
     step_s = (time.perf_counter() - start) / steps
-    return {"preset": preset, "batch": batch_size, "compile_s": compile_s, "step_s": step_s,
+    cpu_s = (process_cpu_seconds() - cpu_start) / steps
+    peak = benchlib.matmul_peak_flops()
+    return {"preset": preset, "batch": batch_size, "compile_s": compile_s, "step_s": step_s, "cpu_s": cpu_s,
             "samples_per_s": batch_size / step_s, "gflop_per_sample": flops_per_step / batch_size / 1e9,
-            "utilisation": flops_per_step / step_s / peak}
+            "utilisation": flops_per_step / step_s / peak, "peak": peak, "load": os.getloadavg()[0]}
 
 
 def main(argv=None):
@@ -80,16 +101,20 @@ def main(argv=None):
                         help="config override applied to every case, as `train --set`")
     args = parser.parse_args(argv)
     cases = [(name, int(batch)) for name, batch in (case.split(":") for case in (args.case or DEFAULT_CASES))]
-    print(benchlib.describe_machine())
-    peak = benchlib.matmul_peak_flops()
-    print(f"float32 matmul peak (2048^3, jitted, best of 10): {peak / 1e9:.1f} GFLOP/s")
-    print(f"{'preset':>6} {'batch':>5} {'compile s':>9} {'step s':>8} {'samples/s':>10} "
-          f"{'GFLOP/sample':>12} {'util':>6}")
+    print(f"{benchlib.describe_machine()} | {cpu_model()} | {os.cpu_count()} CPUs | utilisation against the "
+          "float32 matmul peak (2048^3, jitted, best of 10) measured right after each case")
+    print(TARGETS)
+    print(f"{'preset':>8} {'batch':>5} {'compile s':>9} {'step s':>8} {'CPU s':>7} {'samples/s':>10} "
+          f"{'GFLOP/sample':>12} {'util':>6} {'peak GFLOP/s':>12} {'load':>5}")
+    pytorch = next((value for kind, value in PYTORCH_TRAIN.items() if cpu_model().startswith(kind)), None)
     for preset, batch_size in cases:
-        r = bench_case(preset, batch_size, args.steps, peak, args.overrides)
-        print(f"{r['preset']:>6} {r['batch']:>5} {r['compile_s']:>9.1f} {r['step_s']:>8.4f} "
-              f"{r['samples_per_s']:>10.3g} {r['gflop_per_sample']:>12.3f} {r['utilisation']:>6.1%}",
-              flush=True)
+        r = bench_case(preset, batch_size, args.steps, args.overrides)
+        print(f"{r['preset']:>8} {r['batch']:>5} {r['compile_s']:>9.1f} {r['step_s']:>8.4f} {r['cpu_s']:>7.3f} "
+              f"{r['samples_per_s']:>10.3g} {r['gflop_per_sample']:>12.3f} {r['utilisation']:>6.1%} "
+              f"{r['peak'] / 1e9:>12.1f} {r['load']:>5.1f}", flush=True)
+        if preset == "released" and batch_size == 8 and pytorch is not None and not args.overrides:
+            print(f"  vs the PyTorch release on this CPU kind: {pytorch:g} samples/s -> "
+                  f"{r['samples_per_s'] / pytorch:.2f} x", flush=True)
 
 
 if __name__ == "__main__":
