@@ -328,3 +328,30 @@ def test_what_a_killed_write_leaves_is_removed_by_the_next_write(tmp_path):
     assert len(left) == 1 and re.fullmatch(rf"\.dance\.mp4\.{writer.pid}-[0-9a-f]{{8}}\.tmp\.mp4", left[0]), left
     write_stick_figure_video(tmp_path / "dance.mp4", walking_joints(4), FPS, progress=False)
     assert [p.name for p in tmp_path.iterdir()] == ["dance.mp4"]
+
+
+def test_an_interrupted_write_stops_ffmpeg_and_leaves_nothing(tmp_path):
+    """Ctrl-C (SIGINT) while the frames are being piped (by the writer thread, to ffmpeg):
+    KeyboardInterrupt reaches the caller, the process ends (no thread or pipe left waiting),
+    and neither dance.mp4 nor its temporary is left."""
+    script = ("import sys, time\n"
+              "from rd_jax.export import write_stick_figure_video\n"
+              "from test_export_video import walking_joints\n"
+              "try:\n"
+              "    write_stick_figure_video(sys.argv[1], walking_joints(20000), 20, progress=False)\n"
+              "except KeyboardInterrupt:\n"
+              "    print('interrupted', flush=True)\n"
+              "    sys.exit(130)\n")
+    writer = subprocess.Popen([sys.executable, "-c", script, str(tmp_path / "dance.mp4")], cwd=REPO,
+                              env={**os.environ, "PYTHONPATH": f"{REPO}{os.pathsep}{REPO / 'tests'}"},
+                              stdout=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob(".dance.mp4.*.tmp.mp4")):
+        assert writer.poll() is None, "the writer ended before it could be interrupted"
+        assert time.monotonic() < deadline, "no temporary appeared"
+        time.sleep(0.05)
+    time.sleep(0.5)  # well into the frames
+    writer.send_signal(signal.SIGINT)
+    out, _ = writer.communicate(timeout=60)
+    assert writer.returncode == 130 and "interrupted" in out
+    assert list(tmp_path.iterdir()) == []
