@@ -87,9 +87,12 @@ def make_demo(model=BUNDLED_MODEL, *, music=None, clip: str = DEFAULT_CLIP, styl
 
     with tempfile.TemporaryDirectory(prefix="rd_jax_demo_") as folder:
         looped, source_seconds = music_lib.write_looped_audio(source, seconds, folder)
-        dances = api.generate(loaded, looped, seconds=seconds, style=style, rollout_config=settings)
+        song = api.music_features(looped)  # analysed once: conditioning and BeatAlign beats alike
+        dances = api.generate(loaded, song, seconds=seconds, style=style, rollout_config=settings)
         (paths,) = api.save(dances, out, formats)
         joints = dances.joints[0, :dances.lengths[0]]
-        music_beats = evaluation_inputs.audio_beats(looped, motion.FPS, music_lib.start_bpm_for(source))[:len(joints)]
+        # beat_track at the protocols' settings, start_bpm from the source's music id (the looped
+        # file keeps its name): what evaluation_inputs.audio_beats would compute again
+        music_beats = evaluation_inputs.beat_frames_to_onehot(song.beat_frames, len(joints))
     score, protocol = generated_beat_align(joints, music_beats, seed_frames)
     return DemoResult(paths, joints, music_beats, seed_frames, style, source, source_seconds, score, protocol)
