@@ -277,7 +277,8 @@ def lean_parts(frames, mean_rotations=None) -> dict:
     by joint 0's global orientation), `spine_only` (the pelvis -> neck line in the root's frame:
     joints 3, 6, 9 on the rest pose; the rest pose alone is 4.6 deg), `root_up` (the root's up
     axis from vertical), `forward` / `left` (the lean toward the root's facing direction, +z of
-    its frame, and toward its left, +x), `world_x` / `world_z`; with (24, 3, 3) mean rotations
+    its frame, and toward its left, +x), `world_x` / `world_z`, `heading_abs` (how far the
+    facing direction is turned from world +z about the vertical, 0-180); with (24, 3, 3) mean rotations
     also `joint_J` (joint J's angle from its mean) for J in 3, 6, 9."""
     root, rotations, _ = motion.unpack_frames(np.asarray(frames, np.float64))
     rotations = skeleton.orthonormalize(rotations)
@@ -295,7 +296,8 @@ def lean_parts(frames, mean_rotations=None) -> dict:
              "forward": np.degrees(np.arctan2((torso * facing).sum(-1), vertical)),
              "left": np.degrees(np.arctan2((torso * left).sum(-1), vertical)),
              "world_x": np.degrees(np.arctan2(torso[..., 0], vertical)),
-             "world_z": np.degrees(np.arctan2(torso[..., 2], vertical))}
+             "world_z": np.degrees(np.arctan2(torso[..., 2], vertical)),
+             "heading_abs": np.abs(np.degrees(np.arctan2(facing[..., 0], facing[..., 2])))}
     if mean_rotations is not None:
         for joint in LEAN_SPINE:
             relative = np.einsum("...ji,...jk->...ik", mean_rotations[joint], rotations[..., joint, :, :])

@@ -49,3 +49,4 @@ def test_lean_parts_split_the_root_from_the_spine():
     np.testing.assert_allclose([parts["forward"][3], parts["left"][3]], [parts["forward"][1], parts["left"][1]],
                                atol=1e-6)
     np.testing.assert_allclose(parts["world_x"][3], parts["world_z"][1], atol=1e-6)
+    np.testing.assert_allclose(parts["heading_abs"], [0.0, 0.0, 0.0, 90.0], atol=1e-6)
