@@ -90,13 +90,14 @@ def test_an_existing_directory_as_output_gets_the_input_name_in_it(golden_pkl, t
     """As cp does: `convert x.pkl DIR --to npy` writes DIR/x.npy (the joints suffix for joints)."""
     folder = tmp_path / "converted"
     folder.mkdir()
-    for target, name in (("npy", f"{golden_pkl.stem}.npy"), ("joints", f"{golden_pkl.stem}.joints.npy")):
+    for target, name, rate in (("npy", f"{golden_pkl.stem}.npy", ""),
+                               ("joints", f"{golden_pkl.stem}.joints.npy", f", 20 fps in {golden_pkl.stem}.joints.json")):
         assert cli.main(["convert", str(golden_pkl), str(folder), "--to", target]) == 0
-        assert capsys.readouterr().out == f"wrote {folder / name} ({target})\n"
+        assert capsys.readouterr().out == f"wrote {folder / name} ({target}{rate})\n"
     np.testing.assert_allclose(np.load(folder / f"{golden_pkl.stem}.npy"), aist.motion_pkl_to_frames(golden_pkl),
                                atol=1e-6)
     assert sorted(path.name for path in folder.iterdir()) == sorted(
-        [f"{golden_pkl.stem}.npy", f"{golden_pkl.stem}.joints.npy"])
+        [f"{golden_pkl.stem}.npy", f"{golden_pkl.stem}.joints.npy", f"{golden_pkl.stem}.joints.json"])
 
 
 @pytest.mark.parametrize("case, message", [

@@ -306,7 +306,7 @@ def test_a_generate_folder_scores_each_dance_once(dirs, tmp_path, capsys):
     unscored = every_format["inputs"]["generated"]["unscored_files"]
     assert len(unscored) == 32 and all(name.endswith(("_joints.npy", ".pkl")) for name in unscored)
     assert (f"generated: 16 dances from {folder}; not scored: 32 more files with other formats of them "
-            "(one file per dance, the first of NAME.npy, NAME.pkl, NAME_joints.npy)\n") in printed
+            "(one file per dance, the first of NAME.npy, NAME.pkl, NAME.bvh, NAME_joints.npy)\n") in printed
 
 
 def test_two_files_of_one_dance_that_differ_are_refused_naming_both(dirs, tmp_path, capsys):
@@ -318,11 +318,24 @@ def test_two_files_of_one_dance_that_differ_are_refused_naming_both(dirs, tmp_pa
                       "--seed-frames", 0, "--frames", "all", "--no-cache")
     assert err.startswith(f"error: {folder / frames_file.stem}.npy and {joints_file} are two files of dance "
                           f"{frames_file.stem} but hold different motions: joints differ by up to 0.01 m")
-    # at another rate than the frame vectors' the joint files are other dances too; the message says why
+    # the joint files store their 20 fps (a sidecar), so under a 60 fps protocol they are the same dances
     np.save(joints_file, np.load(joints_file) - np.float32(0.01))
+    code, _ = evaluate(tmp_path, "--pred", folder, "--gt", dirs["gt60"], "--protocol", "fact",
+                       "--seed-frames", 0, "--frames", "all", "--no-cache")
+    assert code == 0
+    capsys.readouterr()
+    (tmp_path / "result.json").unlink()
+    # a joints file without its sidecar (as written before there were any) is read at the protocol's
+    # rate, and the message names it and the flag that settles it
+    joints_file.with_suffix(".json").unlink()
     err = run_failing(tmp_path, capsys, "--pred", folder, "--gt", dirs["gt60"], "--protocol", "fact",
                       "--seed-frames", 0, "--frames", "all", "--no-cache")
-    assert "joint files are read at --joints-fps, default the protocol's fps" in err
+    assert (f"({joints_file} stores no frame rate (no {joints_file.stem}.json beside it): joint files without one "
+            "are read at --joints-fps, default the protocol's fps; files of rd_jax generate from before the "
+            "sidecar are 20 fps: --joints-fps 20)") in err
+    code, _ = evaluate(tmp_path, "--pred", folder, "--gt", dirs["gt60"], "--protocol", "fact",
+                       "--seed-frames", 0, "--frames", "all", "--no-cache", "--joints-fps", 20)
+    assert code == 0
 
 
 def test_dances_shorter_than_the_crop_give_one_warning_line(dirs, tmp_path, capsys):
@@ -331,7 +344,7 @@ def test_dances_shorter_than_the_crop_give_one_warning_line(dirs, tmp_path, caps
                          "--no-cache")
     assert code == 0
     err = capsys.readouterr().err
-    warnings = [line for line in err.splitlines() if line.startswith("warning:")]
+    warnings = [line for line in err.splitlines() if line.startswith("warning: generated dances")]
     assert warnings == [
         "warning: generated dances shorter than the 440 frames protocol robustdancer scores ([40:440] at 20 fps), "
         "so scored on fewer frames: 16 of 16 (shortest: gBR_sBM_cAll_d00_mBR0_ch02.npy, 80 frames)"]

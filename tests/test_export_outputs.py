@@ -33,9 +33,9 @@ def test_pkl_needs_an_integer_fps(tmp_path):
 def test_every_format_describes_the_same_motion(tmp_path):
     frames = random_frames(np.random.default_rng(1), 12, contacts=True)
     paths = write_outputs(frames, tmp_path / "out" / "dance", music_path=None, title="t", progress=False)
-    assert set(paths) == set(FORMATS)
-    assert {p.name for p in paths.values()} == {"dance.pkl", "dance.npy", "dance_joints.npy", "dance.bvh",
-                                                "dance.mp4"}
+    assert set(paths) == set(FORMATS) | {"joints_sidecar"}
+    assert {p.name for p in paths.values()} == {"dance.pkl", "dance.npy", "dance_joints.npy", "dance_joints.json",
+                                                "dance.bvh", "dance.mp4"}
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(p.name for p in paths.values())
     pose = np.load(paths["npy"])
     chex.assert_shape(pose, (12, 219))

@@ -5,6 +5,7 @@ import pathlib
 
 from rd_jax import motion
 from rd_jax.export.convert import FORMATS, convert, output_format
+from rd_jax.export.motion_files import joints_sidecar
 
 
 def add_arguments(parser):
@@ -22,5 +23,6 @@ def add_arguments(parser):
 def run(args):
     target = args.to or output_format(args.output)
     written = convert(args.input, args.output, target, fps=args.fps)
-    print(f"wrote {written} ({target})")
+    rate = f", {args.fps} fps in {joints_sidecar(written).name}" if target == "joints" else ""
+    print(f"wrote {written} ({target}{rate})")
     return 0

@@ -190,6 +190,8 @@ def read_smpl_motion(path_or_dict, source: str | None = None) -> SmplMotion:
     for key, value in (("smpl_poses", poses), ("smpl_trans", trans)):
         if not np.issubdtype(value.dtype, np.number):
             raise DataError(f"{where}: {key} is not numeric (dtype {value.dtype})")
+        if np.iscomplexobj(value):
+            raise DataError(f"{where}: {key} is complex (dtype {value.dtype}); motion holds real numbers")
         bad = ~np.isfinite(value)
         if bad.any():
             frame = int(np.argwhere(bad)[0, 0])

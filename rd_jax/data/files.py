@@ -2,11 +2,13 @@
 
 Every writer in the project goes through `atomic_path` (for tools that write a path
 themselves: ffmpeg, matplotlib) or `atomic_open` (for a file handle); a directory written as
-one piece (an imported model) through `atomic_directory`.
+one piece (an imported model) through `atomic_directory`. A command writing into a folder
+holds `output_folder_lock` on it, so two commands never write into one folder at once.
 """
 from __future__ import annotations
 
 import contextlib
+import errno
 import glob
 import json
 import os
@@ -121,3 +123,80 @@ def atomic_directory(path):
         for parent in created if not done else ():  # innermost first; only the ones made here
             with contextlib.suppress(OSError):
                 parent.rmdir()
+
+
+LOCK_NAME = ".rd_jax.lock"
+
+
+def _remove_created(created) -> None:
+    """rmdir the folders of `created` (innermost first) that are still empty."""
+    for folder in created:
+        with contextlib.suppress(OSError):
+            folder.rmdir()
+
+
+def check_output_folder(folder, flag: str) -> pathlib.Path:
+    """UserError (naming `flag`) unless files can be written into folder `folder`: it, or a
+    folder above it, is a file, or a folder cannot be made or written there. Tried for real (a
+    folder made and a file written, both removed again), as permissions do not tell (root, or
+    /proc, read-only mounts); nothing is left behind."""
+    folder = pathlib.Path(folder)
+    existing = next((parent for parent in (folder, *folder.parents) if parent.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise UserError(f"{flag} {folder}: {existing} is not a directory")
+    created = [parent for parent in (folder, *folder.parents) if not parent.exists()]
+    probe = folder / f".rd_jax-probe.{os.getpid()}-{secrets.token_hex(4)}.tmp"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe.touch()
+    except OSError as error:
+        raise UserError(f"{flag} {folder}: cannot write there ({error.strerror or error})") from None
+    finally:
+        probe.unlink(missing_ok=True)
+        _remove_created(created)
+    return folder
+
+
+@contextlib.contextmanager
+def output_folder_lock(folder, flag: str = "--out"):
+    """Hold an exclusive lock on output folder `folder` for the block (fcntl, on the file
+    `<folder>/.rd_jax.lock`, which names the holder's pid and is removed after).
+
+    The folder is made here if need be (a place where no folder can be made or written is a
+    UserError now, before any work), and removed again after the block with any folders made
+    for it if nothing was written into them. UserError when another process holds the lock:
+    two commands writing the same files would each report their own dance while the last one
+    silently won.
+    """
+    import fcntl
+
+    folder = check_output_folder(folder, flag)
+    created = [parent for parent in (folder, *folder.parents) if not parent.exists()]
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        handle = open(folder / LOCK_NAME, "a+")
+    except OSError as error:
+        _remove_created(created)
+        raise UserError(f"{flag} {folder}: cannot write there ({error.strerror or error})") from None
+    try:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as error:
+            if error.errno not in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                raise UserError(f"{flag} {folder}: cannot lock it ({error.strerror or error})") from None
+            handle.seek(0)
+            holder = handle.read().strip()
+            raise UserError(f"{flag} {folder}: another command is writing into this folder"
+                            f"{f' (process {holder})' if holder.isdigit() else ''}; wait for it to finish "
+                            "or choose another --out") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(str(os.getpid()))
+        handle.flush()
+        try:
+            yield folder
+        finally:
+            (folder / LOCK_NAME).unlink(missing_ok=True)  # while still held: no one else has it
+    finally:
+        handle.close()
+        _remove_created(created)

@@ -2,11 +2,15 @@
 
 Motion files (one sequence each, read by rd_jax.export.motion_files), matched to music by the
 AIST++ music id in their names:
-- `.npy` (T, 24, 3): FK joints, y up, metres, already at the protocol's fps;
+- `.npy` (T, 24, 3): FK joints, y up, metres, at the rate of their sidecar `NAME.json` (what
+  `generate`, `save` and `convert` write beside them); a joints file without one is read at
+  the rate the caller gives (`joints_fps`: evaluate's --joints-fps / --gt-joints-fps), else at
+  the protocol's fps with a warning naming the flag (scoring.evaluate);
 - `.npy` (T, 219) or (T, 221): our frame vectors at 20 fps (FK via rd_jax.motion);
-- `.pkl`: an AIST++ motion (60 fps unless it has an "fps" entry), FK of its SMPL poses.
+- `.pkl`: an AIST++ motion (60 fps unless it has an "fps" entry), FK of its SMPL poses;
+- `.bvh`: the SMPL skeleton as `generate` writes it, at its Frame Time's rate.
 A folder counts each dance once: files named as `generate` names one dance's formats
-(NAME.npy, NAME.pkl, NAME_joints.npy) are one dance, scored from one of them (see
+(NAME.npy, NAME.pkl, NAME.bvh, NAME_joints.npy) are one dance, scored from one of them (see
 one_file_per_dance).
 Music for a music id: `<music_id>.npy`, a beat one-hot at the protocol's fps (as the FACT and
 Bailando caches store them), or an audio file beat-tracked like the training data.
@@ -27,14 +31,15 @@ from rd_jax.data import aist, music
 from rd_jax.data.files import atomic_open
 from rd_jax.errors import UserError, plural
 from rd_jax.evaluation import features, protocols
+from rd_jax.export import motion_files
 from rd_jax.export.motion_files import read_motion
 from rd_jax.export.outputs import FORMAT_SUFFIXES
 
-MOTION_EXTENSIONS = (".npy", ".pkl")
+MOTION_EXTENSIONS = (".npy", ".pkl", ".bvh")
 # Which file of a dance saved in several formats is scored, best first: frame vectors (full
-# rotations at their known 20 fps), the AIST++ pickle (stores its fps; axis-angle), joints
-# (a rate the file does not store: read at joints_fps).
-DANCE_FORMAT_PREFERENCE = ("npy", "pkl", "joints")
+# rotations at their known 20 fps), the AIST++ pickle (stores its fps; axis-angle), the BVH
+# (Euler angles in text), joints (their rate in a sidecar, or given as joints_fps).
+DANCE_FORMAT_PREFERENCE = ("npy", "pkl", "bvh", "joints")
 # Two files of one dance must hold the same joints to this (metres): the formats `generate`
 # writes agree to float32 rounding (about 2e-7 m).
 SAME_DANCE_TOLERANCE_M = 1e-3
@@ -56,13 +61,17 @@ class GeneratedMotion(NamedTuple):
 
 
 def list_motion_files(directory) -> list[pathlib.Path]:
-    """Sorted .npy / .pkl files of a directory; UserError if it is missing or has none."""
+    """Sorted .npy / .pkl / .bvh files of a directory; UserError if it is missing, a file, or
+    has none."""
     directory = pathlib.Path(directory)
+    if directory.is_file():
+        raise UserError(f"{directory}: is a file, not a directory of motion files (put it in a folder "
+                        "with the other dances: FID and Dist compare sets)")
     if not directory.is_dir():
         raise UserError(f"{directory}: no such directory")
     files = sorted(p for p in directory.iterdir() if p.is_file() and p.suffix in MOTION_EXTENSIONS)
     if not files:
-        raise UserError(f"{directory}: contains no .npy or .pkl motion files")
+        raise UserError(f"{directory}: contains no .npy, .pkl or .bvh motion files")
     return files
 
 
@@ -108,8 +117,11 @@ def _check_same_dance(dance, path, joints, other_path, other_joints, fps):
     clash = f"{path} and {other_path} are two files of dance {dance} but hold different motions"
     advice = "; keep one of them in the folder, or rename one"
     if len(joints) != len(other_joints):
-        rate = (" (joint files are read at --joints-fps, default the protocol's fps)"
-                if "joints" in (dance_name(path)[1], dance_name(other_path)[1]) else "")
+        unknown = [str(p) for p in (path, other_path) if motion_files.rate_unknown(p)]
+        rate = (f" ({' and '.join(unknown)} store{'s' if len(unknown) == 1 else ''} no frame rate (no "
+                f"{motion_files.joints_sidecar(unknown[0]).name} beside it): joint files without one are read "
+                "at --joints-fps, default the protocol's fps; files of rd_jax generate from before the "
+                "sidecar are 20 fps: --joints-fps 20)" if unknown else "")
         raise UserError(f"{clash}: {len(joints)} vs {len(other_joints)} frames at {fps} fps{rate}{advice}")
     error = np.abs(joints - other_joints)
     if error.max() > SAME_DANCE_TOLERANCE_M:
@@ -142,8 +154,9 @@ def load_joints(path, fps, joints_fps=None) -> np.ndarray:
     """One motion file (rd_jax.export.motion_files) or GeneratedMotion as (T, 24, 3) float32
     joints at `fps`; UserError naming the file if bad.
 
-    joints_fps: the rate of (T, 24, 3) .npy joint files (default `fps`); frame vectors are
-    always 20 fps and .pkl files carry theirs.
+    joints_fps: the rate of (T, 24, 3) .npy joint files without a sidecar (default `fps`;
+    scoring.evaluate warns about those); frame vectors are always 20 fps, .pkl and .bvh files
+    and the sidecars of joint files carry theirs (UserError when joints_fps contradicts one).
     """
     if isinstance(path, GeneratedMotion):
         joints = motion.resample(path.joints, path.fps, fps)
@@ -157,7 +170,11 @@ def load_joints(path, fps, joints_fps=None) -> np.ndarray:
 def _file_joints(path, fps, joints_fps) -> np.ndarray:
     source = read_motion(path, extensions=MOTION_EXTENSIONS)
     if source.joints is not None:
-        joints, source_fps = source.joints, joints_fps or fps
+        if source.fps is not None and joints_fps is not None and source.fps != joints_fps:
+            raise UserError(f"{path}: its sidecar {motion_files.joints_sidecar(path).name} says {source.fps:g} fps "
+                            f"but --joints-fps {joints_fps:g} was given; drop the flag (it is for joint files "
+                            "without a sidecar) or delete the sidecar")
+        joints, source_fps = source.joints, source.fps or joints_fps or fps
     else:
         joints, source_fps = motion.frames_to_joints(source.pose), source.fps
     return motion.resample(joints, source_fps, fps)
@@ -184,20 +201,32 @@ def default_cache_dir() -> pathlib.Path:
     return pathlib.Path(root) / "rd_jax" / "eval_features"
 
 
-def _cache_key(path, protocol, frame_range) -> str:
+def _cache_key(path, protocol, frame_range, joints_fps=None) -> str:
     digest = hashlib.sha256(pathlib.Path(path).read_bytes()).hexdigest()
-    settings = json.dumps({"version": FEATURE_CACHE_VERSION, "fps": protocol.fps,
-                           "range": list(frame_range), "zero_start": protocol.zero_start,
-                           "kinetic_variant": protocol.kinetic_variant, "suffix": pathlib.Path(path).suffix},
-                          sort_keys=True)
+    settings = {"version": FEATURE_CACHE_VERSION, "fps": protocol.fps,
+                "range": list(frame_range), "zero_start": protocol.zero_start,
+                "kinetic_variant": protocol.kinetic_variant, "suffix": pathlib.Path(path).suffix}
+    if motion_files.is_joints_file(path):  # (keys of the other files as before)
+        sidecar = motion_files.joints_sidecar(path)
+        settings["joints_rate"] = (hashlib.sha256(sidecar.read_bytes()).hexdigest() if sidecar.is_file()
+                                   else joints_fps)
+    settings = json.dumps(settings, sort_keys=True)
     return hashlib.sha256((digest + settings).encode()).hexdigest()
 
 
-def cached_sequence_features(paths, protocol, frame_ranges, cache_dir, progress=None) -> list[np.ndarray]:
+def unknown_rate_files(paths) -> list:
+    """The joints files among `paths` that store no rate (no sidecar): read at a rate the caller
+    must give."""
+    return [path for path in paths if not isinstance(path, GeneratedMotion) and motion_files.rate_unknown(path)]
+
+
+def cached_sequence_features(paths, protocol, frame_ranges, cache_dir, progress=None,
+                             joints_fps=None) -> list[np.ndarray]:
     """Features of each file for each frame range, read from / written to `cache_dir`.
 
     Keyed by file content and every setting that changes the features (fps, range, zero start,
-    kinetic variant). paths (N,) -> one (N, 104) float32 array per frame range.
+    kinetic variant, the rate of joint files without a sidecar and the sidecar's).
+    paths (N,) -> one (N, 104) float32 array per frame range. joints_fps: see load_joints.
     """
     cache_dir = None if cache_dir is None else pathlib.Path(cache_dir)
     if cache_dir is not None:
@@ -209,11 +238,12 @@ def cached_sequence_features(paths, protocol, frame_ranges, cache_dir, progress=
     for path in (paths if progress is None else progress(paths)):
         joints = None
         for index, frame_range in enumerate(frame_ranges):
-            entry = None if cache_dir is None else cache_dir / f"{_cache_key(path, protocol, frame_range)}.npy"
+            entry = (None if cache_dir is None
+                     else cache_dir / f"{_cache_key(path, protocol, frame_range, joints_fps)}.npy")
             if entry is not None and entry.is_file():
                 results[index].append(np.load(entry, allow_pickle=False))
                 continue
-            joints = load_joints(path, protocol.fps) if joints is None else joints
+            joints = load_joints(path, protocol.fps, joints_fps) if joints is None else joints
             value = sequence_features(path, joints, protocol, frame_range)
             if entry is not None:
                 with atomic_open(entry) as handle:

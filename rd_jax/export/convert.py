@@ -4,7 +4,8 @@ Formats:
   pkl     AIST++ motion pickle: smpl_poses (T, 72) axis-angle, smpl_trans (T, 3) times
           smpl_scaling, optional "fps" entry (AIST++ files have none: 60 fps)
   npy     our frame vectors (T, 219) float32 at 20 fps (a (T, 221) input keeps contacts out)
-  joints  SMPL-male FK joints (T, 24, 3) float32 in metres, `*.joints.npy`
+  joints  SMPL-male FK joints (T, 24, 3) float32 in metres, `*.joints.npy`, with their rate in
+          the sidecar `*.joints.json` (rd_jax.export.motion_files.write_joints)
 The input is read by rd_jax.export.motion_files (.npy magic bytes and shape, a .bvh by its name,
 else a pickle); the output format comes from --to or else the output name. An output that is
 an existing directory gets the input's name with the format's suffix in it (`convert x.pkl DIR
@@ -19,7 +20,7 @@ import numpy as np
 from rd_jax import motion, skeleton
 from rd_jax.data import aist, files
 from rd_jax.errors import DataError
-from rd_jax.export.motion_files import read_motion
+from rd_jax.export.motion_files import read_motion, write_joints
 
 SUFFIXES = {"joints": ".joints.npy", "npy": ".npy", "pkl": ".pkl"}  # the longest first: output_format
 FORMATS = ("pkl", "npy", "joints")
@@ -88,5 +89,5 @@ def convert(input_path, output_path, target: str, fps: int = motion.FPS) -> path
     elif target == "npy":
         _atomic_save_npy(output_path, motion.pack_frames(root, rotations).astype(np.float32))
     else:
-        _atomic_save_npy(output_path, skeleton.forward_kinematics(rotations, root).astype(np.float32))
+        write_joints(output_path, skeleton.forward_kinematics(rotations, root), fps)
     return output_path

@@ -4,7 +4,9 @@ Formats (file names from the output stem `out/dance`):
   pkl     out/dance.pkl         AIST++-style: smpl_poses (T, 72) axis-angle, smpl_trans (T, 3),
                                 smpl_scaling [1.0], fps (the dance's rate, not AIST++'s 60)
   npy     out/dance.npy         (T, 219) float32 frame vectors (SPEC §1.2, contacts dropped)
-  joints  out/dance_joints.npy  (T, 24, 3) float32 FK joints, metres, y up
+  joints  out/dance_joints.npy  (T, 24, 3) float32 FK joints, metres, y up, with their rate in
+                                out/dance_joints.json (rd_jax.export.motion_files.write_joints:
+                                a .npy cannot store it; returned as "joints_sidecar")
   bvh     out/dance.bvh         SMPL skeleton, centimetres (rd_jax.export.bvh)
   mp4     out/dance.mp4         stick figure, music muxed in when given (rd_jax.export.video)
 
@@ -13,7 +15,6 @@ blocks are projected onto the nearest rotation first, so all formats describe th
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -21,10 +22,11 @@ import numpy as np
 from rd_jax import motion, skeleton
 from rd_jax.data import aist
 from rd_jax.export.bvh import write_bvh
-from rd_jax.data.files import atomic_open
-from rd_jax.errors import UserError, plural
+from rd_jax.data.files import atomic_open, check_output_folder
+from rd_jax.errors import plural
 from rd_jax.export.files import ExportError, check_frames
 from rd_jax.export.footlock import foot_lock
+from rd_jax.export.motion_files import joints_sidecar, write_joints
 from rd_jax.export.video import write_stick_figure_video
 
 FORMAT_SUFFIXES = {"pkl": ".pkl", "npy": ".npy", "joints": "_joints.npy", "bvh": ".bvh", "mp4": ".mp4"}
@@ -32,23 +34,23 @@ FORMATS = tuple(FORMAT_SUFFIXES)
 
 
 def output_paths(out_stem, formats=FORMATS) -> dict[str, Path]:
-    """format -> file path for `out_stem`; ExportError for an unknown format."""
+    """format -> file path for `out_stem`, and with "joints" also "joints_sidecar" -> the file
+    its rate is stored in (every file write_outputs writes); ExportError for an unknown format."""
     unknown = sorted(set(formats) - set(FORMAT_SUFFIXES))
     if unknown:
         raise ExportError(f"{plural(len(unknown), 'unknown output format')}: {', '.join(unknown)} "
                           f"(known: {', '.join(FORMATS)})")
     stem = Path(out_stem)
-    return {name: stem.with_name(stem.name + FORMAT_SUFFIXES[name]) for name in FORMATS if name in formats}
+    paths = {name: stem.with_name(stem.name + FORMAT_SUFFIXES[name]) for name in FORMATS if name in formats}
+    if "joints" in paths:
+        paths["joints_sidecar"] = joints_sidecar(paths["joints"])
+    return paths
 
 
 def check_output_directory(out):
-    """UserError when `out` cannot become a directory of new files (checked, not created, here)."""
-    out = Path(out)
-    existing = next(parent for parent in (out, *out.parents) if parent.exists())
-    if not existing.is_dir():
-        raise UserError(f"--out {out}: {existing} is not a directory")
-    if not os.access(existing, os.W_OK | os.X_OK):
-        raise UserError(f"--out {out}: {existing} is not writable")
+    """UserError when `out` cannot become a directory of new files (tried, and nothing left
+    behind: rd_jax.data.files.check_output_folder)."""
+    check_output_folder(out, "--out")
 
 
 def save_npy(path, array) -> Path:
@@ -84,7 +86,7 @@ def write_outputs(frames, out_stem, formats=FORMATS, fps: float = motion.FPS, mu
       contact_threshold: contact probability above which `foot_lock` treats a foot as planted.
       progress: show a progress bar while rendering the mp4.
     Returns:
-      format -> path written.
+      format -> path written, and "joints_sidecar" -> the joints file's rate record with "joints".
     Raises:
       ExportError naming the output for an unknown format, bad frames (shape, NaN, empty),
       bad fps or a missing music file; nothing is written in that case. Formats are written in
@@ -105,11 +107,12 @@ def write_outputs(frames, out_stem, formats=FORMATS, fps: float = motion.FPS, mu
     writers = {
         "pkl": lambda path: write_aist_pkl(path, pose, fps),
         "npy": lambda path: save_npy(path, pose.astype(np.float32)),
-        "joints": lambda path: save_npy(path, joints.astype(np.float32)),
+        "joints": lambda path: write_joints(path, joints, fps),
         "bvh": lambda path: write_bvh(path, pose, fps),
         "mp4": lambda path: write_stick_figure_video(path, joints, fps, music_path=music_path, title=title,
                                                      progress=progress),
     }
     for name, path in paths.items():
-        writers[name](path)
+        if name in writers:  # (the joints' sidecar is written with them)
+            writers[name](path)
     return paths

@@ -14,20 +14,9 @@ import numpy as np
 from rd_jax import motion, skeleton
 from rd_jax.data import labels, music
 from rd_jax.errors import UserError, plural
+# every motion reader's check that 3x3 blocks are rotations (a UserError naming the file)
+from rd_jax.export.motion_files import ROTATION_TOLERANCE, check_rotation_blocks as _check_rotations  # noqa: F401
 
-# Largest entry-wise distance of a stored 3x3 block from the nearest rotation that still counts
-# as a rotation matrix (float32 files written by this project are within 1e-6).
-ROTATION_TOLERANCE = 0.05
-
-
-def _check_rotations(path, pose):
-    """UserError unless every 3x3 block of (T, 219) `pose` is (nearly) a rotation matrix."""
-    _, rotations, _ = motion.unpack_frames(pose)
-    deviation = np.abs(skeleton.orthonormalize(rotations) - rotations).max(axis=(1, 2, 3))
-    if deviation.max() > ROTATION_TOLERANCE:
-        frame = int(np.argmax(deviation))
-        raise UserError(f"{path}: values 3..218 are not rotation matrices (frame {frame} is "
-                        f"{deviation[frame]:.3g} from the nearest rotation); is this a frame-vector file?")
 
 
 def _labelling_rate(pose, fps: float) -> tuple[np.ndarray, float, int]:
