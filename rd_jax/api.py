@@ -93,13 +93,14 @@ class Music(NamedTuple):
     path: pathlib.Path | None  # the audio, muxed into saved mp4s (None: silent mp4)
 
 
-def music_features(path) -> Music:
-    """An audio file (wav, flac, ogg, mp3; any rate) -> its Music (SPEC §1.4).
+def music_features(path, seconds: float | None = None) -> Music:
+    """An audio file (wav, flac, ogg, mp3; any rate) -> its Music (SPEC §1.4); with `seconds`
+    only what a dance of that length needs (rd_jax.data.music.analyze_music).
 
     Raises DataError naming the file when it is missing, undecodable, silent or under 2 s.
     """
     path = pathlib.Path(path)
-    analysis = analyze_music(path)
+    analysis = analyze_music(path, seconds=seconds)
     return Music(analysis.features, analysis.onset_frames, analysis.beat_frames, analysis.duration_s,
                  path.stem, path)
 
@@ -248,7 +249,7 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
     planned = []
     for song, song_style in progress_bar(list(zip(songs, styles)), enabled=progress and len(songs) > 1,
                                          desc="analyse music", unit="song"):
-        song = song if isinstance(song, Music) else music_features(song)
+        song = song if isinstance(song, Music) else music_features(song, seconds)
         where = song.path if song.path is not None else song.name
         num_frames = len(song.features) if seconds is None else int(round(seconds * motion.FPS))
         if num_frames <= window:
@@ -323,7 +324,7 @@ def save(dances: Dances, out_dir, formats=FORMATS, *, lock_feet: bool = False,
 
 def evaluate(pred, gt, protocol="robustdancer", *, gt_split=None, music_dir=None, style=False,
              style_model=None, gt_beat_align=False, joints_fps=None, cache=True, cache_dir=None,
-             progress: bool = True) -> dict:
+             progress: bool = True, gt_joints_fps=None) -> dict:
     """FID_k, FID_g, Dist_k, Dist_g (+ BeatAlign with music_dir, Acc_S with style) of generated
     dances against ground truth, under a named protocol (SPEC §5).
 
@@ -340,7 +341,8 @@ def evaluate(pred, gt, protocol="robustdancer", *, gt_split=None, music_dir=None
         (e.g. one `with_crop` another crop).
       music_dir: music per music id (`<id>.npy` beat one-hots or audio) for BeatAlign.
       style: also Acc_S from a linear SVC on the GT's genres (loaded from / saved to style_model).
-      gt_beat_align: also the GT's BeatAlign. joints_fps: rate of (T, 24, 3) joint files.
+      gt_beat_align: also the GT's BeatAlign. joints_fps, gt_joints_fps: rate of generated / GT
+        (T, 24, 3) joint files that store none (no sidecar; default the protocol's, with a warning).
       cache, cache_dir: GT features are cached by file content (default ~/.cache/rd_jax).
     Returns:
       the result dict (what `evaluate --json` writes): the protocol's description, counts,
@@ -355,5 +357,6 @@ def evaluate(pred, gt, protocol="robustdancer", *, gt_split=None, music_dir=None
     cache_dir = (cache_dir or evaluation_inputs.default_cache_dir()) if cache else None
     return scoring.evaluate(pred, gt, protocol, gt_split=gt_split, music_dir=music_dir,
                             style=style, style_model=style_model, gt_beat_align=gt_beat_align,
-                            joints_fps=joints_fps, cache_dir=cache_dir, progress=progress)
+                            joints_fps=joints_fps, cache_dir=cache_dir, progress=progress,
+                            gt_joints_fps=gt_joints_fps)
 

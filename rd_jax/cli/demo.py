@@ -31,7 +31,7 @@ from rd_jax.bundled import BUNDLED_CLIPS, BUNDLED_MODEL, DEFAULT_CLIP, MUSIC_DIR
 from rd_jax.data import aist, music
 from rd_jax.errors import UserError, plural
 from rd_jax.evaluation import inputs as evaluation_inputs, protocols
-from rd_jax.evaluation.scoring import beat_align
+from rd_jax.evaluation.scoring import baseline_text, beat_align, beat_align_with_baseline
 from rd_jax.export import FORMATS
 
 DEFAULT_SECONDS = 30.0
@@ -122,6 +122,7 @@ def run(args):
     print(f"BeatAlign {score:.3f} over frames [{start}:{len(joints)}] with the {BEAT_PROTOCOL} protocol's "
           f"beat detector (kinematic beats: order-{protocol.beat_order} minima of the root-relative joint "
           f"speed; {plural(int(music_beats.sum()), 'beat_track music beat')}; "
-          f"sigma {plural(protocol.beat_sigma, 'frame')})")
+          f"sigma {plural(protocol.beat_sigma, 'frame')}); "
+          + baseline_text(beat_align_with_baseline(protocol, joints, music_beats)))
     print(f"done in {time.perf_counter() - started:.0f} s")
     return 0

@@ -21,8 +21,8 @@ from rd_jax.export.outputs import FORMAT_SUFFIXES
 
 def add_arguments(parser):
     parser.add_argument("--pred", required=True,
-                        help="directory of generated motions (.npy joints / 219-D, .pkl), one dance per "
-                             "file name: of NAME.npy, NAME.pkl and NAME_joints.npy the first is scored")
+                        help="directory of generated motions (.npy joints / 219-D, .pkl, .bvh), one dance per "
+                             "file name: of NAME.npy, NAME.pkl, NAME.bvh and NAME_joints.npy the first is scored")
     parser.add_argument("--gt", required=True,
                         help="directory of ground-truth motions, or the AIST++ root with --gt-split")
     parser.add_argument("--gt-split", choices=GT_SPLIT_CHOICES,
@@ -36,7 +36,11 @@ def add_arguments(parser):
     parser.add_argument("--style", action="store_true", help="also report Acc_S (linear SVC on GT genres)")
     parser.add_argument("--style-model", help="style classifier .npz: loaded if it exists, else trained on GT and saved")
     parser.add_argument("--joints-fps", type=int,
-                        help="frame rate of generated (T, 24, 3) .npy joint files (default: the protocol's)")
+                        help="frame rate of generated (T, 24, 3) .npy joint files that store none (no NAME.json "
+                             "sidecar beside them, as generate and convert write; default: the protocol's, "
+                             "with a warning)")
+    parser.add_argument("--gt-joints-fps", type=int,
+                        help="the same for ground-truth joint files (default: the protocol's, with a warning)")
     parser.add_argument("--seed-frames", type=int, help="override the protocol's skipped seed frames")
     parser.add_argument("--frames", help="override the protocol's scored frames: a number or 'all'")
     parser.add_argument("--cache-dir", default=None, help=f"GT feature cache (default {inputs.default_cache_dir()})")
@@ -77,18 +81,30 @@ def input_lines(record: dict) -> list[str]:
     return lines
 
 
+def beat_baseline_line(result: dict) -> str:
+    """BeatAlign beside its chance level and the tempo of the music beats (a result's keys)."""
+    tempos = [value for value in result["music_tempo_bpm"].values() if value is not None]
+    tempo = ("no tempo (under 2 music beats)" if not tempos else f"{tempos[0]:.1f} BPM" if len(tempos) == 1
+             else f"{min(tempos):.1f}-{max(tempos):.1f} BPM over {plural(len(tempos), 'song')}")
+    return (f"BeatAlign {result['BeatAlign']:.4f} vs {result['BeatAlign_shifted']:.4f} with the beats shifted "
+            f"(chance level: {result['beat_baseline']}); music beats' tempo {tempo}")
+
+
 def run(args):
     check_output_file(args.json)
     protocol = resolve_protocol(args)
     print(protocol.summary_line())
     result = api.evaluate(args.pred, args.gt, protocol, gt_split=args.gt_split, music_dir=args.music_dir,
                           style=args.style, style_model=args.style_model, gt_beat_align=args.gt_beat_align,
-                          joints_fps=args.joints_fps, cache=not args.no_cache, cache_dir=args.cache_dir)
+                          joints_fps=args.joints_fps, cache=not args.no_cache, cache_dir=args.cache_dir,
+                          gt_joints_fps=args.gt_joints_fps)
     atomic_write_json(args.json, result)
     print("\n".join(input_lines(result["inputs"])))
     shown = [key for key in ("FID_k", "FID_g", "Dist_k", "Dist_g", "BeatAlign", "Acc_S",
                                         "GT_Dist_k", "GT_Dist_g", "GT_BeatAlign") if key in result]
     print("  ".join(f"{key} {result[key]:.4f}" for key in shown))
+    if "BeatAlign" in result:
+        print(beat_baseline_line(result))
     imaginary = result["fid_max_imaginary"]
     print(f"FID sqrtm: largest dropped imaginary part {imaginary['k']:.2g} (k), {imaginary['g']:.2g} (g)"
           + ("; covariances regularised" if any(result["fid_regularised"].values()) else ""))

@@ -34,6 +34,11 @@ MIN_DURATION_S = 2.0      # one 40-frame window: anything shorter cannot conditi
 BEAT_TIGHTNESS = 100
 DEFAULT_START_BPM = 120.0
 BEAT_SOURCES = ("onset", "beat_track")
+# Audio past the end of what a dance needs that is still decoded and analysed with it
+# (analyze_music's `seconds`): the features' own context is about 2 s (chroma_cens's CQT filters
+# and smoothing window), and the rest is for what librosa computes over the whole signal (the
+# onset envelope's normalisation, beat_track's tempo, MFCC's 80 dB floor under the loudest frame).
+ANALYSIS_CONTEXT_S = 10.0
 # librosa's modules whose numba kernels (guvectorize/vectorize with signatures) are compiled, or
 # read from numba's on-disk cache, when the module is imported
 LIBROSA_KERNEL_MODULES = ("librosa.util.utils", "librosa.core.audio", "librosa.core.pitch", "librosa.beat")
@@ -95,15 +100,16 @@ def _native_stderr_silenced():
         os.close(saved)
 
 
-def _decode(path):
-    """librosa.load at the file's own rate and channel count -> (samples (N,) or (C, N), rate)."""
+def _decode(path, duration=None):
+    """librosa.load at the file's own rate and channel count -> (samples (N,) or (C, N), rate);
+    only the first `duration` seconds when given (None: all)."""
     librosa = import_librosa()
 
     with warnings.catch_warnings(), _native_stderr_silenced():
         # librosa announces its audioread fallback; a failure is reported by the caller instead
         warnings.filterwarnings("ignore", message="PySoundFile failed")
         warnings.filterwarnings("ignore", category=FutureWarning)
-        return librosa.load(path, sr=None, mono=False)
+        return librosa.load(path, sr=None, mono=False, duration=duration)
 
 
 # What an audio file starts with: (bytes at offset 0, bytes at offset 8 or b"") -> its format.
@@ -140,20 +146,29 @@ def _undecodable_reason(path) -> str:
     return f"truncated or corrupt {found} file (it starts as {found} but does not decode)"
 
 
-def load_audio(path, min_duration_s: float = MIN_DURATION_S):
-    """Read any file librosa/soundfile can decode (wav, flac, ogg, mp3; any rate, mono or
-    stereo) as mono float32 at MUSIC_SR. Returns (samples (N,), MUSIC_SR).
+def check_audio_path(path) -> pathlib.Path:
+    """DataError naming `path` when it is a directory or does not exist."""
+    path = pathlib.Path(path)
+    if path.is_dir():
+        raise DataError(f"{path}: is a directory, not an audio file (give the song files in it)")
+    if not path.is_file():
+        raise DataError(f"{path}: audio file not found")
+    return path
 
-    Raises DataError naming the file when it is missing, unreadable, empty, non-finite,
-    silent (peak below -80 dBFS) or shorter than `min_duration_s`.
+
+def load_audio(path, min_duration_s: float = MIN_DURATION_S, max_seconds: float | None = None):
+    """Read any file librosa/soundfile can decode (wav, flac, ogg, mp3; any rate, mono or
+    stereo) as mono float32 at MUSIC_SR, only its first `max_seconds` when given. Returns
+    (samples (N,), MUSIC_SR).
+
+    Raises DataError naming the file when it is missing (or a directory), unreadable, empty,
+    non-finite, silent (peak below -80 dBFS) or shorter than `min_duration_s`.
     """
     librosa = import_librosa()
 
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: audio file not found")
+    path = check_audio_path(path)
     try:
-        samples, native_sr = _decode(path)
+        samples, native_sr = _decode(path, max_seconds)
     except Exception:  # soundfile / audioread raise assorted types, often with no message
         raise DataError(f"{path}: cannot decode audio: {_undecodable_reason(path)}") from None
     if samples.size == 0:
@@ -266,20 +281,38 @@ def check_beat_source(beat_source: str):
         raise DataError(f"unknown beat source {beat_source!r} (choose from {', '.join(BEAT_SOURCES)})")
 
 
+def _song_duration(path, fallback: float) -> float:
+    """A song's duration from its header (no decoding), else `fallback`."""
+    librosa = import_librosa()
+    try:
+        with warnings.catch_warnings(), _native_stderr_silenced():
+            warnings.simplefilter("ignore")
+            return float(librosa.get_duration(path=str(path)))
+    except Exception:  # a format only the full decoder reads
+        return fallback
+
+
 def analyze_music(path, beat_source: str = "onset", beat_cap: int = motion.BEAT_CAP,
-                  start_bpm=None) -> MusicAnalysis:
+                  start_bpm=None, seconds: float | None = None) -> MusicAnalysis:
     """Load a music file and compute everything the model and the cache need.
 
     `beat_source` selects which events drive frames_to_next_beat: "onset" (the paper) or
     "beat_track" (the release). Both event lists are returned. start_bpm for beat_track
-    defaults to the AIST++ tempo of the file's music id when its name is one.
+    defaults to the AIST++ tempo of the file's music id when its name is one. seconds: only
+    the first `seconds` + ANALYSIS_CONTEXT_S of the song are decoded and analysed (a dance of
+    that length needs no more; the whole song when it is shorter), so the features and events
+    cover at least `seconds`; duration_s stays the whole song's. None: the whole song.
     """
     check_beat_source(beat_source)
-    samples, sr = load_audio(path)
+    limit = None if seconds is None else float(seconds) + ANALYSIS_CONTEXT_S
+    samples, sr = load_audio(path, max_seconds=limit)
+    duration = len(samples) / sr
+    if limit is not None and duration >= limit - 1.0 / sr:  # cut: the song may go on
+        duration = max(duration, _song_duration(path, duration))
     features = music_features(samples)
     envelope = onset_envelope(samples)
     onsets = onset_frames(samples, envelope)
     beats = beat_track_frames(samples, start_bpm or start_bpm_for(path), envelope)
     events = onsets if beat_source == "onset" else beats
     return MusicAnalysis(features, onsets, beats,
-                         frames_to_next_beat(events, len(features), beat_cap), len(samples) / sr)
+                         frames_to_next_beat(events, len(features), beat_cap), duration)

@@ -40,6 +40,7 @@ PELVIS, NECK = 0, 12
 BEAT_ORDER = 3        # strict minimum of the 7 frames t-3 .. t+3
 BEAT_SIGMA = 1.0      # frames at 20 fps
 SHIFT_RANGE = (0.2, 0.8)
+SHIFTS, SHIFT_SEED = 8, 0  # draws of the shifted-beat baseline, and their seed
 LAGS = tuple(range(-6, 7))  # frames the beats are moved by (later when positive)
 POSE_SPREAD_WINDOW_S = 4.0
 
@@ -94,6 +95,22 @@ def shifted_beats(beat_frames, num_frames: int, fraction: float) -> np.ndarray:
     period = float(np.median(np.diff(beats))) if len(beats) > 1 else 0.0
     moved = np.round(beats + fraction * period).astype(np.int64)
     return moved[(moved >= 0) & (moved < num_frames)]
+
+
+def tempo_bpm(beat_frames, fps: float = motion.FPS) -> float | None:
+    """The tempo of a beat track: 60 s over its median beat period (None with under 2 beats)."""
+    beats = np.unique(np.asarray(beat_frames, np.int64))
+    return float(60.0 * fps / np.median(np.diff(beats))) if len(beats) > 1 else None
+
+
+def shifted_beat_baseline(score, beat_frames, num_frames: int, shifts: int = SHIFTS, seed: int = SHIFT_SEED) -> float:
+    """The chance level of a BeatAlign: the mean of `score(beats)` over `shifts` copies of the
+    song's beat frames each moved later by a random SHIFT_RANGE fraction of the median beat
+    period (shifted_beats; the fractions drawn with numpy's default_rng(seed)). A dance on the
+    beat scores clearly above it; one that ignores the beat, or a beat track so dense that any
+    motion is near a beat, about the same. score: beat frame indices -> BeatAlign."""
+    fractions = np.random.default_rng(seed).uniform(*SHIFT_RANGE, size=shifts)
+    return float(np.mean([score(shifted_beats(beat_frames, num_frames, f)) for f in fractions]))
 
 
 def beat_alignment(joints, beat_frames) -> float:
@@ -156,10 +173,9 @@ def long_dance_measures(joints, music_beats, seed_frames: int = 40, window_s: fl
     lowest = generated[:, :, 1].min(axis=1)
     seed_floor = joints[:seed_frames, :, 1].min()
     slide, on_floor = foot_slide(joints[seed_frames - 1:])
-    rng = np.random.default_rng(seed)
-    fractions = rng.uniform(*SHIFT_RANGE, size=shifts)
     kinematic = metrics.kinematic_beats(generated, BEAT_ORDER, root_relative=True)
-    shifted = [_alignment_of_kinematic_beats(kinematic, shifted_beats(beats, len(generated), f)) for f in fractions]
+    shifted = shifted_beat_baseline(lambda frames: _alignment_of_kinematic_beats(kinematic, frames), beats,
+                                    len(generated), shifts, seed)
     return {
         "seconds": len(joints) / motion.FPS,
         "window_s": window_s,
@@ -179,7 +195,8 @@ def long_dance_measures(joints, music_beats, seed_frames: int = 40, window_s: fl
         "pelvis_height_p5_m": float(np.percentile(generated[:, PELVIS, 1] - lowest, 5)),
         "sink_below_floor_m": float(max(0.0, seed_floor - lowest.min())),
         "beat_align": _alignment_of_kinematic_beats(kinematic, beats),
-        "beat_align_shifted": float(np.mean(shifted)),
+        "beat_align_shifted": shifted,
+        "tempo_bpm": tempo_bpm(beats),
         "beat_align_by_lag": {str(lag): _alignment_of_kinematic_beats(kinematic, beats + lag) for lag in LAGS},
         "music_beats": int(len(beats)),
     }
@@ -208,6 +225,7 @@ def format_measures(name: str, m: dict) -> str:
             f"travel max {m['travel_max_m']:.1f} m final {m['travel_final_m']:.1f} m, tilt median "
             f"{m['torso_tilt_median_deg']:.0f} max {m['torso_tilt_max_deg']:.0f} deg, pelvis p5 "
             f"{m['pelvis_height_p5_m']:.2f} m, sink {m['sink_below_floor_m']:.2f} m, BeatAlign "
-            f"{m['beat_align']:.3f} vs shifted {m['beat_align_shifted']:.3f}, coherence "
+            f"{m['beat_align']:.3f} vs shifted {m['beat_align_shifted']:.3f} (tempo "
+            f"{'n/a' if m.get('tempo_bpm') is None else format(m['tempo_bpm'], '.0f')} BPM), coherence "
             f"{m['velocity_coherence']:.2f}, pose spread {m['pose_spread_median_m']:.3f} m -> "
             + ("all targets met" if not failed else "fails " + ", ".join(failed)))

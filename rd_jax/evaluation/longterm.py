@@ -110,6 +110,8 @@ def evaluate_longterm(pred_dir, gt, gt_split, protocol, interval_s: float, windo
     if len(generated.files) < 2:
         raise UserError(f"{pred_dir}: FID needs at least 2 generated dances, found {len(generated.files)}")
     reference = scoring.ground_truth(gt, gt_split, protocol)
+    scoring.warn_unknown_rates(generated.files, "generated", None, protocol.fps)
+    scoring.warn_unknown_rates(reference.files, "ground-truth", None, protocol.fps)
     result = longterm_curve(generated.files, reference.files, protocol, interval_s, window_s)
     result["inputs"] = scoring.inputs_record(str(pred_dir), generated, reference)
     return result

@@ -14,7 +14,8 @@ import numpy as np
 
 from rd_jax.data import aist, files
 from rd_jax.errors import UserError, plural
-from rd_jax.evaluation import features, inputs, metrics, protocols
+from rd_jax.evaluation import features, inputs, long_dance, metrics, protocols
+from rd_jax.export import motion_files
 from rd_jax.progress import progress_bar
 
 GT_SPLIT_CHOICES = ("protocol", "train", "val", "test", "all")
@@ -27,11 +28,11 @@ class GroundTruth(NamedTuple):
     description: str   # which set, e.g. "the train split of data/aistpp less the 28 dances of its ignore list; ..."
 
 
-def ground_truth(gt, gt_split, protocol) -> GroundTruth:
-    """GT motion files: every dance of a directory (inputs.dances_in), or an AIST++ split
-    minus the ignore list, each name once."""
+def ground_truth(gt, gt_split, protocol, joints_fps=None) -> GroundTruth:
+    """GT motion files: every dance of a directory (inputs.dances_in; joints_fps: the rate of
+    its joint files without a sidecar), or an AIST++ split minus the ignore list, each name once."""
     if gt_split is None:
-        dances = inputs.dances_in(gt, protocol.fps)
+        dances = inputs.dances_in(gt, protocol.fps, joints_fps)
         return GroundTruth(dances.files, dances.unscored,
                            f"the motion files in {gt}{_published_set_note(protocol, None)}")
     if gt_split == "protocol":
@@ -102,6 +103,72 @@ def _music_beats_for(dances, music_dir, fps) -> dict:
     return beats
 
 
+def warn_unknown_rates(files, side: str, flag: str | None, fps, joints_fps=None) -> list:
+    """One warning when joint files among `files` store no rate (no sidecar) and none was
+    given (with `flag`; None: a command without one): they are read at the protocol's `fps`.
+    -> those files."""
+    unknown = [] if joints_fps is not None else inputs.unknown_rate_files(files)
+    if unknown:
+        sidecar = motion_files.joints_sidecar(unknown[0]).name
+        remedy = (f"pass {flag} N to give their rate" if flag else
+                  f"write a sidecar like {sidecar} holding {{\"fps\": N}} beside each to give their rate")
+        warnings.warn(f"{plural(len(unknown), side + ' joint file')} store{'s' if len(unknown) == 1 else ''} no "
+                      f"frame rate (e.g. {unknown[0]}, with no {sidecar} beside it): read at the protocol's "
+                      f"{fps} fps; {remedy}" + (" (rd_jax generate wrote 20 fps)" if side == "generated" else ""))
+    return unknown
+
+
+def check_covariance_sizes(gt_features, name: str, label: str) -> str | None:
+    """A warning (returned and issued) when the GT's covariance of these features cannot be
+    estimated: fewer dances than features plus one (rank-deficient np.cov), or features
+    constant over the GT (zero spread, which the normalisation divides by). gt_features (M, D)."""
+    count, dimension = gt_features.shape
+    problems = []
+    if count <= dimension:
+        problems.append(f"{plural(count, 'ground-truth dance')} for {dimension} features (a covariance needs "
+                        f"more than {dimension}; its rank here is at most {count - 1})")
+    constant = int(np.sum(np.ptp(gt_features, axis=0) == 0))
+    if constant:
+        problems.append(f"{constant} of the {dimension} features constant over the ground truth (zero spread)")
+    if not problems:
+        return None
+    message = (f"{name} cannot be estimated reliably from these sets: {' and '.join(problems)}; it may come out "
+               f"huge or meaningless (use a larger ground-truth set, e.g. the protocol's GT split) [{label}]")
+    warnings.warn(message)
+    return message
+
+
+class BeatAlignReport(NamedTuple):
+    """A generated dance's BeatAlign with its chance level and the music beats' tempo."""
+    score: float              # BeatAlign against the song's beats
+    shifted: float            # against the same beats shifted by a random 0.2-0.8 of a period
+    tempo_bpm: float | None   # of the music beats (60 s over the median beat period)
+    music_beats: int          # beats in the scored frames
+
+
+def beat_align_with_baseline(protocol, joints, music_beats, shifts: int = long_dance.SHIFTS,
+                             seed: int = long_dance.SHIFT_SEED) -> BeatAlignReport:
+    """beat_align of (T, 24, 3) joints against the (T',) music-beat one-hot under `protocol`,
+    beside its shifted-beat baseline (rd_jax.evaluation.long_dance.shifted_beat_baseline, a
+    fixed seed) and the tempo of the beats: what every printed or stored BeatAlign of a
+    generated dance comes with."""
+    music_beats = np.asarray(music_beats, dtype=bool)
+    beat_frames = np.flatnonzero(music_beats)
+    score = lambda frames: beat_align(protocol, joints, inputs.beat_frames_to_onehot(frames, len(music_beats)))
+    start, _ = protocol.score_range
+    scored = int(music_beats[start:start + len(protocols.crop(joints, protocol.score_range))].sum())
+    return BeatAlignReport(beat_align(protocol, joints, music_beats),
+                           long_dance.shifted_beat_baseline(score, beat_frames, len(music_beats), shifts, seed),
+                           long_dance.tempo_bpm(beat_frames, protocol.fps), scored)
+
+
+def baseline_text(report: BeatAlignReport) -> str:
+    """The chance level and tempo of a BeatAlignReport as printed beside its score."""
+    tempo = "n/a" if report.tempo_bpm is None else f"{report.tempo_bpm:.1f}"
+    return (f"vs {report.shifted:.3f} with the music beats shifted by a random {long_dance.SHIFT_RANGE[0]:g}-"
+            f"{long_dance.SHIFT_RANGE[1]:g} of a beat period (chance level); the beat detector's tempo {tempo} BPM")
+
+
 def beat_align(protocol, joints, music_beats) -> float:
     """One sequence's BeatAlign under the protocol. joints (T, 24, 3) at its fps, music one-hot."""
     start, stop = protocol.score_range
@@ -137,7 +204,7 @@ def _style_classifier(style_model, gt_files, gt_style_features):
 
 def evaluate(pred, gt, protocol: protocols.Protocol, *, gt_split=None, music_dir=None,
              style=False, style_model=None, gt_beat_align=False, joints_fps=None, cache_dir=None,
-             progress: bool = True) -> dict:
+             progress: bool = True, gt_joints_fps=None) -> dict:
     """Score generated dances against ground truth -> the result dict (JSON-ready).
 
     pred: a directory of generated motion files, scored one file per dance
@@ -145,16 +212,20 @@ def evaluate(pred, gt, protocol: protocols.Protocol, *, gt_split=None, music_dir
     gt: a directory of ground-truth motion files (also one per dance), or the AIST++ root with
     `gt_split` (one of GT_SPLIT_CHOICES). music_dir: enables BeatAlign (music per music id, see
     inputs.load_music_beats). style: also Acc_S, from a linear SVC trained on the GT (or loaded
-    from / saved to `style_model`). gt_beat_align: also the GT's BeatAlign. joints_fps: the
-    rate of (T, 24, 3) joint files (default the protocol's). cache_dir: GT feature cache (None:
-    none). progress: progress bars (on a terminal). Every input is checked before any scoring;
-    dances shorter than the protocol's crop give a warning.
+    from / saved to `style_model`). gt_beat_align: also the GT's BeatAlign. joints_fps,
+    gt_joints_fps: the rate of generated / GT (T, 24, 3) joint files that have no sidecar
+    (default the protocol's, with a warning). cache_dir: GT feature cache (None: none).
+    progress: progress bars (on a terminal). Every input is checked before any scoring;
+    dances shorter than the protocol's crop give a warning, and so does a GT set too small
+    for its covariances (check_covariance_sizes). BeatAlign comes with its shifted-beat
+    baseline and the music's tempo (beat_align_with_baseline).
     The result's "inputs" says what was scored: per side its source, the number of dances and
     the files not scored (other formats of the same dances); for the generated side also the
     dances shorter than the crop.
     """
-    if joints_fps is not None and joints_fps <= 0:
-        raise UserError(f"--joints-fps must be positive, got {joints_fps}")
+    for flag, value in (("--joints-fps", joints_fps), ("--gt-joints-fps", gt_joints_fps)):
+        if value is not None and not value > 0:
+            raise UserError(f"{flag} must be positive, got {value}")
     if isinstance(pred, (str, os.PathLike)):
         generated, pred_source = inputs.dances_in(pred, protocol.fps, joints_fps), str(pred)
     else:
@@ -162,7 +233,7 @@ def evaluate(pred, gt, protocol: protocols.Protocol, *, gt_split=None, music_dir
     pred = generated.files
     if len(pred) < 2:
         raise UserError(f"{pred_source}: FID and Dist need at least 2 generated dances, found {len(pred)}")
-    reference = ground_truth(gt, gt_split, protocol)
+    reference = ground_truth(gt, gt_split, protocol, gt_joints_fps)
     gt_files = reference.files
     if len(gt_files) < 2:
         raise UserError(f"{gt}: FID needs at least 2 ground-truth dances, found {len(gt_files)}")
@@ -175,6 +246,8 @@ def evaluate(pred, gt, protocol: protocols.Protocol, *, gt_split=None, music_dir
         raise UserError("--gt-beat-align needs --music-dir")
     beat_files = pred + (list(gt_files) if gt_beat_align else [])
     music_beats = _music_beats_for(beat_files, music_dir, protocol.fps) if music_dir else None
+    warn_unknown_rates(pred, "generated", "--joints-fps", protocol.fps, joints_fps)
+    warn_unknown_rates(gt_files, "ground-truth", "--gt-joints-fps", protocol.fps, gt_joints_fps)
 
     ranges = [protocol.score_range] + ([protocol.style_range] if style else [])
     pred_joints, pred_sets = [], [[] for _ in ranges]
@@ -187,10 +260,13 @@ def evaluate(pred, gt, protocol: protocols.Protocol, *, gt_split=None, music_dir
     short = _shorter_than_crop(protocol, pred, pred_joints)
     gt_sets = inputs.cached_sequence_features(
         gt_files, protocol, ranges, cache_dir,
-        progress=lambda paths: progress_bar(paths, enabled=progress, desc="ground truth", unit="file"))
+        progress=lambda paths: progress_bar(paths, enabled=progress, desc="ground truth", unit="file"),
+        joints_fps=gt_joints_fps)
 
     pred_kinetic, pred_manual = _split_features(pred_sets[0])
     gt_kinetic, gt_manual = _split_features(gt_sets[0])
+    covariance_warnings = {key: check_covariance_sizes(values, f"FID_{key}", label) for key, values, label in
+                           (("k", gt_kinetic, "kinetic features"), ("g", gt_manual, "geometric features"))}
     try:
         kinetic = metrics.fid_and_dist(gt_kinetic, pred_kinetic)
         manual = metrics.fid_and_dist(gt_manual, pred_manual)
@@ -205,14 +281,23 @@ def evaluate(pred, gt, protocol: protocols.Protocol, *, gt_split=None, music_dir
         "GT_Dist_k": kinetic["GT_Dist"], "GT_Dist_g": manual["GT_Dist"],
         "fid_max_imaginary": {"k": kinetic["max_imaginary"], "g": manual["max_imaginary"]},
         "fid_regularised": {"k": kinetic["regularised"], "g": manual["regularised"]},
+        "fid_warnings": {key: value for key, value in covariance_warnings.items() if value},
     }
     result["inputs"]["generated"]["shorter_than_crop"] = short
     if music_beats is not None:
-        scores = {dance.name: beat_align(protocol, joints, music_beats[inputs.music_id_of(dance)])
-                  for dance, joints in zip(pred, pred_joints)}
-        result["BeatAlign"] = float(np.mean(list(scores.values())))
-        result["beat_scores"] = scores
-        result["counts"]["beat_scored"] = len(scores)
+        reports = {dance.name: beat_align_with_baseline(protocol, joints, music_beats[inputs.music_id_of(dance)])
+                   for dance, joints in zip(pred, pred_joints)}
+        result["BeatAlign"] = float(np.mean([report.score for report in reports.values()]))
+        result["BeatAlign_shifted"] = float(np.mean([report.shifted for report in reports.values()]))
+        result["beat_scores"] = {name: report.score for name, report in reports.items()}
+        result["beat_scores_shifted"] = {name: report.shifted for name, report in reports.items()}
+        result["beat_baseline"] = (f"the same dances against their music's beats shifted later by a random "
+                                   f"{long_dance.SHIFT_RANGE[0]:g}-{long_dance.SHIFT_RANGE[1]:g} of the median beat "
+                                   f"period ({long_dance.SHIFTS} draws, seed {long_dance.SHIFT_SEED})")
+        result["music_tempo_bpm"] = {music_id: long_dance.tempo_bpm(np.flatnonzero(beats), protocol.fps)
+                                     for music_id, beats in sorted(music_beats.items())
+                                     if any(inputs.music_id_of(dance) == music_id for dance in pred)}
+        result["counts"]["beat_scored"] = len(reports)
     if gt_beat_align:
         gt_scores = [beat_align(protocol, inputs.load_joints(path, protocol.fps), music_beats[inputs.music_id_of(path)])
                      for path in progress_bar(gt_files, enabled=progress, desc="GT BeatAlign", unit="file")]
