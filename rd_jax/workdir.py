@@ -17,6 +17,9 @@ import dataclasses
 import json
 import logging
 import pathlib
+import re
+import sys
+import types
 from typing import Any
 
 import jax
@@ -129,6 +132,80 @@ def save_model(workdir, params, config: dict, step: int = 0):
     manager.close()
 
 
+def quiet_orbax_leftovers():
+    """After a failed restore orbax's other read coroutines are dropped unfinished; Python then
+    prints each of them ("Exception ignored in: <coroutine ...>", RuntimeError: Event loop is
+    closed, ImportError at shutdown) long after the one error was reported. From now on such
+    leftovers of orbax's asyncio readers are not printed; any other unraisable error still is."""
+    previous = sys.unraisablehook
+    if getattr(previous, "_rd_jax_quiet", False):
+        return
+
+    def hook(unraisable):
+        frames = []
+        trace = unraisable.exc_traceback
+        while trace is not None:
+            frames.append(trace.tb_frame.f_code.co_filename)
+            trace = trace.tb_next
+        leftover = isinstance(unraisable.object, types.CoroutineType) or any(
+            part in name for name in frames for part in ("/orbax/", "/asyncio/", "tensorstore"))
+        if not leftover:
+            previous(unraisable)
+
+    hook._rd_jax_quiet = True
+    sys.unraisablehook = hook
+
+
+def _json_files(step_directory: pathlib.Path):
+    """The metadata files of a checkpoint that hold JSON (not the array data)."""
+    for path in sorted(step_directory.rglob("*")):
+        if path.is_file() and "d" not in path.relative_to(step_directory).parts[:-1] \
+                and not path.name.endswith(".ocdbt") and path.name != "commit_success.txt":
+            yield path
+
+
+def damage_of(step_directory, error) -> str:
+    """Which file of checkpoint `step_directory` made reading it fail with `error`, and how, as
+    far as can be told: a JSON metadata file that does not parse, an array data file shorter
+    than the checkpoint's index needs, else the reader's own first line."""
+    step_directory = pathlib.Path(step_directory)
+    for path in _json_files(step_directory):
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError):
+            continue
+        if text.lstrip()[:1] in ("{", "["):
+            try:
+                json.loads(text)
+            except json.JSONDecodeError as problem:
+                return f"{path} is truncated or corrupt (not valid JSON: {problem})"
+    chain, cause = [], error
+    while cause is not None and len(chain) < 5:
+        chain.append(cause)
+        cause = cause.__cause__ or cause.__context__
+    text = " ".join(str(item) for item in chain)
+    size = re.search(r'Error reading "([^"]+)".*?not valid for value of size (\d+)', text)
+    if size:
+        array, length = size.group(1).split("/")[0], int(size.group(2))
+        truncated = [path for path in step_directory.rglob("*")
+                     if path.is_file() and path.parent.name == "d" and path.stat().st_size == length]
+        where = truncated[0] if len(truncated) == 1 else "one of its array data files"
+        return f"{where} is truncated ({length} bytes; reading parameter {array} needs bytes past its end)"
+    first = next((line.strip() for item in chain for line in str(item).splitlines() if line.strip()), "")
+    return f"unreadable ({type(chain[-1]).__name__}: {first[:300]})"
+
+
+def damaged_checkpoint_error(workdir, step, steps, error) -> CheckpointError:
+    """The one-line CheckpointError for a checkpoint that exists but cannot be read: which file
+    is damaged (damage_of) and which other checkpoints of the workdir `--step` can choose."""
+    quiet_orbax_leftovers()
+    where = checkpoint_directory(workdir) / str(step)
+    others = [other for other in sorted(steps) if other != step]
+    choice = (f"the workdir's other checkpoints can be chosen with --step ({', '.join(map(str, others))})" if others
+              else "the workdir holds no other checkpoint")
+    return CheckpointError(f"checkpoint {where} is damaged: {damage_of(where, error)}; {choice}")
+
+
 def load_params(workdir, which: str = "best"):
     """(params, config dict, step) of the run in `workdir`: which = "best" (lowest validation
     loss, else the latest), "latest", or a step number as a string. Parameters come back as
@@ -137,20 +214,32 @@ def load_params(workdir, which: str = "best"):
     if not directory.is_dir():
         raise CheckpointError(f"{workdir} holds no checkpoints (expected {directory})")
     manager = open_manager(workdir, read_only=True)
+    steps = list(manager.all_steps())
     if which == "best":
-        step = manager.best_step() or manager.latest_step()
+        try:
+            step = manager.best_step() or manager.latest_step()
+        except Exception:  # a damaged metrics record: the latest then (each step's own is read below)
+            step = manager.latest_step()
     elif which == "latest":
         step = manager.latest_step()
-    elif which.isdigit() and int(which) in manager.all_steps():
+    elif which.isdigit() and int(which) in steps:
         step = int(which)
     else:
-        raise CheckpointError(f"no checkpoint {which!r} in {directory}; steps: {manager.all_steps()}")
+        raise CheckpointError(f"no checkpoint {which!r} in {directory}; steps: {steps}")
     if step is None:
         raise CheckpointError(f"{directory} holds no complete checkpoint")
-    restored = manager.restore(step, args=ocp.args.Composite(
-        params=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()))
-    params = jax.tree.map(jnp.asarray, restored.params)
-    return params, restored.config, step
+    try:
+        restored = manager.restore(step, args=ocp.args.Composite(
+            params=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()))
+        params = jax.tree.map(jnp.asarray, restored.params)
+        config = restored.config
+        if not isinstance(config, dict):
+            raise ValueError(f"its config record is {type(config).__name__}, not a JSON object")
+    except (KeyboardInterrupt, CheckpointError):
+        raise
+    except Exception as error:  # orbax / tensorstore raise many types (a bare Exception too)
+        raise damaged_checkpoint_error(workdir, step, steps, error) from None
+    return params, config, step
 
 
 @dataclasses.dataclass(frozen=True)

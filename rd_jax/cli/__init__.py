@@ -6,6 +6,12 @@ library function of a command the API does not cover) and prints. A UserError fr
 becomes one `error:` line and exit status 2. Modules are imported only when their command
 runs, so `--help` stays fast. A new command is one entry below plus its module. Warnings
 from below are printed as one `warning:` line each.
+
+Signals: Ctrl-C (SIGINT) prints `interrupted` and exits 130, SIGTERM prints `terminated` and
+exits 143, both after the interrupted work is let go (files being written are discarded by
+rd_jax.data.files); before this module's main runs (`python -m rd_jax` while it imports) the
+same lines come from rd_jax.__main__'s early handlers. A command that writes into an --out
+folder (LOCKED_OUTPUTS) holds an exclusive lock on it while it runs; a second one is refused.
 """
 from __future__ import annotations
 
@@ -13,8 +19,10 @@ import _thread
 import argparse
 import contextlib
 import importlib
+import math
 import os
 import pathlib
+import signal
 import sys
 import threading
 import warnings
@@ -35,6 +43,51 @@ COMMANDS = {
 }
 
 INTERRUPTED = 130  # exit status after Ctrl-C (128 + SIGINT)
+TERMINATED = 143   # exit status after SIGTERM (128 + SIGTERM)
+# command -> its argument naming the output folder it writes into, locked while it runs
+LOCKED_OUTPUTS = {"generate": "out", "demo": "out"}
+
+
+_TERMINATED = threading.Event()  # set by the SIGTERM handler
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C, so that everything that cleans up after an interrupt
+    (temporary files, progress bars, worker pools) does so after a SIGTERM too."""
+
+
+def finite_seconds(text: str) -> float:
+    """argparse type of a --seconds option: a float; UserError (one `error:` line) for inf or
+    nan, which no dance can have. Positivity and limits are the command's to check."""
+    value = float(text)  # ValueError: argparse's own "invalid ... value"
+    if not math.isfinite(value):
+        raise UserError(f"--seconds must be a finite number of seconds, got {text}")
+    return value
+
+
+finite_seconds.__name__ = "seconds"  # argparse's "invalid seconds value: 'abc'"
+
+
+@contextlib.contextmanager
+def signals_as_interrupts():
+    """SIGINT raises KeyboardInterrupt (unless it was ignored by whoever started us) and SIGTERM
+    raises Terminated for the block, in the main thread; the previous handlers come back after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def terminate(signum, frame):
+        _TERMINATED.set()  # remembered: a re-delivered interrupt (interrupts_never_swallowed) is plain
+        raise Terminated()
+
+    previous = {signal.SIGTERM: signal.signal(signal.SIGTERM, terminate)}
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        previous[signal.SIGINT] = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
 
 
 def program_name() -> str:
@@ -91,28 +144,37 @@ def main(argv=None) -> int:
         parser.parse_args(argv)  # prints usage / the command list and exits
         return 2
     name, rest = argv[0], argv[1:]
+    _TERMINATED.clear()
     try:
-        with warnings.catch_warnings(), interrupts_never_swallowed():
+        with signals_as_interrupts(), warnings.catch_warnings(), interrupts_never_swallowed():
             warnings.showwarning = _print_warning
             module = importlib.import_module(COMMANDS[name][0])
             command_parser = argparse.ArgumentParser(prog=f"{program_name()} {name}",
                                                      description=COMMANDS[name][1])
             module.add_arguments(command_parser)
             args = command_parser.parse_args(rest)
-            return int(module.run(args) or 0)
+            output = getattr(args, LOCKED_OUTPUTS[name]) if name in LOCKED_OUTPUTS else None
+            with contextlib.nullcontext() if output is None else _files().output_folder_lock(output):
+                return int(module.run(args) or 0)
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:  # Ctrl-C: files being written are discarded (rd_jax.data.files)
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: files being written are discarded (rd_jax.data.files)
         pass  # reported below, after the interrupted work (and its progress bars) is let go
-    print("interrupted", file=sys.stderr)
-    return INTERRUPTED
+    terminated = _TERMINATED.is_set()
+    print("terminated" if terminated else "interrupted", file=sys.stderr)
+    return TERMINATED if terminated else INTERRUPTED
+
+
+def _files():
+    from rd_jax.data import files
+    return files
 
 
 def run() -> None:
     """The process entry point (`python -m rd_jax`, the `rd-jax` script): main(), then exit."""
     status = main()
-    if status == INTERRUPTED:
+    if status in (INTERRUPTED, TERMINATED):
         # The interrupted computation may still run on XLA's threads, and tearing the runtime
         # down under it can crash the interpreter's exit (SIGSEGV, seen after Ctrl-C in
         # `train`): leave without the teardown; the atomic writers already discarded their files.

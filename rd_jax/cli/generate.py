@@ -31,6 +31,7 @@ import pathlib
 import sys
 
 from rd_jax import api
+from rd_jax.cli import finite_seconds
 from rd_jax.data import aist, music
 from rd_jax.errors import UserError, plural
 from rd_jax.export import FORMATS, output_paths
@@ -50,7 +51,7 @@ def add_arguments(parser):
                         help=f"genre code ({' '.join(aist.GENRES)}) or name; default: the genre of "
                              "each song's AIST++ music id file name (mBR0.wav -> BR) when the model has it, "
                              "else the model's first style (with a note)")
-    parser.add_argument("--seconds", type=float,
+    parser.add_argument("--seconds", type=finite_seconds,
                         help="length of each dance including the 2 s seed (default: the song's "
                              "length; a longer dance loops the music)")
     parser.add_argument("--samples", type=int, default=1, help="dances per song, generated in one batch")

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import pathlib
 
+from rd_jax.data.files import check_output_folder
 from rd_jax.training import config as config_lib
 from rd_jax.training.train import build_config, train
 
@@ -21,5 +22,6 @@ def add_arguments(parser):
 
 
 def run(args):
+    check_output_folder(args.workdir, "--workdir")  # before the data is read or anything compiled
     train(build_config(args.config, args.overrides, args.steps, args.init_from), args.data, args.workdir)
     return 0

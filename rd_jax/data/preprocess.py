@@ -9,6 +9,7 @@ than a training window are kept and flagged `too_short` in the index.
 """
 from __future__ import annotations
 
+import gc
 import json
 import multiprocessing
 import pathlib
@@ -57,6 +58,25 @@ def _run_job(job):
     else:
         compute_sequence(source, target, threshold)
     return kind
+
+
+def _start_forkserver_deaf_to_ctrl_c() -> None:
+    """Start multiprocessing's forkserver (if not yet running) with SIGINT ignored, which it and
+    the workers it forks inherit: Ctrl-C at a terminal reaches every process of the group, and
+    the workers would each print a KeyboardInterrupt traceback (the server one while it imports).
+    This process alone is interrupted; leaving the Pool then terminates the workers quietly."""
+    import signal
+    import threading
+    from multiprocessing import forkserver
+
+    if threading.current_thread() is not threading.main_thread():
+        forkserver.ensure_running()
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _remove_stale_temporaries(out_dir: pathlib.Path) -> None:
@@ -111,9 +131,22 @@ def preprocess(aist_dir, music_dir, out_dir, *, workers: int = 1, beat_source: s
                 music.import_librosa()
                 preload.extend(music.LIBROSA_KERNEL_MODULES)
             context.set_forkserver_preload(preload)
-            with context.Pool(min(workers, len(jobs))) as pool:
-                for _ in pool.imap_unordered(_run_job, jobs, chunksize=1):
-                    bar.update()
+            _start_forkserver_deaf_to_ctrl_c()
+            pool, interruption = context.Pool(min(workers, len(jobs))), None
+            try:
+                with pool:  # leaving it (also on Ctrl-C) terminates the workers
+                    for _ in pool.imap_unordered(_run_job, jobs, chunksize=1):
+                        bar.update()
+            except KeyboardInterrupt as interrupt:  # (or rd_jax.cli's SIGTERM, a kind of it)
+                interruption = type(interrupt)
+            if interruption is not None:
+                # The interrupted command leaves through os._exit (rd_jax.cli.run): free the pool's
+                # semaphores now, or multiprocessing's resource tracker warns about them as leaked.
+                # Out here the interrupt's traceback, which holds the pool, is gone.
+                del pool
+                multiprocessing.active_children()  # forgets the finished workers (they hold its queues)
+                gc.collect()
+                raise interruption()
         else:
             for job in jobs:
                 _run_job(job)

@@ -76,6 +76,7 @@ def restore_latest(manager: ocp.CheckpointManager, params_like, opt_state_like, 
         except CheckpointError:
             raise
         except Exception as error:  # orbax/tensorstore raise many types for damaged files
+            workdir.quiet_orbax_leftovers()  # the failed read's other coroutines, printed at exit
             failures.append(f"{manager.directory / str(step)}: {type(error).__name__}: {error}")
             warnings.warn(f"checkpoint {manager.directory / str(step)} is unreadable "
                           f"({type(error).__name__}: {str(error)[:200]}); trying an earlier one")
