@@ -386,3 +386,27 @@ def test_ctrl_c_during_preprocess_with_workers_is_one_line(aist_tree, tmp_path):
     assert process.returncode == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
     assert [line for line in err.splitlines() if line.strip() and not line.startswith("preprocess")] == ["interrupted"]
+
+
+def test_the_demo_prints_beat_align_with_its_baseline_and_tempo(tiny_checkpoint, tmp_path, capsys):
+    from rd_jax.cli import demo
+
+    status, out, err = run(capsys, "demo", "--model", tiny_checkpoint, "--clip", "tabla", "--seconds", 4,
+                           "--out", tmp_path / "demo")
+    assert status == 0, err
+    (line,) = [line for line in out.splitlines() if line.startswith("BeatAlign ")]
+    score = float(line.split()[1])
+    joints = np.load(tmp_path / "demo" / "loop_tabla_joints.npy")
+    beats_text = line.split("; vs ")[1]
+    shifted, tempo = float(beats_text.split()[0]), float(beats_text.split("tempo ")[1].split()[0])
+    assert "with the music beats shifted by a random 0.2-0.8 of a beat period (chance level)" in line
+    # the printed numbers are beat_align_with_baseline's on the demo's joints and music beats
+    from rd_jax import bundled
+    from rd_jax.evaluation import inputs as evaluation_inputs
+    source = bundled.MUSIC_DIR / bundled.BUNDLED_CLIPS["tabla"].file
+    looped, _ = music.write_looped_audio(source, 4, tmp_path)
+    beats = evaluation_inputs.audio_beats(looped, motion.FPS, music.start_bpm_for(source))[:len(joints)]
+    protocol = protocols.get_protocol(demo.BEAT_PROTOCOL).with_crop(40, frames=None)
+    report = scoring.beat_align_with_baseline(protocol, joints, beats)
+    assert (score, shifted) == (round(report.score, 3), round(report.shifted, 3))
+    assert tempo == round(report.tempo_bpm, 1)

@@ -38,7 +38,7 @@ BEAT_SOURCES = ("onset", "beat_track")
 # (analyze_music's `seconds`): the features' own context is about 2 s (chroma_cens's CQT filters
 # and smoothing window), and the rest is for what librosa computes over the whole signal (the
 # onset envelope's normalisation, beat_track's tempo, MFCC's 80 dB floor under the loudest frame).
-ANALYSIS_CONTEXT_S = 10.0
+ANALYSIS_CONTEXT_S = 30.0
 # librosa's modules whose numba kernels (guvectorize/vectorize with signatures) are compiled, or
 # read from numba's on-disk cache, when the module is imported
 LIBROSA_KERNEL_MODULES = ("librosa.util.utils", "librosa.core.audio", "librosa.core.pitch", "librosa.beat")
