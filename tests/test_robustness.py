@@ -369,6 +369,36 @@ def test_a_second_generate_into_a_folder_in_use_is_refused(tiny_checkpoint, aist
     assert sorted(p.name for p in out.iterdir()) == ["mBR0.npy"]
 
 
+def descendants(pid: int) -> list[int]:
+    """Process ids below `pid` (from /proc)."""
+    children = {}
+    for stat in pathlib_path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.append(child)
+            todo.append(child)
+    return found
+
+
+def pid_alive(pid: int) -> bool:
+    return pathlib_path(f"/proc/{pid}/status").exists()
+
+
+def ignores_sigint(pid: int) -> bool:
+    try:
+        text = pathlib_path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return True  # gone
+    mask = int(next(line for line in text.splitlines() if line.startswith("SigIgn:")).split()[1], 16)
+    return bool(mask & (1 << (signal.SIGINT - 1)))
+
+
 def test_ctrl_c_during_preprocess_with_workers_is_one_line(aist_tree, tmp_path):
     """Ctrl-C at a terminal reaches the whole process group. Before: each worker printed its own
     KeyboardInterrupt traceback after the main process's one line."""
@@ -381,6 +411,10 @@ def test_ctrl_c_during_preprocess_with_workers_is_one_line(aist_tree, tmp_path):
         assert process.poll() is None, process.communicate()
         assert time.monotonic() < deadline, "preprocess wrote nothing"
         time.sleep(0.02)
+    # every process it started (forkserver, workers, resource tracker) ignores SIGINT: only the
+    # main process is interrupted, and it ends the workers
+    helpers = descendants(process.pid)
+    assert helpers and all(ignores_sigint(pid) for pid in helpers if pid_alive(pid)), helpers
     os.killpg(process.pid, signal.SIGINT)
     stdout, err = process.communicate(timeout=120)
     assert process.returncode == 130, err
