@@ -207,6 +207,12 @@ def test_a_covariance_that_cannot_be_estimated_is_warned_about_naming_the_sizes(
     constant[:, 5] = 0.25
     with pytest.warns(UserWarning, match="1 of the 32 features constant over the ground truth"):
         scoring.check_covariance_sizes(constant, "FID_g", "geometric features")
+    generated = rng.normal(size=(10, 32))
+    with pytest.warns(UserWarning, match="1 of the 32 features constant over the ground truth .zero spread. "
+                                         "but not over the generated dances"):
+        scoring.check_covariance_sizes(constant, "FID_g", "geometric features", generated)
+    generated[:, 5] = 0.25  # where the generated dances agree, the zero spread does not matter
+    assert scoring.check_covariance_sizes(constant, "FID_g", "geometric features", generated) is None
 
 
 def test_evaluate_says_so_in_its_output_and_json(golden, tmp_path, capsys):
@@ -220,9 +226,11 @@ def test_evaluate_says_so_in_its_output_and_json(golden, tmp_path, capsys):
                          "--gt-joints-fps", 60)
     assert status == 0
     lines = [line for line in err.splitlines() if "cannot be estimated" in line]
-    assert [line.split(" cannot")[0] for line in lines] == ["warning: FID_k", "warning: FID_g"]
+    # 40 GT dances: enough for the 32 geometric features (and where the GT's are constant, so are
+    # the generated dances'), not for the 72 kinetic ones
+    assert [line.split(" cannot")[0] for line in lines] == ["warning: FID_k"]
     assert "40 ground-truth dances for 72 features" in lines[0]
-    assert set(json.loads((tmp_path / "r.json").read_text())["fid_warnings"]) == {"k", "g"}
+    assert set(json.loads((tmp_path / "r.json").read_text())["fid_warnings"]) == {"k"}
 
 
 # --- BeatAlign beside its chance level --------------------------------------------------------

@@ -10,7 +10,7 @@ from below are printed as one `warning:` line each.
 Signals: Ctrl-C (SIGINT) prints `interrupted` and exits 130, SIGTERM prints `terminated` and
 exits 143, both after the interrupted work is let go (files being written are discarded by
 rd_jax.data.files); before this module's main runs (`python -m rd_jax` while it imports) the
-same lines come from rd_jax.__main__'s early handlers. A command that writes into an --out
+same lines come from the early handlers rd_jax/__init__.py installs. A command that writes into an --out
 folder (LOCKED_OUTPUTS) holds an exclusive lock on it while it runs; a second one is refused.
 """
 from __future__ import annotations
@@ -27,6 +27,7 @@ import sys
 import threading
 import warnings
 
+from rd_jax.data import files
 from rd_jax.errors import UserError
 
 # command -> (module, one-line help)
@@ -154,7 +155,7 @@ def main(argv=None) -> int:
             module.add_arguments(command_parser)
             args = command_parser.parse_args(rest)
             output = getattr(args, LOCKED_OUTPUTS[name]) if name in LOCKED_OUTPUTS else None
-            with contextlib.nullcontext() if output is None else _files().output_folder_lock(output):
+            with contextlib.nullcontext() if output is None else files.output_folder_lock(output):
                 return int(module.run(args) or 0)
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
@@ -164,11 +165,6 @@ def main(argv=None) -> int:
     terminated = _TERMINATED.is_set()
     print("terminated" if terminated else "interrupted", file=sys.stderr)
     return TERMINATED if terminated else INTERRUPTED
-
-
-def _files():
-    from rd_jax.data import files
-    return files
 
 
 def run() -> None:

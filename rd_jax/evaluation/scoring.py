@@ -118,18 +118,23 @@ def warn_unknown_rates(files, side: str, flag: str | None, fps, joints_fps=None)
     return unknown
 
 
-def check_covariance_sizes(gt_features, name: str, label: str) -> str | None:
+def check_covariance_sizes(gt_features, name: str, label: str, generated_features=None) -> str | None:
     """A warning (returned and issued) when the GT's covariance of these features cannot be
     estimated: fewer dances than features plus one (rank-deficient np.cov), or features
-    constant over the GT (zero spread, which the normalisation divides by). gt_features (M, D)."""
+    constant over the GT (zero spread, which the normalisation divides by) where the generated
+    set (when given) has other values. gt_features (M, D), generated_features (N, D)."""
+    gt_features = np.asarray(gt_features, dtype=np.float64)
     count, dimension = gt_features.shape
     problems = []
     if count <= dimension:
         problems.append(f"{plural(count, 'ground-truth dance')} for {dimension} features (a covariance needs "
                         f"more than {dimension}; its rank here is at most {count - 1})")
-    constant = int(np.sum(np.ptp(gt_features, axis=0) == 0))
-    if constant:
-        problems.append(f"{constant} of the {dimension} features constant over the ground truth (zero spread)")
+    constant = np.ptp(gt_features, axis=0) == 0
+    if generated_features is not None:
+        constant &= np.any(np.asarray(generated_features, dtype=np.float64) != gt_features[:1], axis=0)
+    if constant.any():
+        problems.append(f"{int(constant.sum())} of the {dimension} features constant over the ground truth (zero "
+                        "spread)" + (" but not over the generated dances" if generated_features is not None else ""))
     if not problems:
         return None
     message = (f"{name} cannot be estimated reliably from these sets: {' and '.join(problems)}; it may come out "
@@ -265,8 +270,10 @@ def evaluate(pred, gt, protocol: protocols.Protocol, *, gt_split=None, music_dir
 
     pred_kinetic, pred_manual = _split_features(pred_sets[0])
     gt_kinetic, gt_manual = _split_features(gt_sets[0])
-    covariance_warnings = {key: check_covariance_sizes(values, f"FID_{key}", label) for key, values, label in
-                           (("k", gt_kinetic, "kinetic features"), ("g", gt_manual, "geometric features"))}
+    covariance_warnings = {key: check_covariance_sizes(values, f"FID_{key}", label, generated)
+                           for key, values, generated, label in
+                           (("k", gt_kinetic, pred_kinetic, "kinetic features"),
+                            ("g", gt_manual, pred_manual, "geometric features"))}
     try:
         kinetic = metrics.fid_and_dist(gt_kinetic, pred_kinetic)
         manual = metrics.fid_and_dist(gt_manual, pred_manual)
