@@ -25,7 +25,7 @@ from rd_jax import motion, workdir as workdir_lib
 from rd_jax.bundled import BUNDLED_MODEL
 from rd_jax.data import labels, seeds
 from rd_jax.data.music import check_beat_source
-from rd_jax.errors import ArgumentError, CheckpointError, UserError
+from rd_jax.errors import ArgumentError, UserError
 from rd_jax.evaluation import inputs as evaluation_inputs, protocols, scoring
 from rd_jax.export import FORMATS, check_output_directory, output_paths, write_outputs
 from rd_jax.export.motion_files import check_motion_array, read_motion
@@ -91,28 +91,20 @@ def _check_step(step):
 
 
 def load_checkpoint(workdir, step: str = "best") -> workdir_lib.InferenceCheckpoint:
-    """workdir.load_checkpoint_for_inference, with a checkpoint file that cannot be read (truncated,
-    corrupt) as one CheckpointError naming it instead of the storage library's error."""
-    try:
-        return workdir_lib.load_checkpoint_for_inference(workdir, step, config_defaults=field_defaults(),
-                                                        normalize=grouped_dict)
-    except UserError:
-        raise
-    except Exception as error:  # orbax / TensorStore: a bare Exception whose cause names the file
-        if not (type(error) is Exception or isinstance(error, (ValueError, OSError))):
-            raise
-        cause = error.__cause__ or error.__context__ or error
-        first = str(cause).strip().splitlines()[0] if str(cause).strip() else type(cause).__name__
-        raise CheckpointError(f"{workdir}: a checkpoint file is damaged and cannot be read ({first[:400]}); "
-                              "restore the workdir or choose another --step") from None
+    """workdir.load_checkpoint_for_inference with this package's config defaults and layout (a
+    damaged checkpoint file is one CheckpointError naming it: workdir.damaged_checkpoint_error)."""
+    return workdir_lib.load_checkpoint_for_inference(workdir, step, config_defaults=field_defaults(),
+                                                    normalize=grouped_dict)
 
 
-def music_features(path) -> Music:
-    """An audio file (wav, flac, ogg, mp3; any rate) -> its Music (SPEC §1.4).
+def music_features(path, seconds: float | None = None) -> Music:
+    """An audio file (wav, flac, ogg, mp3; any rate) -> its Music (SPEC §1.4); with `seconds`
+    only what a dance of that length needs (rd_jax.data.music.analyze_music).
 
     Raises DataError naming the file when it is missing, undecodable, silent or under 2 s.
     """
-    return planning.music_features(path)
+    planning.check_request(seconds=seconds)
+    return planning.music_features(path, seconds)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -271,7 +263,7 @@ def save(dances: Dances, out_dir, formats=FORMATS, *, lock_feet: bool = False,
 
 def evaluate(pred, gt, protocol="robustdancer", *, gt_split=None, music_dir=None, style=False,
              style_model=None, gt_beat_align=False, joints_fps=None, cache=True, cache_dir=None,
-             progress: bool = True) -> dict:
+             progress: bool = True, gt_joints_fps=None) -> dict:
     """FID_k, FID_g, Dist_k, Dist_g (+ BeatAlign with music_dir, Acc_S with style) of generated
     dances against ground truth, under a named protocol (SPEC §5).
 
@@ -288,7 +280,8 @@ def evaluate(pred, gt, protocol="robustdancer", *, gt_split=None, music_dir=None
         (e.g. one `with_crop` another crop).
       music_dir: music per music id (`<id>.npy` beat one-hots or audio) for BeatAlign.
       style: also Acc_S from a linear SVC on the GT's genres (loaded from / saved to style_model).
-      gt_beat_align: also the GT's BeatAlign. joints_fps: rate of (T, 24, 3) joint files.
+      gt_beat_align: also the GT's BeatAlign. joints_fps, gt_joints_fps: rate of generated / GT
+        (T, 24, 3) joint files that store none (no sidecar; default the protocol's, with a warning).
       cache, cache_dir: GT features are cached by file content (default ~/.cache/rd_jax).
     Returns:
       the result dict (what `evaluate --json` writes): the protocol's description, counts,
@@ -308,5 +301,6 @@ def evaluate(pred, gt, protocol="robustdancer", *, gt_split=None, music_dir=None
     cache_dir = (cache_dir or evaluation_inputs.default_cache_dir()) if cache else None
     return scoring.evaluate(pred, gt, protocol, gt_split=gt_split, music_dir=music_dir,
                             style=style, style_model=style_model, gt_beat_align=gt_beat_align,
-                            joints_fps=joints_fps, cache_dir=cache_dir, progress=progress)
+                            joints_fps=joints_fps, cache_dir=cache_dir, progress=progress,
+                            gt_joints_fps=gt_joints_fps)
 

@@ -27,7 +27,7 @@ from rd_jax.bundled import BUNDLED_CLIPS, BUNDLED_MODEL, DEFAULT_CLIP, MUSIC_DIR
 from rd_jax.data import music as music_lib, seeds
 from rd_jax.errors import UserError
 from rd_jax.evaluation import inputs as evaluation_inputs, protocols
-from rd_jax.evaluation.scoring import beat_align
+from rd_jax.evaluation.scoring import BeatAlignReport, beat_align_with_baseline
 from rd_jax.export import FORMATS
 from rd_jax.generation import options, planning
 
@@ -38,9 +38,10 @@ BEAT_PROTOCOL = "robustdancer"
 
 def generated_beat_align(joints: np.ndarray, music_beats: np.ndarray, seed_frames: int):
     """BeatAlign of (T, 24, 3) joints at 20 fps against (T,) music beats over frames
-    [seed_frames, T), with the robustdancer protocol's detector -> (score, that protocol)."""
+    [seed_frames, T), with the robustdancer protocol's detector, beside its shifted-beat chance
+    level -> (BeatAlignReport, that protocol)."""
     protocol = protocols.get_protocol(BEAT_PROTOCOL).with_crop(seed_frames, frames=None)
-    return beat_align(protocol, joints, music_beats), protocol
+    return beat_align_with_baseline(protocol, joints, music_beats), protocol
 
 
 class DemoResult(NamedTuple):
@@ -51,7 +52,7 @@ class DemoResult(NamedTuple):
     style: str
     source: pathlib.Path
     source_seconds: float
-    beat_align: float          # step 3 of the module docstring
+    beat_align: BeatAlignReport  # step 3 of the module docstring, with its chance level
     protocol: protocols.Protocol  # the protocol it was scored with (its score_range, beat order, sigma)
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from rd_jax import skeleton
+from rd_jax.errors import DataError
 
 ROOT = slice(0, 3)
 ROTATIONS = slice(3, 219)
@@ -76,3 +77,22 @@ def resample(values, source_fps: float, target_fps: float) -> np.ndarray:
     upper = np.minimum(lower + 1, len(values) - 1)
     weight = (position - lower).reshape((-1,) + (1,) * (values.ndim - 1))
     return (1.0 - weight) * values[lower] + weight * values[upper]
+
+
+# Largest entry-wise distance of a stored 3x3 block from the nearest rotation that still counts
+# as a rotation matrix (float32 files written by this project are within 1e-6).
+ROTATION_TOLERANCE = 0.05
+
+
+def check_rotation_blocks(name, pose) -> np.ndarray:
+    """DataError naming `name` unless every 3x3 block of (T, 219|221) frame vectors is (nearly,
+    ROTATION_TOLERANCE) a rotation matrix: how a file of other numbers (all ones, joints
+    flattened, features) is told from frame vectors."""
+    _, rotations, _ = unpack_frames(np.asarray(pose)[:, :POSE_DIM])
+    rotations = np.asarray(rotations, dtype=np.float64)
+    deviation = np.abs(skeleton.orthonormalize(rotations) - rotations).max(axis=(1, 2, 3))
+    if not np.all(deviation <= ROTATION_TOLERANCE):
+        frame = int(np.argmax(np.where(np.isnan(deviation), np.inf, deviation)))
+        raise DataError(f"{name}: values 3..218 are not rotation matrices (frame {frame} is "
+                        f"{deviation[frame]:.3g} from the nearest rotation); is this a frame-vector file?")
+    return pose

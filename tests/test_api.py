@@ -155,9 +155,9 @@ def bad_calls(model, songs, dances, damaged, out):
         "load_model_none": (lambda: rd_jax.load_model(None), "path must be a training workdir"),
         "load_model_step": (lambda: rd_jax.load_model(model.workdir, step="first"),
                             'step must be "best", "latest" or a step number, got \'first\''),
-        "load_model_damaged": (lambda: rd_jax.load_model(damaged), f"{damaged}: a checkpoint file is damaged"),
+        "load_model_damaged": (lambda: rd_jax.load_model(damaged), f"checkpoint {damaged}/checkpoints/20 is damaged: "),
         "load_released_none": (lambda: released.load_released(None), "workdir must be a workdir written by import-release"),
-        "load_released_damaged": (lambda: released.load_released(damaged), "a checkpoint file is damaged"),
+        "load_released_damaged": (lambda: released.load_released(damaged), f"checkpoint {damaged}/checkpoints/20 is damaged: "),
         "released_generate_model_none": (lambda: released.released_generate(None, model.params, 0, 0, 0, 0),
                                          "model must be the RobustDancer of load_released, got None"),
         "released_generate_seed": (lambda: released.released_generate(

@@ -13,8 +13,10 @@ import time
 
 from rd_jax import demo, motion
 from rd_jax.bundled import BUNDLED_CLIPS, BUNDLED_MODEL, DEFAULT_CLIP
+from rd_jax.cli import finite_seconds
 from rd_jax.data import aist
 from rd_jax.errors import plural
+from rd_jax.evaluation.scoring import baseline_text
 from rd_jax.generation import options
 
 
@@ -28,7 +30,7 @@ def add_arguments(parser):
                         help="genre code or name to dance in (default: the clip's style; for --music the "
                              "genre of an AIST++ music id file name such as mBR0.wav; else, or when the model "
                              "has no seeds of it, the model's first style, with a note)")
-    parser.add_argument("--seconds", type=float, default=demo.DEFAULT_SECONDS,
+    parser.add_argument("--seconds", type=finite_seconds, default=demo.DEFAULT_SECONDS,
                         help=f"length of the dance including the 2 s seed (default: {demo.DEFAULT_SECONDS:g})")
     parser.add_argument("--out", type=pathlib.Path, default=demo.DEFAULT_OUT,
                         help=f"output directory (default: {demo.DEFAULT_OUT})")
@@ -54,9 +56,9 @@ def run(args):
     print(f"files in {args.out.resolve()}:")
     for name, path in result.paths.items():
         print(f"  {name:<7} {path.name}")
-    print(f"BeatAlign {result.beat_align:.3f} over frames [{start}:{len(joints)}] with the {demo.BEAT_PROTOCOL} "
+    print(f"BeatAlign {result.beat_align.score:.3f} over frames [{start}:{len(joints)}] with the {demo.BEAT_PROTOCOL} "
           f"protocol's beat detector (kinematic beats: order-{protocol.beat_order} minima of the root-relative "
           f"joint speed; {plural(int(result.music_beats.sum()), 'beat_track music beat')}; "
-          f"sigma {plural(protocol.beat_sigma, 'frame')})")
+          f"sigma {plural(protocol.beat_sigma, 'frame')}); " + baseline_text(result.beat_align))
     print(f"done in {time.perf_counter() - started:.0f} s")
     return 0

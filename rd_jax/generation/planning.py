@@ -56,10 +56,11 @@ def check_path(value, name: str, what: str) -> pathlib.Path:
     return pathlib.Path(value)
 
 
-def music_features(path) -> Music:
-    """An audio file -> its Music (rd_jax.api.music_features)."""
+def music_features(path, seconds: float | None = None) -> Music:
+    """An audio file -> its Music (rd_jax.api.music_features); with `seconds`, of only the part a
+    dance of that length needs (rd_jax.data.music.analyze_music)."""
     path = check_path(path, "path", "an audio file")
-    analysis = analyze_music(path)
+    analysis = analyze_music(path, seconds=seconds)
     return Music(analysis.features, analysis.onset_frames, analysis.beat_frames, analysis.duration_s,
                  path.stem, path)
 
@@ -221,7 +222,7 @@ def plan_songs(config, stored, songs: list, styles: list, seed_clip, *, samples:
         if isinstance(song, Music):
             check_music(song, config.music_dim, "music" if len(songs) == 1 else f"music[{index}]")
         else:
-            song = music_features(song)
+            song = music_features(song, seconds)
         music.append(song)
     lengths = [len(song.features) if seconds is None else _frames(seconds) for song in music]
     for song, num_frames in zip(music, lengths):
