@@ -135,11 +135,12 @@ def save_model(workdir, params, config: dict, step: int = 0):
 def quiet_orbax_leftovers():
     """After a failed restore orbax's other read coroutines are dropped unfinished; Python then
     prints each of them ("Exception ignored in: <coroutine ...>", RuntimeError: Event loop is
-    closed, ImportError at shutdown) long after the one error was reported. From now on such
-    leftovers of orbax's asyncio readers are not printed; any other unraisable error still is."""
+    closed, ImportError at shutdown), during the restore and long after it. From now on such
+    leftovers of orbax's asyncio readers are not printed; any other unraisable error still is.
+    Returns the hook it wraps, for a caller to put back once a read went well."""
     previous = sys.unraisablehook
     if getattr(previous, "_rd_jax_quiet", False):
-        return
+        return previous
 
     def hook(unraisable):
         frames = []
@@ -154,6 +155,7 @@ def quiet_orbax_leftovers():
 
     hook._rd_jax_quiet = True
     sys.unraisablehook = hook
+    return previous
 
 
 def _json_files(step_directory: pathlib.Path):
@@ -228,6 +230,7 @@ def load_params(workdir, which: str = "best"):
         raise CheckpointError(f"no checkpoint {which!r} in {directory}; steps: {steps}")
     if step is None:
         raise CheckpointError(f"{directory} holds no complete checkpoint")
+    previous_hook = quiet_orbax_leftovers()  # before the read: a failed one prints from its threads
     try:
         restored = manager.restore(step, args=ocp.args.Composite(
             params=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()))
@@ -238,7 +241,8 @@ def load_params(workdir, which: str = "best"):
     except (KeyboardInterrupt, CheckpointError):
         raise
     except Exception as error:  # orbax / tensorstore raise many types (a bare Exception too)
-        raise damaged_checkpoint_error(workdir, step, steps, error) from None
+        raise damaged_checkpoint_error(workdir, step, steps, error) from None  # still quiet: they may print later
+    sys.unraisablehook = previous_hook
     return params, config, step
 
 

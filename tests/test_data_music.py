@@ -135,7 +135,7 @@ def cut_audio(tmp_path, extension, size):
                                                                   "wav, flac, ogg and mp3 are read)"),
     ("notes.mp3", lambda tmp_path: b"some notes, renamed\n" * 20, "not an audio file (unrecognised format"),
     ("cut.flac", lambda tmp_path: (bundled.MUSIC_DIR / "loop_amen_full.flac").read_bytes()[:20000],
-     "truncated or corrupt FLAC file (it starts as FLAC but does not decode)"),
+     "truncated or corrupt FLAC file"),  # undecodable, or (with ffmpeg installed) shorter than its header says
     ("cut.wav", lambda tmp_path: cut_audio(tmp_path, "wav", 30), "truncated or corrupt WAV file"),
     ("cut.mp3", lambda tmp_path: cut_audio(tmp_path, "mp3", 100), "truncated or corrupt MP3 file"),
 ])

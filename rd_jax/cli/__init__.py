@@ -28,7 +28,7 @@ import threading
 import warnings
 
 from rd_jax.data import files
-from rd_jax.errors import Note, UserError
+from rd_jax.errors import CheckpointError, Note, UserError
 
 # command -> (module, one-line help)
 COMMANDS = {
@@ -50,6 +50,7 @@ LOCKED_OUTPUTS = {"generate": "out", "demo": "out"}
 
 
 _TERMINATED = threading.Event()  # set by the SIGTERM handler
+_UNFINISHED_READS = threading.Event()  # a CheckpointError ended the command (see run)
 
 
 class Terminated(KeyboardInterrupt):
@@ -134,7 +135,8 @@ def interrupts_never_swallowed():
     try:
         yield
     finally:
-        sys.unraisablehook = previous
+        if sys.unraisablehook is hook:  # else a hook installed since wraps this one: it stays
+            sys.unraisablehook = previous
         for delivery in deliveries:  # so it is raised here, inside main's try, at the latest
             delivery.join()
 
@@ -160,6 +162,8 @@ def main(argv=None) -> int:
                 return int(module.run(args) or 0)
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
+        if isinstance(error, CheckpointError):
+            _UNFINISHED_READS.set()
         return 2
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: files being written are discarded (rd_jax.data.files)
         pass  # reported below, after the interrupted work (and its progress bars) is let go
@@ -171,10 +175,12 @@ def main(argv=None) -> int:
 def run() -> None:
     """The process entry point (`python -m rd_jax`, the `rd-jax` script): main(), then exit."""
     status = main()
-    if status in (INTERRUPTED, TERMINATED):
+    if status in (INTERRUPTED, TERMINATED) or _UNFINISHED_READS.is_set():
         # The interrupted computation may still run on XLA's threads, and tearing the runtime
         # down under it can crash the interpreter's exit (SIGSEGV, seen after Ctrl-C in
-        # `train`): leave without the teardown; the atomic writers already discarded their files.
+        # `train`); a failed checkpoint read leaves orbax's other reads unfinished, which the
+        # teardown prints as tracebacks: leave without it; the atomic writers already discarded
+        # their files and main's context managers released the output folder.
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(status)

@@ -32,6 +32,7 @@ NUM_CHROMA = 12
 FEATURE_DIM = NUM_MFCC + NUM_CHROMA
 SILENCE_PEAK = 1e-4       # peak amplitude (-80 dBFS) below which a track counts as silent
 MIN_DURATION_S = 2.0      # one 40-frame window: anything shorter cannot condition the model
+HEADER_LENGTH_TOLERANCE_S = 0.1  # decoded audio may fall this short of its header's length
 BEAT_TIGHTNESS = 100
 DEFAULT_START_BPM = 120.0
 # Audio past the end of what a dance needs that is still decoded and analysed with it
@@ -146,6 +147,26 @@ def _undecodable_reason(path) -> str:
     return f"truncated or corrupt {found} file (it starts as {found} but does not decode)"
 
 
+def _decoded_short_of_header(path, decoded_s: float, max_seconds: float | None) -> str | None:
+    """Why `decoded_s` seconds are fewer than the file's header declares (a fallback decoder
+    such as ffmpeg's reads a truncated FLAC up to where it breaks), else None. Only lossless
+    formats, whose headers state their length exactly (an mp3's is an estimate), are checked."""
+    import soundfile
+
+    with open(path, "rb") as handle:
+        found = _audio_format(handle.read(12))
+    if found not in ("FLAC", "WAV", "AIFF"):
+        return None
+    try:
+        declared = soundfile.info(str(path)).duration
+    except Exception:  # a header soundfile cannot read: nothing to compare with
+        return None
+    expected = declared if max_seconds is None else min(declared, max_seconds)
+    if decoded_s >= expected - HEADER_LENGTH_TOLERANCE_S:
+        return None
+    return f"truncated or corrupt {found} file (its header declares {declared:.2f} s, {decoded_s:.2f} s decode)"
+
+
 def check_audio_path(path) -> pathlib.Path:
     """DataError naming `path` when it is a directory or does not exist."""
     path = pathlib.Path(path)
@@ -173,6 +194,9 @@ def load_audio(path, min_duration_s: float = MIN_DURATION_S, max_seconds: float 
         raise DataError(f"{path}: cannot decode audio: {_undecodable_reason(path)}") from None
     if samples.size == 0:
         raise DataError(f"{path}: audio is empty (0 samples)")
+    cut_short = _decoded_short_of_header(path, samples.shape[-1] / native_sr, max_seconds)
+    if cut_short:
+        raise DataError(f"{path}: cannot decode audio: {cut_short}")
     if not np.all(np.isfinite(samples)):
         raise DataError(f"{path}: audio contains NaN/inf samples")
     samples = librosa.to_mono(samples)
