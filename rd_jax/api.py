@@ -196,7 +196,8 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
       style: a genre code or name for every song, or a list with one per song. None: the genre
         of a song named after an AIST++ music id (mBR0.wav -> Break) when the model has
         stored seeds of it, else the model's first style, with a warning that says so
-        (choose_style); with `seed_motion` and no style the seed clip is its own motion exemplar.
+        (choose_style); with `seed_motion` and no style the seed clip is its own motion exemplar
+        (the rollout config's motion_exemplar says which clip is the exemplar otherwise).
       seed_motion: None (stored seeds of the style), a motion file (.npy 20 fps frame vectors,
         AIST++ .pkl, SMPL-skeleton .bvh) or a (T, 219|221) array at 20 fps.
       samples: dances per song. The model runs without dropout, so samples differ by seed and
@@ -254,7 +255,8 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
             raise UserError(f"{where}: the dance would have {plural(num_frames, 'frame')} ({cause}); it must be "
                             f"longer than its {window}-frame seed")
         conditioning = inputs.loop_music(song, num_frames, beats, config.beat_cap)
-        seed_frames, exemplars = inputs.seeds_and_exemplars(song_style, samples, seed_clip, stored, window)
+        seed_frames, exemplars = inputs.seeds_and_exemplars(song_style, samples, seed_clip, stored, window,
+                                                            settings.motion_exemplar)
         planned.append(_Song(song, song_style, num_frames, conditioning, seed_frames, exemplars))
     first = planned[0]
     distinct = len({(s.tobytes(), e.tobytes()) for s, e in zip(first.seed_frames, first.motion_exemplars)})

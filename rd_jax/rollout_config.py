@@ -5,19 +5,28 @@ that generation reads, below both of them so that each reaches them without the 
 (rd_jax.generation.rollout) reads it alone: it turns `dropout_sampling` into a sampling key and
 keys its compiled programs by `program_settings`. `beat_source` tells whoever builds the beat
 context from a song's music (rd_jax.data.music, rd_jax.generation.inputs.loop_music) which
-events to count down to.
+events to count down to; `motion_exemplar` tells whoever picks the motion style exemplars
+(rd_jax.generation.inputs.seeds_and_exemplars) which clip to take.
 """
 from __future__ import annotations
 
 import dataclasses
 
 BEAT_SOURCES = ("onset", "beat_track")
+# The motion style exemplar at inference (SPEC §4): "seed", the seed clip itself (the paper's
+# Model Overview: "A fixed seed motion as the motion style exemplar gives a style hint to the
+# generator"; the release too), or "style_dance", a window from the middle of another training
+# dance of the seed's style (the stored exemplar of rd_jax.data.seeds; what every run stored
+# before this setting existed did).
+MOTION_EXEMPLARS = ("style_dance", "seed")
 
 
 @dataclasses.dataclass(frozen=True)
 class RolloutConfig:
     """How a trained model is rolled out by default (`generate` and `demo` read it from the
-    checkpoint; their flags override it). All off / "onset" = SPEC §4 as the paper.
+    checkpoint; their flags override it). All off / "onset" = SPEC §4 as the paper, but for
+    motion_exemplar, whose default is what a stored config without the field meant (the
+    `paper` preset sets "seed").
 
     beat_source: the music events of the beat context ("onset" as the paper, or "beat_track",
       which matches the unpaired training's motion beats better: about one event per beat).
@@ -58,10 +67,13 @@ class RolloutConfig:
     sampling_dropout: float = 0.0
     latent_hold_frames: int = 7
     latent_candidates: int = 1
+    motion_exemplar: str = "style_dance"
 
     def __post_init__(self):
         if self.beat_source not in BEAT_SOURCES:
             raise ValueError(f"beat_source must be one of {BEAT_SOURCES}, got {self.beat_source!r}")
+        if self.motion_exemplar not in MOTION_EXEMPLARS:
+            raise ValueError(f"motion_exemplar must be one of {MOTION_EXEMPLARS}, got {self.motion_exemplar!r}")
         if not 0.0 <= self.sampling_dropout < 1.0:
             raise ValueError(f"sampling_dropout must be in [0, 1), got {self.sampling_dropout}")
         if self.latent_hold_frames < 1:
@@ -84,7 +96,8 @@ class RolloutConfig:
     def program_settings(self, stochastic: bool) -> "RolloutConfig":
         """These settings with the fields a compiled rollout step does not read at their defaults,
         so that rollouts differing only there share one compilation: beat_source (the beat
-        context arrives as frames_to_next_beat), dropout_sampling (the rollout's sampling key
-        stands for it) and, for a deterministic rollout (`stochastic` False), sampling_dropout."""
-        return dataclasses.replace(self, beat_source="onset", dropout_sampling=False,
+        context arrives as frames_to_next_beat), motion_exemplar (the exemplars arrive as
+        frames), dropout_sampling (the rollout's sampling key stands for it) and, for a
+        deterministic rollout (`stochastic` False), sampling_dropout."""
+        return dataclasses.replace(self, beat_source="onset", motion_exemplar="style_dance", dropout_sampling=False,
                                    sampling_dropout=self.sampling_dropout if stochastic else 0.0)

@@ -105,6 +105,38 @@ def test_samples_from_stored_seeds_differ_and_a_long_dance_loops_the_song(
     np.testing.assert_allclose(second[:40], stored_seeds[1][:, :motion.POSE_DIM], atol=1e-5)
 
 
+def test_generate_hands_the_rollout_the_motion_exemplar_it_asks_for(
+        tiny_checkpoint, aist_tree, tmp_path, capsys, monkeypatch):
+    """`--motion-exemplar seed` conditions each dance on its own seed clip (the paper); without
+    the flag the tiny checkpoint's rollout config (the `tiny` preset's "style_dance") takes the
+    stored exemplar of another dance of the style, as before."""
+    from rd_jax.generation import rollout as rollout_lib
+    real, seen = rollout_lib.rollout, []
+
+    def recording(model, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar, *args, **kwargs):
+        seen.append((np.array(seed_frames), np.array(motion_exemplar)))
+        return real(model, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar, *args, **kwargs)
+
+    monkeypatch.setattr(rollout_lib, "rollout", recording)
+    stored_seeds, stored_exemplars = seeds.load_style_seeds(tiny_checkpoint / seeds.STYLE_SEEDS_FILE).for_genre("HO")
+    assert np.abs(stored_seeds[:2] - stored_exemplars[:2]).max() > 0.1  # two different choices
+    song = aist_tree.music_dir / "mHO4.wav"
+    dances = {}
+    for flag, expected in ((["--motion-exemplar", "seed"], stored_seeds[:2]), ([], stored_exemplars[:2])):
+        out = tmp_path / (flag[-1] if flag else "default")
+        status, err = generate(capsys, "--checkpoint", tiny_checkpoint, "--music", song, "--samples", 2,
+                               "--seconds", 2.5, "--out", out, "--formats", "npy", *flag)
+        assert status == 0, err
+        np.testing.assert_array_equal(seen[-1][0], stored_seeds[:2])
+        np.testing.assert_array_equal(seen[-1][1], expected)
+        dances[out.name] = np.load(out / "mHO4_sample1.npy")
+    assert np.abs(dances["seed"][40:] - dances["default"][40:]).max() > 1e-4  # the exemplar steers the dance
+    with pytest.raises(SystemExit) as refused:  # argparse's usage error
+        generate(capsys, "--checkpoint", tiny_checkpoint, "--music", song, "--out", tmp_path / "x",
+                 "--motion-exemplar", "middle")
+    assert refused.value.code == 2 and "invalid choice: 'middle'" in capsys.readouterr().err
+
+
 def test_generate_into_a_log_prints_its_summary_line_only(tiny_checkpoint, aist_tree, tmp_path):
     """Output that is not a terminal (a log file, CI) gets no library log lines (orbax's
     read-only notes) and no progress-bar drawing, with two songs' nested bars."""
@@ -240,10 +272,14 @@ def test_rollout_settings_are_the_checkpoints_with_the_given_flags_applied():
     assert generate.rollout_settings(parser.parse_args(base), model) == model.rollout
     flags = parser.parse_args(base + ["--beats", "onset", "--no-ground", "--plant-feet", "--plant-floor-feet", "--upright", "0",
                                       "--joint-limits", "2.5", "--dropout-sampling", "--sampling-dropout", "0.05",
-                                      "--latent-candidates", "16"])
+                                      "--latent-candidates", "16", "--motion-exemplar", "seed"])
     assert generate.rollout_settings(flags, model) == RolloutConfig(
         beat_source="onset", ground=False, plant_feet=True, plant_floor_feet=True, upright_deg=0.0, joint_limit_sigmas=2.5,
-        dropout_sampling=True, sampling_dropout=0.05, latent_candidates=16)
+        dropout_sampling=True, sampling_dropout=0.05, latent_candidates=16, motion_exemplar="seed")
+    seeded = types.SimpleNamespace(rollout=RolloutConfig(motion_exemplar="seed"), config=model.config)
+    assert generate.rollout_settings(parser.parse_args(base), seeded).motion_exemplar == "seed"
+    assert generate.rollout_settings(parser.parse_args(base + ["--motion-exemplar", "style_dance"]),
+                                     seeded).motion_exemplar == "style_dance"
     from rd_jax.errors import UserError
     with pytest.raises(UserError, match="upright_deg"):
         generate.rollout_settings(parser.parse_args(base + ["--upright", "200"]), model)

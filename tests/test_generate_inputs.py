@@ -89,6 +89,59 @@ def test_seed_windows_are_evenly_spaced():
     np.testing.assert_array_equal(inputs.seed_windows(clip[:40], 2, window=40)[:, 0, 0], [0, 0])
 
 
+def _stored_seeds():
+    """Stored style seeds of two styles whose every frame value names it: seeds 100 + i, exemplars
+    200 + i, the first channel of frame t of clip i also + t / 1000."""
+    from rd_jax.data.seeds import StyleSeeds
+    count, window = 5, 40
+    ramp = np.arange(window, dtype=np.float32)[None, :, None] / 1000
+    clips = np.arange(count, dtype=np.float32)[:, None, None] + ramp + np.zeros((1, 1, motion.FRAME_DIM), np.float32)
+    genre = np.array(["HO", "HO", "HO", "BR", "BR"])
+    names = np.array([f"d{i}" for i in range(count)])
+    return StyleSeeds(100 + clips, 200 + clips, genre, names, np.zeros(count, np.int64), names[::-1],
+                      np.full(count, 7, np.int64), 0.7)
+
+
+def test_style_dance_exemplars_are_the_stored_exemplars_of_the_style():
+    """motion_exemplar="style_dance" (the bundled model's, and the default of a stored config
+    without the field): a stored seed takes its own stored exemplar, a seed clip of the caller's
+    the style's stored exemplar i (mod K), a seed clip without a style is its own exemplar."""
+    stored = _stored_seeds()
+    seed, exemplar = inputs.seeds_and_exemplars("HO", 4, None, stored, 40, "style_dance")
+    np.testing.assert_array_equal(seed[:, 0, 0], [100, 101, 102, 100])
+    np.testing.assert_array_equal(exemplar[:, 0, 0], [200, 201, 202, 200])
+    np.testing.assert_array_equal(exemplar, stored.exemplar_frames[[0, 1, 2, 0]])
+    seed, exemplar = inputs.seeds_and_exemplars("BR", 3, None, stored, 40, "style_dance")
+    np.testing.assert_array_equal(exemplar, stored.exemplar_frames[[3, 4, 3]])
+    # today's default is this choice
+    default = inputs.seeds_and_exemplars("BR", 3, None, stored, 40)
+    np.testing.assert_array_equal(default[1], exemplar)
+    clip = np.random.default_rng(0).normal(size=(100, motion.FRAME_DIM)).astype(np.float32)
+    seed, exemplar = inputs.seeds_and_exemplars("BR", 3, clip, stored, 40, "style_dance")
+    np.testing.assert_array_equal(seed, np.stack([clip[0:40], clip[30:70], clip[60:100]]))
+    np.testing.assert_array_equal(exemplar, stored.exemplar_frames[[3, 4, 3]])
+    seed, exemplar = inputs.seeds_and_exemplars(None, 2, clip, None, 40, "style_dance")
+    np.testing.assert_array_equal(exemplar, seed)
+    np.testing.assert_array_equal(seed[1], clip[60:])
+
+
+def test_seed_exemplars_are_the_seeds_themselves():
+    """motion_exemplar="seed" (the paper's "fixed seed motion as the motion style exemplar"):
+    each dance's exemplar is its own seed window, stored or the caller's, frame for frame."""
+    stored = _stored_seeds()
+    seed, exemplar = inputs.seeds_and_exemplars("HO", 4, None, stored, 40, "seed")
+    np.testing.assert_array_equal(seed, stored.seed_frames[[0, 1, 2, 0]])
+    np.testing.assert_array_equal(exemplar, stored.seed_frames[[0, 1, 2, 0]])
+    assert exemplar.max() < 150  # no stored exemplar (values 200 + ...) among them
+    clip = np.random.default_rng(1).normal(size=(70, motion.FRAME_DIM)).astype(np.float32)
+    for style in ("BR", None):
+        seed, exemplar = inputs.seeds_and_exemplars(style, 2, clip, stored, 40, "seed")
+        np.testing.assert_array_equal(seed, np.stack([clip[0:40], clip[30:70]]))
+        np.testing.assert_array_equal(exemplar, seed)
+    with pytest.raises(ValueError, match="motion_exemplar must be one of"):
+        inputs.seeds_and_exemplars("HO", 1, None, stored, 40, "middle")
+
+
 @pytest.mark.parametrize("case, message", [
     ("short_npy", "39 frames at 20 fps"),
     ("short_pkl", r"34 frames at 20 fps \(100 at 60 fps\); at least 40"),

@@ -175,11 +175,13 @@ def test_the_settings_the_program_does_not_read_share_its_compilation(song):
     deterministic = run(settings)
     program = _chunk_program(model.config, 1, CHUNK, False, False, settings)
     compiled = program._cache_size()
-    np.testing.assert_array_equal(run(dataclasses.replace(settings, beat_source="beat_track", sampling_dropout=0.2)),
-                                  deterministic)
+    np.testing.assert_array_equal(run(dataclasses.replace(settings, beat_source="beat_track", sampling_dropout=0.2,
+                                                          motion_exemplar="seed")), deterministic)
     assert program._cache_size() == compiled
     assert settings.program_settings(False) == dataclasses.replace(settings, beat_source="beat_track",
                                                                    dropout_sampling=True).program_settings(False)
+    # the motion exemplar arrives as frames: which clip it is does not key a compilation
+    assert settings.program_settings(True) == dataclasses.replace(settings, motion_exemplar="seed").program_settings(True)
     sampled = run(dataclasses.replace(settings, dropout_sampling=True))
     np.testing.assert_array_equal(sampled, run(settings, jax.random.key(0)))
     assert np.abs(sampled - deterministic).max() > 1e-4

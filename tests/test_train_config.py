@@ -70,11 +70,50 @@ def test_paper_preset_follows_the_paper_and_spec():
     assert objective.teacher_forced_weight == 0.0 and objective.anchor_self_fed_root is False
     # SPEC §1.2 / §1.4: standardised inputs are an option; the paper (and the release) used raw values
     assert (config.data.normalize_motion, config.data.normalize_music) == (False, False)
-    # SPEC §4 / paper Sec. 3.3 "we identify the onsets of input music as the beat context"; no corrections
-    assert config.rollout == RolloutConfig() and config.rollout.beat_source == "onset"
+    # SPEC §4 / paper Sec. 3.3 "we identify the onsets of input music as the beat context"; no corrections;
+    # the seed as the motion exemplar (test_paper_preset_takes_the_seed_as_its_motion_style_exemplar)
+    assert config.rollout == RolloutConfig(motion_exemplar="seed") and config.rollout.beat_source == "onset"
     # SPEC §4 "Keep the first of the 7 predicted frames (stride 1)"
     from rd_jax.generation import rollout
     assert inspect.signature(rollout.rollout).parameters["stride"].default == 1
+
+
+PAPER_EXEMPLAR_SENTENCES = (
+    "A fixed seed motion as the motion style exemplar gives a style hint to the generator.",  # Model Overview
+    "directly use the input music and fixed seed motion as the style exemplars.",  # Unpaired Learning Scheme
+)
+
+
+def test_paper_preset_takes_the_seed_as_its_motion_style_exemplar():
+    """The paper (Methodology), Model Overview, on inference: "A fixed seed motion as the motion
+    style exemplar gives a style hint to the generator." and Unpaired Learning Scheme: "when
+    inference, we identify the onsets of input music as the beat context [...] and directly use
+    the input music and fixed seed motion as the style exemplars." So the `paper` preset rolls
+    out with motion_exemplar="seed" (SPEC §4), and `released` too (the release does the same);
+    the `synthdance` preset, the bundled model it trained and every config stored before the
+    setting existed (no motion_exemplar field) keep a window of another training dance of the
+    style ("style_dance"), what generation did for them before."""
+    paper = pathlib.Path(__file__).resolve().parents[2] / "shared" / "paper" / "robust_dancer_paper.tex"
+    if paper.exists():  # the sentences quoted above are the paper's own
+        text = " ".join(paper.read_text().split())
+        assert all(sentence in text for sentence in PAPER_EXEMPLAR_SENTENCES)
+    from rd_jax.rollout_config import MOTION_EXEMPLARS
+    assert MOTION_EXEMPLARS == ("style_dance", "seed")
+    assert config_lib.get_preset("paper").rollout.motion_exemplar == "seed"
+    assert config_lib.get_preset("released").rollout.motion_exemplar == "seed"
+    assert config_lib.get_preset("synthdance").rollout.motion_exemplar == "style_dance"
+    assert config_lib.get_preset("tiny").rollout.motion_exemplar == RolloutConfig().motion_exemplar == "style_dance"
+    stored = json.loads(BUNDLED_CONFIG.read_text())
+    assert "motion_exemplar" not in stored["rollout"]
+    assert config_lib.TrainConfig.from_dict(stored).rollout.motion_exemplar == "style_dance"
+    # the setting round-trips through a stored config and --set, and only its choices are taken
+    paper_dict = config_lib.get_preset("paper").to_dict()
+    assert paper_dict["rollout"]["motion_exemplar"] == "seed"
+    assert config_lib.TrainConfig.from_dict(json.loads(json.dumps(paper_dict))).rollout.motion_exemplar == "seed"
+    assert config_lib.apply_overrides(config_lib.get_preset("paper"), ["rollout.motion_exemplar=style_dance"]
+                                      ).rollout.motion_exemplar == "style_dance"
+    with pytest.raises(ValueError, match=r"motion_exemplar must be one of \('style_dance', 'seed'\), got 'middle'"):
+        RolloutConfig(motion_exemplar="middle")
 
 
 def numpy_clipped_adam(grads, lr_at, clip=1.0, b1=0.9, b2=0.999, eps=1e-8):
@@ -235,6 +274,7 @@ def test_overrides_cover_the_ablation_switches_with_typed_values():
     ("model.fusion=concat", "fusion must be one of"),
     ("model.release.mag_variant=both", "mag_variant must be one of"),
     ("model.mag_bias=matrix", "mag_bias must be one of"),
+    ("rollout.motion_exemplar=middle", "motion_exemplar must be one of"),
     ("lr_boundaries=600,100", "increasing"),
     ("rollout.latent_candidates=4", "needs model.latent_dim > 0"),
     ("anchor_self_fed_root=true", "needs self_fed_steps"),

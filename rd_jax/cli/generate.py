@@ -8,16 +8,18 @@ bit); every requested format via rd_jax.export.write_outputs.
 
 Seeds and samples: the model runs without dropout, so samples differ by their seed and
 motion style exemplar. Sample i takes
-- with `--seed-motion`: the i-th of N evenly spaced 40-frame windows of the clip as its seed,
-  and as motion exemplar the stored exemplar i (mod K) of `--style`, or without `--style`
-  the seed window itself;
-- without: stored seed i (mod K) of the style and its stored exemplar, where the style is
+- with `--seed-motion`: the i-th of N evenly spaced 40-frame windows of the clip as its seed;
+- without: stored seed i (mod K) of the style, where the style is
   `--style`, else the genre of the song's AIST++ music id (mBR0.wav -> BR) when the model has
-  seeds of it, else the model's first style, with a note saying so (the demo's rule too).
+  seeds of it, else the model's first style, with a note saying so (the demo's rule too);
+and as motion style exemplar (`--motion-exemplar`, default the checkpoint's) the seed itself
+(`seed`, the paper) or a window of another training dance of the style (`style_dance`: the
+stored exemplar i (mod K) of `--style` for a `--seed-motion`, else the stored seed's own; a
+`--seed-motion` without `--style` is its own exemplar).
 Output files: `<out>/<song>.<ext>`, or `<out>/<song>_sample<i>.<ext>` for several samples;
 frames 0..39 are the seed, frame t is aligned with music time t / 20 s.
 
-Rollout settings (beat source, the physical constraints, dropout sampling) default to the
+Rollout settings (beat source, motion exemplar, the physical constraints, dropout sampling) default to the
 checkpoint's `rollout` config (RolloutConfig, SPEC §4 unless its preset says otherwise); the
 flags override them.
 
@@ -34,6 +36,7 @@ from rd_jax import api
 from rd_jax.data import aist, music
 from rd_jax.errors import UserError, plural
 from rd_jax.export import FORMATS, output_paths
+from rd_jax.rollout_config import MOTION_EXEMPLARS
 
 
 def add_arguments(parser):
@@ -62,8 +65,8 @@ def add_arguments(parser):
 
 def add_rollout_arguments(parser):
     """--beats, --ground / --plant-feet / --plant-floor-feet / --dropout-sampling (each with a --no- form),
-    --sampling-dropout RATE, --upright DEG, --joint-limits SIGMAS and --latent-candidates N: RolloutConfig fields,
-    default the checkpoint's."""
+    --sampling-dropout RATE, --upright DEG, --joint-limits SIGMAS, --latent-candidates N and --motion-exemplar:
+    RolloutConfig fields, default the checkpoint's."""
     parser.add_argument("--beats", choices=music.BEAT_SOURCES,
                         help="music events driving the beat context (default: the checkpoint's rollout "
                              "config; onset, as the paper, unless its preset says otherwise)")
@@ -82,6 +85,11 @@ def add_rollout_arguments(parser):
     parser.add_argument("--upright", type=float, metavar="DEG",
                         help="turn a torso leaning more than DEG from vertical back to DEG at every step, "
                              "0 = off (default: the checkpoint's rollout config)")
+    parser.add_argument("--motion-exemplar", choices=MOTION_EXEMPLARS,
+                        help="motion style exemplar of each dance: seed (its seed clip, as the paper) or "
+                             "style_dance (a window of another training dance of its style; a --seed-motion "
+                             "without --style is its own exemplar either way) (default: the checkpoint's "
+                             "rollout config)")
     parser.add_argument("--latent-candidates", type=int, metavar="N",
                         help="for a model with a latent: try N latent draws at each draw and hold the one "
                              "whose predicted frames slow down most on the beats, 1 = off (default: the "
@@ -94,7 +102,7 @@ def rollout_settings(args, model: api.Model):
              "plant_floor_feet": args.plant_floor_feet,
              "dropout_sampling": args.dropout_sampling, "upright_deg": args.upright,
              "joint_limit_sigmas": args.joint_limits, "sampling_dropout": args.sampling_dropout,
-             "latent_candidates": args.latent_candidates}
+             "latent_candidates": args.latent_candidates, "motion_exemplar": args.motion_exemplar}
     try:
         settings = dataclasses.replace(model.rollout, **{k: v for k, v in given.items() if v is not None})
         settings.check_model(model.config)

@@ -1,7 +1,9 @@
 """Stored style seeds: a few seed clips and motion style exemplars of the model's window per genre.
 
 Training writes `<workdir>/style_seeds.npz` from the training split once at the start of a
-run, so generation can condition on a genre without the training data at hand.
+run, so generation can condition on a genre without the training data at hand. Generation
+takes the stored exemplars as motion style exemplars under RolloutConfig.motion_exemplar
+"style_dance"; under "seed" (the paper) each seed is its own exemplar and they are not read.
 
 File contents (N clips in all, grouped by genre in GENRES order):
   seed_frames       (N, W, 221) float32  seed clips (the first W frames of a dance)

@@ -14,6 +14,7 @@ import numpy as np
 from rd_jax import motion, skeleton
 from rd_jax.data import labels, music
 from rd_jax.errors import UserError, plural
+from rd_jax.rollout_config import MOTION_EXEMPLARS
 
 # Largest entry-wise distance of a stored 3x3 block from the nearest rotation that still counts
 # as a rotation matrix (float32 files written by this project are within 1e-6).
@@ -76,24 +77,32 @@ def seed_windows(frames, count: int, window: int = motion.WINDOW) -> np.ndarray:
     return np.stack([frames[start:start + window] for start in starts])
 
 
-def seeds_and_exemplars(style, samples: int, seed_clip, stored, window: int) -> tuple[np.ndarray, np.ndarray]:
+def seeds_and_exemplars(style, samples: int, seed_clip, stored, window: int,
+                        motion_exemplar: str = "style_dance") -> tuple[np.ndarray, np.ndarray]:
     """(seeds (N, W, 221), motion exemplars (N, W, 221)) of one song's N = `samples` dances.
 
-    Sample i takes
-    - with a `seed_clip` (T, 221): the i-th of N evenly spaced W-frame windows of it as its seed,
-      and as motion exemplar the stored exemplar i (mod K) of `style`, or without a style the
-      seed window itself;
-    - without: stored seed i (mod K) of `style` and its stored exemplar.
-    `stored`: rd_jax.data.seeds.StyleSeeds (UserError for a style it has no seed of).
+    Sample i's seed is, with a `seed_clip` (T, 221), the i-th of N evenly spaced W-frame
+    windows of it; without, stored seed i (mod K) of `style`. Its motion style exemplar
+    (`motion_exemplar`, rd_jax.rollout_config.MOTION_EXEMPLARS):
+    - "seed": the seed itself (the paper's "fixed seed motion as the motion style exemplar");
+    - "style_dance": a window of another training dance of `style`: with a `seed_clip` the
+      stored exemplar i (mod K) of `style`, without it the stored exemplar of seed i; a
+      `seed_clip` with no `style` has no stored exemplar to take and is its own.
+    `stored`: rd_jax.data.seeds.StyleSeeds (UserError for a style it has no seed of; not read
+    for a `seed_clip` that is its own exemplar).
     """
+    if motion_exemplar not in MOTION_EXEMPLARS:
+        raise ValueError(f"motion_exemplar must be one of {MOTION_EXEMPLARS}, got {motion_exemplar!r}")
     if seed_clip is not None:
         seed_frames = seed_windows(seed_clip, samples, window)
-        if style is None:
+        if style is None or motion_exemplar == "seed":
             return seed_frames, seed_frames
         _, exemplars = stored.for_genre(style)
         return seed_frames, exemplars[np.arange(samples) % len(exemplars)]
     stored_seeds, exemplars = stored.for_genre(style)
     chosen = np.arange(samples) % len(stored_seeds)
+    if motion_exemplar == "seed":
+        return stored_seeds[chosen], stored_seeds[chosen]
     return stored_seeds[chosen], exemplars[chosen]
 
 

@@ -8,6 +8,8 @@ The data follow the release where it differs from `paper`: a 40-frame long-histo
 (24 keys) and torch's triplet distance (eps 1e-6 added to each difference). The model's
 dimensions are the release's defaults; an imported workdir records its own, and --init-from
 needs the same ones (`--set model.model_dim=...` and so on, as its config.json says).
+The rollout is the paper's, the seed motion its own motion style exemplar, as the release's
+inference does too.
 """
 import dataclasses
 

@@ -60,7 +60,7 @@ def get_config() -> TrainConfig:
             anchor_self_fed_root=True, latent_samples=16),
         rollout=RolloutConfig(beat_source="beat_track", ground=True, plant_feet=True, plant_floor_feet=True,
                               upright_deg=12.0, joint_limit_sigmas=2.0, dropout_sampling=True,
-                              sampling_dropout=0.1, latent_candidates=16),
+                              sampling_dropout=0.1, latent_candidates=16, motion_exemplar="style_dance"),
         batch_size=16,
         steps=2500,
         learning_rate=5e-4,
