@@ -181,7 +181,8 @@ def test_the_settings_the_program_does_not_read_share_its_compilation(song):
     assert settings.program_settings(False) == dataclasses.replace(settings, beat_source="beat_track",
                                                                    dropout_sampling=True).program_settings(False)
     # the motion exemplar arrives as frames: which clip it is does not key a compilation
-    assert settings.program_settings(True) == dataclasses.replace(settings, motion_exemplar="seed").program_settings(True)
+    seeded = dataclasses.replace(settings, motion_exemplar="seed")
+    assert settings.program_settings(True) == seeded.program_settings(True)
     sampled = run(dataclasses.replace(settings, dropout_sampling=True))
     np.testing.assert_array_equal(sampled, run(settings, jax.random.key(0)))
     assert np.abs(sampled - deterministic).max() > 1e-4

@@ -67,9 +67,10 @@ def main(argv=None):
     paths = common.Paths(args.work)
     table = rows(paths, settings, args.checkpoint.resolve(), args.exemplars)
     checkpoint = args.checkpoint.resolve()
+    if checkpoint.is_relative_to(common.REPO):
+        checkpoint = checkpoint.relative_to(common.REPO)
     common.write_result("motion_exemplar", {
-        "rows": table, "protocol": common.PROTOCOL,
-        "checkpoint": str(checkpoint.relative_to(common.REPO) if checkpoint.is_relative_to(common.REPO) else checkpoint),
+        "rows": table, "protocol": common.PROTOCOL, "checkpoint": str(checkpoint),
         "settings": {"samples": settings.samples, "seconds": settings.seconds}}, args.results_dir)
     print(common.markdown_table(table))
 
