@@ -8,16 +8,18 @@ bit); every requested format via rd_jax.export.write_outputs.
 
 Seeds and samples: the model runs without dropout, so samples differ by their seed and
 motion style exemplar. Sample i takes
-- with `--seed-motion`: the i-th of N evenly spaced 40-frame windows of the clip as its seed,
-  and as motion exemplar the stored exemplar i (mod K) of `--style`, or without `--style`
-  the seed window itself;
-- without: stored seed i (mod K) of the style and its stored exemplar, where the style is
+- with `--seed-motion`: the i-th of N evenly spaced 40-frame windows of the clip as its seed;
+- without: stored seed i (mod K) of the style, where the style is
   `--style`, else the genre of the song's AIST++ music id (mBR0.wav -> BR) when the model has
-  seeds of it, else the model's first style, with a note saying so (the demo's rule too).
+  seeds of it, else the model's first style, with a note saying so (the demo's rule too);
+and as motion style exemplar (`--motion-exemplar`, default the checkpoint's) the seed itself
+(`seed`, the paper) or a window of another training dance of the style (`style_dance`: the
+stored exemplar i (mod K) of `--style` for a `--seed-motion`, else the stored seed's own; a
+`--seed-motion` without `--style` is its own exemplar).
 Output files: `<out>/<song>.<ext>`, or `<out>/<song>_sample<i>.<ext>` for several samples;
 frames 0..39 are the seed, frame t is aligned with music time t / 20 s.
 
-Rollout settings (beat source, the physical constraints, dropout sampling) default to the
+Rollout settings (beat source, motion exemplar, the physical constraints, dropout sampling) default to the
 checkpoint's `rollout` config (RolloutConfig, SPEC §4 unless its preset says otherwise); the
 flags override them.
 

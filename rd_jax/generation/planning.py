@@ -202,7 +202,8 @@ class Plan(NamedTuple):
 
 
 def plan_songs(config, stored, songs: list, styles: list, seed_clip, *, samples: int, seconds, beats: str,
-               per_song_batches: bool, progress: bool, latent_candidates: int = 1) -> Plan:
+               per_song_batches: bool, progress: bool, latent_candidates: int = 1,
+               motion_exemplar: str = "style_dance") -> Plan:
     """Each song's music (analysed when a path), length, looped conditioning, seeds and
     exemplars, and the batches to roll them out in (one, or one per song; smaller where memory
     asks). UserError for a dance no longer than its seed, two songs of one name, a request
@@ -233,7 +234,8 @@ def plan_songs(config, stored, songs: list, styles: list, seed_clip, *, samples:
     batches = memory_batches(config, lengths, samples, per_song_batches, latent_candidates)
     for song, song_style, num_frames in zip(music, styles, lengths):
         conditioning = inputs.loop_music(song, num_frames, beats, config.beat_cap)
-        seed_frames, exemplars = inputs.seeds_and_exemplars(song_style, samples, seed_clip, stored, window)
+        seed_frames, exemplars = inputs.seeds_and_exemplars(song_style, samples, seed_clip, stored, window,
+                                                            motion_exemplar)
         planned.append(SongPlan(song, song_style, num_frames, conditioning, seed_frames, exemplars))
     first = planned[0]
     distinct = len({(s.tobytes(), e.tobytes()) for s, e in zip(first.seed_frames, first.motion_exemplars)})
