@@ -161,7 +161,8 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
       style: a genre code or name for every song, or a list with one per song. None: the genre
         of a song named after an AIST++ music id (mBR0.wav -> Break) when the model has
         stored seeds of it, else the model's first style, with a Note warning that says so
-        (choose_style); with `seed_motion` and no style the seed clip is its own motion exemplar.
+        (choose_style); with `seed_motion` and no style the seed clip is its own motion exemplar
+        (the rollout config's motion_exemplar says which clip is the exemplar otherwise).
       seed_motion: None (stored seeds of the style), a motion file (.npy 20 fps frame vectors,
         AIST++ .pkl, SMPL-skeleton .bvh) or a (T, 219|221) array at 20 fps.
       samples: dances per song, differing by seed and motion exemplar (no dropout): sample i
@@ -188,7 +189,7 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
                                                                   config.window)
     plan = planning.plan_songs(config, stored, songs, styles, seed_clip, samples=samples, seconds=seconds,
                                beats=settings.beat_source, per_song_batches=per_song_batches, progress=progress,
-                               latent_candidates=settings.latent_candidates)
+                               latent_candidates=settings.latent_candidates, motion_exemplar=settings.motion_exemplar)
     generated = np.zeros((len(plan.lengths), plan.lengths.max(), config.frame_dim), np.float32)
     for batch in plan.batches:
         dances = rollout.rollout(model.module, {"params": model.params}, **plan.batch_inputs(batch, config),

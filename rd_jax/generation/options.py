@@ -7,18 +7,20 @@ import dataclasses
 
 from rd_jax.data import music
 from rd_jax.errors import UserError
+from rd_jax.rollout_config import MOTION_EXEMPLARS
 
 # argparse destination -> RolloutConfig field
 ROLLOUT_FLAGS = {"beats": "beat_source", "ground": "ground", "plant_feet": "plant_feet",
                  "plant_floor_feet": "plant_floor_feet", "dropout_sampling": "dropout_sampling",
                  "upright": "upright_deg", "joint_limits": "joint_limit_sigmas",
-                 "sampling_dropout": "sampling_dropout", "latent_candidates": "latent_candidates"}
+                 "sampling_dropout": "sampling_dropout", "latent_candidates": "latent_candidates",
+                 "motion_exemplar": "motion_exemplar"}
 
 
 def add_rollout_arguments(parser):
     """--beats, --ground / --plant-feet / --plant-floor-feet / --dropout-sampling (each with a --no- form),
-    --sampling-dropout RATE, --upright DEG, --joint-limits SIGMAS and --latent-candidates N: RolloutConfig fields,
-    default the checkpoint's."""
+    --sampling-dropout RATE, --upright DEG, --joint-limits SIGMAS, --latent-candidates N and --motion-exemplar:
+    RolloutConfig fields, default the checkpoint's."""
     parser.add_argument("--beats", choices=music.BEAT_SOURCES,
                         help="music events driving the beat context (default: the checkpoint's rollout "
                              "config; onset, as the paper, unless its preset says otherwise)")
@@ -37,6 +39,11 @@ def add_rollout_arguments(parser):
     parser.add_argument("--upright", type=float, metavar="DEG",
                         help="turn a torso leaning more than DEG from vertical back to DEG at every step, "
                              "0 = off (default: the checkpoint's rollout config)")
+    parser.add_argument("--motion-exemplar", choices=MOTION_EXEMPLARS,
+                        help="motion style exemplar of each dance: seed (its seed clip, as the paper) or "
+                             "style_dance (a window of another training dance of its style); a seed motion "
+                             "given without a style is its own exemplar either way (default: the "
+                             "checkpoint's rollout config)")
     parser.add_argument("--latent-candidates", type=int, metavar="N",
                         help="for a model with a latent: try N latent draws at each draw and hold the one "
                              "whose predicted frames slow down most on the beats, 1 = off (default: the "
