@@ -71,9 +71,9 @@ def make_demo(model=BUNDLED_MODEL, *, music=None, clip: str = DEFAULT_CLIP, styl
         raise UserError(f"{model_dir}: {where}; pass --model with a training workdir")
     if clip not in BUNDLED_CLIPS:
         raise UserError(f"clip must be one of {', '.join(sorted(BUNDLED_CLIPS))}, got {clip!r}")
+    planning.check_request(seconds=seconds)
     loaded = api.load_model(model_dir, step)
     seed_frames = loaded.config.window
-    planning.check_request(seconds=seconds)
     if round(seconds * motion.FPS) <= seed_frames:
         raise UserError(f"--seconds must be longer than the {seed_frames / motion.FPS:g} s seed, "
                         f"got {seconds:g}")

@@ -93,7 +93,7 @@ def test_infinite_seconds_are_one_line(tiny_checkpoint, aist_tree, tmp_path, cap
     status, _, err = run(capsys, "generate", "--checkpoint", tiny_checkpoint, "--music", aist_tree.music_dir / "mBR0.wav",
                          f"--seconds={seconds}", "--out", tmp_path / "out")
     assert status == 2
-    assert err == f"error: --seconds must be a finite number of seconds, got {seconds}\n"
+    assert err == f"error: --seconds must be positive and finite, got {float(seconds)}\n"
     assert list(tmp_path.iterdir()) == []
 
 

@@ -19,7 +19,6 @@ import _thread
 import argparse
 import contextlib
 import importlib
-import math
 import os
 import pathlib
 import signal
@@ -56,18 +55,6 @@ _UNFINISHED_READS = threading.Event()  # a CheckpointError ended the command (se
 class Terminated(KeyboardInterrupt):
     """SIGTERM, raised like Ctrl-C, so that everything that cleans up after an interrupt
     (temporary files, progress bars, worker pools) does so after a SIGTERM too."""
-
-
-def finite_seconds(text: str) -> float:
-    """argparse type of a --seconds option: a float; UserError (one `error:` line) for inf or
-    nan, which no dance can have. Positivity and limits are the command's to check."""
-    value = float(text)  # ValueError: argparse's own "invalid ... value"
-    if not math.isfinite(value):
-        raise UserError(f"--seconds must be a finite number of seconds, got {text}")
-    return value
-
-
-finite_seconds.__name__ = "seconds"  # argparse's "invalid seconds value: 'abc'"
 
 
 @contextlib.contextmanager

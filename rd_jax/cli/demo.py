@@ -13,7 +13,6 @@ import time
 
 from rd_jax import demo, motion
 from rd_jax.bundled import BUNDLED_CLIPS, BUNDLED_MODEL, DEFAULT_CLIP
-from rd_jax.cli import finite_seconds
 from rd_jax.data import aist
 from rd_jax.errors import plural
 from rd_jax.evaluation.scoring import baseline_text
@@ -30,7 +29,7 @@ def add_arguments(parser):
                         help="genre code or name to dance in (default: the clip's style; for --music the "
                              "genre of an AIST++ music id file name such as mBR0.wav; else, or when the model "
                              "has no seeds of it, the model's first style, with a note)")
-    parser.add_argument("--seconds", type=finite_seconds, default=demo.DEFAULT_SECONDS,
+    parser.add_argument("--seconds", type=float, default=demo.DEFAULT_SECONDS,
                         help=f"length of the dance including the 2 s seed (default: {demo.DEFAULT_SECONDS:g})")
     parser.add_argument("--out", type=pathlib.Path, default=demo.DEFAULT_OUT,
                         help=f"output directory (default: {demo.DEFAULT_OUT})")

@@ -30,7 +30,6 @@ from __future__ import annotations
 import pathlib
 
 from rd_jax import api
-from rd_jax.cli import finite_seconds
 from rd_jax.data import aist
 from rd_jax.errors import plural
 from rd_jax.export import FORMATS
@@ -51,7 +50,7 @@ def add_arguments(parser):
                         help=f"genre code ({' '.join(aist.GENRES)}) or name; default: the genre of "
                              "each song's AIST++ music id file name (mBR0.wav -> BR) when the model has it, "
                              "else the model's first style (with a note)")
-    parser.add_argument("--seconds", type=finite_seconds,
+    parser.add_argument("--seconds", type=float,
                         help="length of each dance including the 2 s seed (default: the song's "
                              "length; a longer dance loops the music)")
     parser.add_argument("--samples", type=int, default=1, help="dances per song, generated in one batch")
