@@ -34,14 +34,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 TARGETS = {30.0: (25.0, None), 288.0: (45.0, 25.0)}
 
 
-def cpu_model() -> str:
-    with open("/proc/cpuinfo") as info:
-        return next((line.split(":", 1)[1].strip() for line in info if line.startswith("model name")), "unknown")
 
 
-def children_cpu_seconds() -> float:
-    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return usage.ru_utime + usage.ru_stime
 
 
 def main() -> None:
@@ -56,7 +50,7 @@ def main() -> None:
 
     extra = [a for a in args.demo_args if a != "--"] + (["--model", args.model] if args.model else [])
     cold_target, warm_target = TARGETS.get(args.seconds, (None, None))
-    print(f"{benchlib.describe_machine()} | {cpu_model()} | {os.cpu_count()} CPUs | {args.seconds:g} s dance | "
+    print(f"{benchlib.describe_machine()} | {args.seconds:g} s dance | "
           f"targets: cold {cold_target or '-'} s, second run {warm_target or '-'} s")
     print(f"float32 matmul peak before the runs: {benchlib.matmul_peak_flops() / 1e9:.1f} GFLOP/s, "
           f"load {os.getloadavg()[0]:.1f}")
@@ -69,10 +63,10 @@ def main() -> None:
             with tempfile.TemporaryDirectory() as out:
                 command = [sys.executable, "-m", "rd_jax", "demo", "--seconds", str(args.seconds), "--out", out,
                            *extra]
-                start, cpu_start = time.perf_counter(), children_cpu_seconds()
+                start, cpu_start = time.perf_counter(), benchlib.cpu_seconds(resource.RUSAGE_CHILDREN)
                 result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, env=env)
                 times.append(time.perf_counter() - start)
-                cpu = children_cpu_seconds() - cpu_start
+                cpu = benchlib.cpu_seconds(resource.RUSAGE_CHILDREN) - cpu_start
             if result.returncode != 0:
                 sys.exit(f"demo failed (exit {result.returncode}):\n{result.stderr[-2000:]}")
             if run == 0:

@@ -48,9 +48,6 @@ PYTORCH_RELEASE = {"AMD EPYC": ("83 GFLOP/s", 4.24, 7.21),
 RELEASED_TARGETS = "targets for released: >= 1.5 x PyTorch's frames/s at batch 1, >= 70 % of the matmul peak at batch 8"
 
 
-def cpu_model() -> str:
-    with open("/proc/cpuinfo") as info:
-        return next((line.split(":", 1)[1].strip() for line in info if line.startswith("model name")), "unknown")
 
 
 def random_params(model, config, seed=0):
@@ -86,10 +83,10 @@ def bench_case(name, model, params, batch, seconds, timed_chunks):
     state = jax.block_until_ready(compiled(params, run.state, run.inputs, jnp.int32(run.chunk_starts[0])))
     times, cpu_times = [], []
     for first_t in run.chunk_starts[1:timed_chunks + 1]:
-        start, cpu_start = time.perf_counter(), process_cpu_seconds()
+        start, cpu_start = time.perf_counter(), benchlib.cpu_seconds()
         state = jax.block_until_ready(compiled(params, state, run.inputs, jnp.int32(first_t)))
         times.append(time.perf_counter() - start)
-        cpu_times.append(process_cpu_seconds() - cpu_start)
+        cpu_times.append(benchlib.cpu_seconds() - cpu_start)
     chunk_s = min(times)
     cpu_per_frame = min(cpu_times) / (batch * chunk_steps)
     peak_flops = benchlib.matmul_peak_flops()
@@ -105,11 +102,6 @@ def bench_case(name, model, params, batch, seconds, timed_chunks):
     return frames_per_s, utilisation
 
 
-def process_cpu_seconds() -> float:
-    """User + system CPU time of this process (all its threads): unlike wall time, it does not
-    grow when other processes share the cores, so it tells the cost of a step on a busy machine."""
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    return usage.ru_utime + usage.ru_stime
 
 
 def peak_rss_mib() -> float:
@@ -123,7 +115,7 @@ def main() -> None:
     parser.add_argument("--seconds", nargs="+", type=int, default=[20, 60, 600])
     parser.add_argument("--timed-chunks", type=int, default=3)
     args = parser.parse_args()
-    print(benchlib.describe_machine(), f"| {cpu_model()} | {os.cpu_count()} CPUs | utilisation against the "
+    print(benchlib.describe_machine(), f"| utilisation against the "
           "float32 matmul peak (2048^3, best of 10) measured after each case")
     print(PAPER_TARGETS)
     for name in args.configs:
@@ -139,7 +131,7 @@ def main() -> None:
 
 def compare_with_pytorch(batch: int, seconds: int, frames_per_s: float, utilisation: float):
     """One line: this case against the authors' PyTorch generate_old on this CPU kind."""
-    row = next((value for kind, value in PYTORCH_RELEASE.items() if cpu_model().startswith(kind)), None)
+    row = next((value for kind, value in PYTORCH_RELEASE.items() if benchlib.cpu_model().startswith(kind)), None)
     if row is None or batch not in (1, 8) or seconds != 20:
         return
     peak, *reference = row

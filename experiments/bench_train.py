@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import os
 import pathlib
-import resource
 import sys
 import time
 
@@ -41,14 +40,8 @@ PYTORCH_TRAIN = {"AMD EPYC": 3.82}
 TARGETS = "targets (issue 28): released and paper at batch 8 >= 70 % of the peak; released >= 1.5 x PyTorch"
 
 
-def cpu_model() -> str:
-    with open("/proc/cpuinfo") as info:
-        return next((line.split(":", 1)[1].strip() for line in info if line.startswith("model name")), "unknown")
 
 
-def process_cpu_seconds() -> float:
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    return usage.ru_utime + usage.ru_stime
 
 
 def random_batch(config: config_lib.TrainConfig, batch_size: int, seed: int = 0) -> dict:
@@ -80,12 +73,12 @@ def bench_case(preset: str, batch_size: int, steps: int, overrides=()) -> dict:
     flops_per_step = benchlib.flops_of(compiled)
     train_state, metrics = compiled(train_state, batch, base_rng)  # warm-up step
     jax.block_until_ready(metrics)
-    start, cpu_start = time.perf_counter(), process_cpu_seconds()
+    start, cpu_start = time.perf_counter(), benchlib.cpu_seconds()
     for _ in range(steps):
         train_state, metrics = compiled(train_state, batch, base_rng)
     jax.block_until_ready(metrics)
     step_s = (time.perf_counter() - start) / steps
-    cpu_s = (process_cpu_seconds() - cpu_start) / steps
+    cpu_s = (benchlib.cpu_seconds() - cpu_start) / steps
     peak = benchlib.matmul_peak_flops()
     return {"preset": preset, "batch": batch_size, "compile_s": compile_s, "step_s": step_s, "cpu_s": cpu_s,
             "samples_per_s": batch_size / step_s, "gflop_per_sample": flops_per_step / batch_size / 1e9,
@@ -101,12 +94,12 @@ def main(argv=None):
                         help="config override applied to every case, as `train --set`")
     args = parser.parse_args(argv)
     cases = [(name, int(batch)) for name, batch in (case.split(":") for case in (args.case or DEFAULT_CASES))]
-    print(f"{benchlib.describe_machine()} | {cpu_model()} | {os.cpu_count()} CPUs | utilisation against the "
+    print(f"{benchlib.describe_machine()} | utilisation against the "
           "float32 matmul peak (2048^3, jitted, best of 10) measured right after each case")
     print(TARGETS)
     print(f"{'preset':>8} {'batch':>5} {'compile s':>9} {'step s':>8} {'CPU s':>7} {'samples/s':>10} "
           f"{'GFLOP/sample':>12} {'util':>6} {'peak GFLOP/s':>12} {'load':>5}")
-    pytorch = next((value for kind, value in PYTORCH_TRAIN.items() if cpu_model().startswith(kind)), None)
+    pytorch = next((value for kind, value in PYTORCH_TRAIN.items() if benchlib.cpu_model().startswith(kind)), None)
     for preset, batch_size in cases:
         r = bench_case(preset, batch_size, args.steps, args.overrides)
         print(f"{r['preset']:>8} {r['batch']:>5} {r['compile_s']:>9.1f} {r['step_s']:>8.4f} {r['cpu_s']:>7.3f} "

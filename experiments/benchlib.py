@@ -1,7 +1,9 @@
 """Timing helpers shared by the benchmarks: best-of timing, the machine's float32 matmul peak,
-and XLA's FLOP count of a compiled function."""
+XLA's FLOP count of a compiled function, CPU seconds, and what machine this is."""
 from __future__ import annotations
 
+import os
+import resource
 import time
 
 import jax
@@ -37,6 +39,21 @@ def flops_of(compiled) -> float:
     return float((analysis or {}).get("flops", 0.0))
 
 
+def cpu_seconds(who=resource.RUSAGE_SELF) -> float:
+    """User + system CPU time of this process (all its threads; RUSAGE_CHILDREN: of its finished
+    children): unlike wall time, it does not grow when other processes share the cores, so it
+    tells the cost of the work on a busy machine."""
+    usage = resource.getrusage(who)
+    return usage.ru_utime + usage.ru_stime
+
+
+def cpu_model() -> str:
+    with open("/proc/cpuinfo") as info:
+        return next((line.split(":", 1)[1].strip() for line in info if line.startswith("model name")), "unknown")
+
+
 def describe_machine() -> str:
+    """The JAX devices, the CPU model and its core count, for the first line of a benchmark."""
     devices = jax.devices()
-    return f"{len(devices)} x {devices[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}"
+    return (f"{len(devices)} x {devices[0].device_kind} ({jax.default_backend()}), jax {jax.__version__} | "
+            f"{cpu_model()} | {os.cpu_count()} CPUs")
