@@ -200,7 +200,7 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
 
 def _expect(value, kind, name: str, takes: str):
     if not isinstance(value, kind):
-        raise ArgumentError(f"{name} must be {takes}, got {planning._shown(value)}")
+        raise ArgumentError(f"{name} must be {takes}, got {planning.shown(value)}")
 
 
 def _rollout_settings(model: Model, rollout_config, beats) -> RolloutConfig:
@@ -237,7 +237,7 @@ def check_save(out_dir, formats=FORMATS) -> tuple[pathlib.Path, tuple[str, ...]]
     names = ", ".join(FORMATS)
     if isinstance(formats, str) or not isinstance(formats, (list, tuple, set, frozenset)) or \
             not all(isinstance(name, str) for name in formats):
-        raise ArgumentError(f"formats must be a list of output format names ({names}), got {planning._shown(formats)}")
+        raise ArgumentError(f"formats must be a list of output format names ({names}), got {planning.shown(formats)}")
     if not formats:
         raise ArgumentError(f"formats is empty: give at least one of {names}")
     formats = tuple(formats)

@@ -47,9 +47,9 @@ def _array(batch, name, ndim, dtype=np.float32):
 
 def _check_model(model, params):
     if not isinstance(model, RobustDancer):
-        raise ArgumentError(f"model must be the RobustDancer of load_released, got {planning._shown(model)}")
+        raise ArgumentError(f"model must be the RobustDancer of load_released, got {planning.shown(model)}")
     if not isinstance(params, dict) and not hasattr(params, "keys"):
-        raise ArgumentError(f"params must be the parameter tree of load_released, got {planning._shown(params)}")
+        raise ArgumentError(f"params must be the parameter tree of load_released, got {planning.shown(params)}")
 
 
 @functools.lru_cache(maxsize=8)
@@ -71,7 +71,7 @@ def released_forward(model: RobustDancer, params, batch: dict) -> dict:
     """
     _check_model(model, params)
     if not hasattr(batch, "keys"):
-        raise ArgumentError(f"batch must be a dict of arrays ({', '.join(BATCH_KEYS)}), got {planning._shown(batch)}")
+        raise ArgumentError(f"batch must be a dict of arrays ({', '.join(BATCH_KEYS)}), got {planning.shown(batch)}")
     missing = [k for k in BATCH_KEYS if k not in batch]
     if missing:
         raise ArgumentError(f"batch lacks {', '.join(missing)}")

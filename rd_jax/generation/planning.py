@@ -44,7 +44,8 @@ class Music(NamedTuple):
     path: pathlib.Path | None  # the audio, muxed into saved mp4s (None: silent mp4)
 
 
-def _shown(value) -> str:
+def shown(value) -> str:
+    """A value as an error message quotes it: its repr, cut to 60 characters."""
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
 
@@ -52,7 +53,7 @@ def _shown(value) -> str:
 def check_path(value, name: str, what: str) -> pathlib.Path:
     """`value` as a path; ArgumentError unless it is a str or os.PathLike."""
     if not isinstance(value, (str, os.PathLike)) or (isinstance(value, str) and not value):
-        raise ArgumentError(f"{name} must be {what} (a str or pathlib.Path), got {_shown(value)}")
+        raise ArgumentError(f"{name} must be {what} (a str or pathlib.Path), got {shown(value)}")
     return pathlib.Path(value)
 
 
@@ -71,7 +72,7 @@ def song_list(music) -> list:
     songs = [music] if single else list(music) if isinstance(music, (list, tuple)) else None
     takes = "an audio path, a Music (rd_jax.music_features) or a list of them"
     if songs is None:
-        raise ArgumentError(f"music must be {takes}, got {_shown(music)}")
+        raise ArgumentError(f"music must be {takes}, got {shown(music)}")
     if not songs:
         raise UserError("music: no song given")
     for index, song in enumerate(songs):
@@ -103,11 +104,11 @@ def check_music(song: Music, music_dim: int, name: str = "music"):
 def check_request(*, samples=1, seconds=None, key=None):
     """The checks of `generate`'s numbers, shared by the command line (before it loads a model)."""
     if isinstance(samples, bool) or not isinstance(samples, numbers.Integral) or samples < 1:
-        raise ArgumentError(f"--samples must be a whole number of at least 1, got {_shown(samples)}")
+        raise ArgumentError(f"--samples must be a whole number of at least 1, got {shown(samples)}")
     if seconds is not None:
         if isinstance(seconds, bool) or not isinstance(seconds, numbers.Real):
             raise ArgumentError(f"--seconds must be a number of seconds (or None: each song's length), "
-                                f"got {_shown(seconds)}")
+                                f"got {shown(seconds)}")
         if not math.isfinite(seconds * motion.FPS) or not seconds > 0:
             raise ArgumentError(f"--seconds must be positive and finite, got {seconds}")
     if key is not None:
@@ -117,7 +118,7 @@ def check_request(*, samples=1, seconds=None, key=None):
         raw = isinstance(key, (jax.Array, np.ndarray)) and key.shape == (2,) and key.dtype == np.uint32
         if not (typed and key.shape == ()) and not raw:
             raise ArgumentError(f"key must be one jax PRNG key (jax.random.key(0) or jax.random.PRNGKey(0)) "
-                                f"or None, got {_shown(key)}")
+                                f"or None, got {shown(key)}")
 
 
 def contact_threshold(stored: seeds.StyleSeeds | None) -> float:
@@ -149,7 +150,7 @@ def song_styles(stored, seeds_path, songs: list, style, seeded: bool, song_style
         if len(styles) != len(songs):
             raise ArgumentError(f"style: {plural(len(styles), 'style')} for {plural(len(songs), 'song')}")
     else:
-        raise ArgumentError(f"style must be {takes}, got {_shown(style)}")
+        raise ArgumentError(f"style must be {takes}, got {shown(style)}")
     choices = [None if requested is None and seeded else choose_style(stored, seeds_path, song, requested, song_style)
                for requested, song in zip(styles, songs)]
     for choice in choices:
