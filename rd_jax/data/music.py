@@ -35,6 +35,7 @@ MIN_DURATION_S = 2.0      # one 40-frame window: anything shorter cannot conditi
 HEADER_LENGTH_TOLERANCE_S = 0.1  # decoded audio may fall this short of its header's length
 BEAT_TIGHTNESS = 100
 DEFAULT_START_BPM = 120.0
+LIBROSA_DEFAULT_SR = 22050  # librosa.load's default rate, at which librosa_default_beats tracks
 # Audio past the end of what a dance needs that is still decoded and analysed with it
 # (analyze_music's `seconds`): the features' own context is about 2 s (chroma_cens's CQT filters
 # and smoothing window), and the rest is for what librosa computes over the whole signal (the
@@ -280,6 +281,34 @@ def beat_track_frames(samples, start_bpm=None, envelope=None) -> np.ndarray:
                                         start_bpm=float(start_bpm or DEFAULT_START_BPM),
                                         tightness=BEAT_TIGHTNESS, units="frames")
     return np.asarray(frames, dtype=np.int64)
+
+
+def librosa_default_beats(path, fps: float = motion.FPS, max_seconds: float | None = None) -> np.ndarray:
+    """A second beat detector beside the protocols' (beat_track_frames): librosa's default
+    `librosa.beat.beat_track` (hop 512, start_bpm 120, tightness 100) on the file read as
+    `librosa.load` reads it by default (mono at LIBROSA_DEFAULT_SR = 22050 Hz), its beat times
+    placed at round(t * fps) -> int64 frame indices at `fps`, ascending and unique. Only the
+    first `max_seconds` when given.
+
+    Raises DataError naming the file when it is missing, undecodable, empty or non-finite.
+    """
+    librosa = import_librosa()
+
+    path = check_audio_path(path)
+    try:
+        samples, native_sr = _decode(path, max_seconds)
+    except Exception:  # soundfile / audioread raise assorted types, often with no message
+        raise DataError(f"{path}: cannot decode audio: {_undecodable_reason(path)}") from None
+    if samples.size == 0:
+        raise DataError(f"{path}: audio is empty (0 samples)")
+    if not np.all(np.isfinite(samples)):
+        raise DataError(f"{path}: audio contains NaN/inf samples")
+    samples = librosa.to_mono(samples)
+    if native_sr != LIBROSA_DEFAULT_SR:  # librosa.load's own resampling (its default res_type)
+        samples = librosa.resample(samples, orig_sr=native_sr, target_sr=LIBROSA_DEFAULT_SR)
+    _, frames = librosa.beat.beat_track(y=samples, sr=LIBROSA_DEFAULT_SR)
+    times = librosa.frames_to_time(np.asarray(frames), sr=LIBROSA_DEFAULT_SR)
+    return np.unique(np.round(np.asarray(times) * fps).astype(np.int64))
 
 
 def frames_to_next_beat(beat_frames, num_frames: int, cap: int = motion.BEAT_CAP) -> np.ndarray:
