@@ -154,9 +154,8 @@ def test_bundled_model_loads_for_inference_and_fits_the_size_limit():
     without = loaded.model_config.replace(**{name: () for name in statistics})
     assert without == get_preset("synthdance").model
     # and the whole training recipe is the preset's: the bundle is what `run_all.py` trains now
-    # (its config.json is in the flat layout of before the config groups: TrainConfig.from_dict
-    # reads it into today's groups)
-    assert "objective" not in loaded.config and "self_fed_steps" in loaded.config
+    # (its stored rollout defaults included: no upright clamp, joint limits or beat guidance)
+    assert "objective" in loaded.config and loaded.config["objective"]["tilt_noise_deg"] == 15.0
     stored = TrainConfig.from_dict(loaded.config)
     assert dataclasses.replace(stored, model=without) == get_preset("synthdance")
     assert not loaded.config["data"]["paired"]

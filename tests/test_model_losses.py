@@ -120,3 +120,26 @@ def test_speed_loss_asks_for_the_targets_amount_of_body_motion_whatever_its_phas
     np.testing.assert_allclose(weighted, plain_loss + 4.0 * loss(damped), rtol=1e-5)
     with pytest.raises(ValueError, match="last frame"):
         total_loss(damped, target, anchor, positive, negative, LossWeights(speed=4.0))
+
+
+def test_without_the_first_change_a_step_back_from_a_drifted_window_is_free():
+    """first_change=False: velocity and speed score only the n − 1 changes between the
+    predicted frames, so a prediction that jumps from a drifted window straight onto the data's
+    continuation pays nothing for the jump (it pays with the first change scored)."""
+    rng = np.random.default_rng(7)
+    data_previous = rng.normal(size=(2, 221))
+    target = data_previous[:, None] + np.cumsum(rng.normal(size=(2, 7, 221)) * 0.1, axis=1)
+    drifted = data_previous + 0.4  # the self-fed window's last frame
+    args = jnp.asarray(target), jnp.asarray(target), jnp.asarray(drifted), jnp.asarray(data_previous)
+    assert float(velocity_loss(*args)) > 0.01 and float(speed_loss(*args)) > 1e-4
+    assert float(velocity_loss(*args, first_change=False)) == pytest.approx(0.0, abs=1e-10)
+    assert float(speed_loss(*args, first_change=False)) == pytest.approx(0.0, abs=1e-10)
+    # what is left is the mean over the changes between predicted frames, by hand
+    prediction = rng.normal(size=(2, 7, 221))
+    expected = np.mean(np.square(np.diff(prediction, axis=1) - np.diff(target, axis=1))[..., :219])
+    np.testing.assert_allclose(velocity_loss(jnp.asarray(prediction), *args[1:], first_change=False), expected,
+                               rtol=1e-5)
+    anchor, positive, negative = jnp.zeros((2, 4)), jnp.ones((2, 4)), jnp.ones((2, 4)) * 2
+    _, terms = total_loss(jnp.asarray(prediction), jnp.asarray(target), anchor, positive, negative,
+                          LossWeights(velocity=1.0), previous=jnp.asarray(drifted), first_change=False)
+    np.testing.assert_allclose(terms["velocity"], expected, rtol=1e-5)

@@ -19,7 +19,8 @@ from rd_jax.model.losses import LossWeights
 from rd_jax.rollout_config import RolloutConfig
 from rd_jax.training import config as config_lib, state as state_lib, train
 
-BUNDLED_CONFIG = pathlib.Path(__file__).resolve().parents[1] / "rd_jax" / "assets" / "bundled_model" / "config.json"
+# The config.json of the bundled model before issue 27: the flat layout of before the config groups.
+FLAT_BUNDLE_CONFIG = pathlib.Path(__file__).resolve().parent / "data" / "flat_bundle_config.json"
 
 
 def test_paper_preset_follows_the_paper_and_spec():
@@ -103,7 +104,7 @@ def test_paper_preset_takes_the_seed_as_its_motion_style_exemplar():
     assert config_lib.get_preset("released").rollout.motion_exemplar == "seed"
     assert config_lib.get_preset("synthdance").rollout.motion_exemplar == "style_dance"
     assert config_lib.get_preset("tiny").rollout.motion_exemplar == RolloutConfig().motion_exemplar == "style_dance"
-    stored = json.loads(BUNDLED_CONFIG.read_text())
+    stored = json.loads(FLAT_BUNDLE_CONFIG.read_text())
     assert "motion_exemplar" not in stored["rollout"]
     assert config_lib.TrainConfig.from_dict(stored).rollout.motion_exemplar == "style_dance"
     # the setting round-trips through a stored config and --set, and only its choices are taken
@@ -169,7 +170,7 @@ RELEASE_SWITCHES = ["head_dim", "music_encoder_head_dim", "zero_first_position",
 EXTENSIONS = ["latent_dim", "root_xz_relative", "velocity_input", "motion_mean", "motion_std", "music_mean",
               "music_std"]
 OBJECTIVE = ["loss", "input_noise", "height_noise", "self_fed_steps", "self_fed_stride", "teacher_forced_weight",
-             "anchor_self_fed_root", "latent_samples", "latent_root_weight"]
+             "anchor_self_fed_root", "latent_samples", "latent_root_weight", "free_self_fed_step", "tilt_noise_deg", "joint_turn_noise_deg"]
 
 
 def test_configs_hold_the_release_variant_the_extensions_and_the_objective_as_groups():
@@ -213,8 +214,8 @@ def test_a_config_stored_in_the_flat_layout_loads_into_the_groups(preset):
     assert config_lib.grouped_dict(config.to_dict()) == config.to_dict()
 
 
-def test_the_bundled_models_flat_config_loads_with_vector_mag_biases():
-    stored = json.loads(BUNDLED_CONFIG.read_text())
+def test_the_earlier_bundled_models_flat_config_loads_with_vector_mag_biases():
+    stored = json.loads(FLAT_BUNDLE_CONFIG.read_text())
     assert "objective" not in stored and "release" not in stored["model"] and "mag_bias" not in stored["model"]
     config = config_lib.TrainConfig.from_dict(stored)
     assert config.model.mag_bias == "vector"  # what it was trained with: a (d,) history_bias
@@ -317,6 +318,8 @@ OUT_OF_RANGE = [
     ("teacher_forced_weight=-1", "teacher_forced_weight must be >= 0"),
     ("latent_samples=0", "latent_samples must be in [1, inf)"),
     ("latent_root_weight=-1", "latent_root_weight must be in [0, inf)"),
+    ("objective.tilt_noise_deg=-1", "tilt_noise_deg must be in [0, 90]"),
+    ("objective.joint_turn_noise_deg=91", "joint_turn_noise_deg must be in [0, 90]"),
     ("loss.rotation=-1", "rotation must be in [0, inf)"),
     ("loss.root=-0.2", "root must be in [0, inf)"),
     ("loss.contact=-1", "contact must be in [0, inf)"),
@@ -476,9 +479,11 @@ def test_fields_an_older_config_lacks_count_as_their_defaults():
 
 def test_the_synthdance_ablation_without_a_latent_builds_in_the_docstrings_order():
     preset = config_lib.get_preset("synthdance")
-    assert preset.rollout.latent_candidates > 1 and preset.model.extensions.latent_dim > 0
+    assert preset.rollout.latent_candidates == 1 and preset.model.extensions.latent_dim > 0  # no guidance by default
+    guided = config_lib.apply_overrides(preset, ["rollout.latent_candidates=16"])
     with pytest.raises(ValueError, match="set rollout.latent_candidates=1"):
-        config_lib.apply_overrides(preset, ["model.latent_dim=0"])
+        config_lib.apply_overrides(guided, ["model.latent_dim=0"])
+    assert config_lib.apply_overrides(preset, ["model.latent_dim=0"]).model.extensions.latent_dim == 0
     only_mt = config_lib.apply_overrides(preset, ["rollout.latent_candidates=1", "model.latent_dim=0", "model.fusion=mt"])
     assert (only_mt.model.fusion, only_mt.model.extensions.latent_dim, only_mt.rollout.latent_candidates) == ("mt", 0, 1)
 

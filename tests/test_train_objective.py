@@ -301,3 +301,33 @@ def test_self_fed_stride_keeps_several_predicted_frames_per_call():
         objective.self_fed_window(model, {"params": params}, batch, steps, 4)
     with pytest.raises(ValueError, match="self_fed_stride"):
         config_lib.apply_overrides(config_lib.get_preset("tiny"), ["self_fed_steps=6", "self_fed_stride=4"])
+
+
+def test_tilt_noise_turns_each_window_about_one_horizontal_axis_within_the_angle():
+    from rd_jax import motion, skeleton
+    rng = np.random.default_rng(5)
+    rotations = np.asarray(skeleton.axis_angle_to_matrix(rng.normal(size=(64, 6, 24, 3)) * 0.4))
+    window = np.asarray(motion.pack_frames(rng.normal(size=(64, 6, 3)), rotations, rng.uniform(size=(64, 6, 2))),
+                        np.float32)
+    tilted = np.asarray(objective.tilted_window(jnp.asarray(window), jax.random.key(2), 15.0))
+    np.testing.assert_array_equal(tilted[..., :3], window[..., :3])      # root position
+    np.testing.assert_array_equal(tilted[..., 12:], window[..., 12:])    # joints 1-23 and contacts
+    turn = np.einsum("btij,btkj->btik", motion.unpack_frames(tilted)[1][:, :, 0], rotations[:, :, 0])
+    np.testing.assert_allclose(turn, np.broadcast_to(turn[:, :1], turn.shape), atol=1e-5)  # one turn per window
+    angle = np.degrees(np.arccos(np.clip((np.trace(turn[:, 0], axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
+    assert angle.max() <= 15.0 + 1e-3 and angle.max() > 12.0 and angle.min() < 3.0
+    np.testing.assert_allclose(turn[:, 0] @ np.array([0.0, 1.0, 0.0]) @ np.array([0.0, 1.0, 0.0]),
+                               np.cos(np.radians(angle)), atol=1e-5)  # the up axis leans by the whole angle
+    assert objective.tilted_window(window, jax.random.key(2), 0.0) is window
+    # joint turns: every joint 1-23 by its own rotation within the angle, the root's tilt unchanged
+    both = np.asarray(objective.tilted_window(jnp.asarray(window), jax.random.key(2), 15.0, 8.0))
+    np.testing.assert_array_equal(both[..., :12], tilted[..., :12])
+    np.testing.assert_array_equal(both[..., 219:], window[..., 219:])
+    joint_turns = np.einsum("btjik,btjlk->btjil", motion.unpack_frames(both)[1][:, :, 1:], rotations[:, :, 1:])
+    np.testing.assert_allclose(joint_turns, np.broadcast_to(joint_turns[:, :1], joint_turns.shape), atol=1e-5)
+    joint_angles = np.degrees(np.arccos(np.clip((np.trace(joint_turns[:, 0], axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
+    assert joint_angles.max() <= 8.0 + 1e-2 and joint_angles.max() > 7.0 and joint_angles.min() < 1.0
+    assert len(np.unique(np.round(joint_angles[0], 3))) > 20  # each joint its own draw
+    for name in ("tilt_noise_deg", "joint_turn_noise_deg"):
+        with pytest.raises(ValueError, match="needs self_fed_steps"):
+            config_lib.apply_overrides(config_lib.get_preset("tiny"), [f"objective.{name}=10"])

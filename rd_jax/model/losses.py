@@ -59,29 +59,32 @@ def frame_changes(frames, previous):
     return jnp.diff(jnp.concatenate([previous, frames.astype(jnp.float32)], axis=1), axis=1)
 
 
-def velocity_loss(prediction, target, previous, target_previous=None):
+def velocity_loss(prediction, target, previous, target_previous=None, first_change: bool = True):
     """(B, n, 221) predicted and target frames, (B, 221) the input window's last frame and the
     data's frame before the targets (default: the same) -> the MSE over batch, frames and the
-    219 pose channels of the frame_changes, predicted against target."""
+    219 pose channels of the frame_changes, predicted against target; without `first_change`
+    only the n − 1 changes between the predicted frames are scored."""
     target_previous = previous if target_previous is None else target_previous
     error = frame_changes(prediction, previous) - frame_changes(target, target_previous)
-    return jnp.mean(jnp.square(error)[..., :motion.POSE_DIM])
+    return jnp.mean(jnp.square(error[:, 0 if first_change else 1:])[..., :motion.POSE_DIM])
 
 
-def body_speed(frames, previous):
+def body_speed(frames, previous, first_change: bool = True):
     """(B, n, 221) frames, (B, 221) the frame before them -> (B,) the mean over the n frames of
     the Euclidean norm of each frame-to-frame change of the 216 rotation channels (the first
-    from `previous`): how much the body moves, not where it is."""
-    changes = frame_changes(frames, previous)[..., motion.ROTATIONS]
+    from `previous`; without `first_change` over the n − 1 changes between the frames): how
+    much the body moves, not where it is."""
+    changes = frame_changes(frames, previous)[:, 0 if first_change else 1:, motion.ROTATIONS]
     return jnp.mean(euclidean_distance(changes, jnp.zeros_like(changes)), axis=1)
 
 
-def speed_loss(prediction, target, previous, target_previous=None):
+def speed_loss(prediction, target, previous, target_previous=None, first_change: bool = True):
     """(B, n, 221) predicted and target frames, (B, 221) the input window's last frame and the
     data's frame before the targets (default: the same) -> the mean over the batch of
-    (body_speed(prediction) − body_speed(target))²."""
+    (body_speed(prediction) − body_speed(target))², with or without the `first_change`."""
     target_previous = previous if target_previous is None else target_previous
-    return jnp.mean(jnp.square(body_speed(prediction, previous) - body_speed(target, target_previous)))
+    return jnp.mean(jnp.square(body_speed(prediction, previous, first_change)
+                               - body_speed(target, target_previous, first_change)))
 
 
 def euclidean_distance(a, b, eps: float = 0.0):
@@ -101,7 +104,8 @@ def triplet_loss(anchor, positive, negative, margin: float = 3.0, eps: float = 0
         euclidean_distance(anchor, positive, eps) - euclidean_distance(anchor, negative, eps) + margin, 0.0))
 
 
-def pose_loss(prediction, target, weights: LossWeights = LossWeights(), previous=None, target_previous=None):
+def pose_loss(prediction, target, weights: LossWeights = LossWeights(), previous=None, target_previous=None,
+              first_change: bool = True):
     """-> (the weighted sum of the pose terms, {"rotation", "root", "contact"[, "velocity"][, "speed"]}):
     total_loss without the triplet term (see there)."""
     terms = reconstruction_losses(prediction, target)
@@ -111,13 +115,13 @@ def pose_loss(prediction, target, weights: LossWeights = LossWeights(), previous
         if weight:
             if previous is None:
                 raise ValueError(f"the {name} loss needs the input window's last frame (previous)")
-            terms[name] = term_loss(prediction, target, previous, target_previous)
+            terms[name] = term_loss(prediction, target, previous, target_previous, first_change)
             total = total + weight * terms[name]
     return total, terms
 
 
 def total_loss(prediction, target, anchor_style, positive_style, negative_style,
-               weights: LossWeights = LossWeights(), previous=None, target_previous=None):
+               weights: LossWeights = LossWeights(), previous=None, target_previous=None, first_change: bool = True):
     """-> (scalar loss, {"rotation", "root", "contact", "triplet", "total"} terms, and
     "velocity" / "speed" when weights.velocity / weights.speed > 0).
 
@@ -128,8 +132,11 @@ def total_loss(prediction, target, anchor_style, positive_style, negative_style,
     targets, where that is not the window's (a self-fed or noisy window: the data moves on from
     its own frame, and scoring its changes from the model's frame would ask the first predicted
     frame to jump back to the data, which the one-frame-a-step rollout turns into trembling).
+    Without `first_change` the velocity and speed terms score only the changes between the
+    predicted frames, so a prediction that steps from a drifted window back towards the data is
+    not charged for the step (rd_jax.training.config.ObjectiveConfig.free_self_fed_step).
     """
-    pose, terms = pose_loss(prediction, target, weights, previous, target_previous)
+    pose, terms = pose_loss(prediction, target, weights, previous, target_previous, first_change)
     terms["triplet"] = triplet_loss(anchor_style, positive_style, negative_style, weights.margin,
                                     weights.triplet_eps)
     total = pose + weights.triplet * terms["triplet"]

@@ -78,12 +78,32 @@ class ObjectiveConfig:
     # With model.latent_dim > 0: weight of the root MSE against the rotation MSE in choosing that
     # nearest latent (rd_jax.training.objective.nearest_index).
     latent_root_weight: float = 0.2
+    # With self_fed_steps: the velocity and speed terms of the self-fed prediction leave out its
+    # first frame change (from the model's own last frame), so stepping from a drifted window
+    # back towards the data's continuation is not charged as motion the data does not have
+    # (rd_jax.model.losses.total_loss); False scores that change against the data's own.
+    free_self_fed_step: bool = False
+    # With self_fed_steps: largest angle (degrees) by which each training sample's self-fed
+    # window is tilted, the whole body about a random horizontal axis through the root
+    # (rd_jax.training.objective.tilted_window), against the untilted targets: a leaning
+    # window and the data's upright continuation, so that coming back up is in the data.
+    tilt_noise_deg: float = 0.0
+    # With self_fed_steps: largest angle (degrees) by which each joint's local rotation (joints
+    # 1-23) in the self-fed window is turned, one random rotation per joint and sample, against
+    # the data's targets (tilted_window): the spine's and limbs' drift, brought back.
+    joint_turn_noise_deg: float = 0.0
 
     def __post_init__(self):
         if not isinstance(self.loss, LossWeights):
             raise ConfigError(f"loss must be a LossWeights, got {type(self.loss).__name__}")
         for name in ("input_noise", "height_noise", "self_fed_steps", "latent_root_weight"):
             check_range(self, name, 0)
+        check_range(self, "tilt_noise_deg", 0, 90)
+        check_range(self, "joint_turn_noise_deg", 0, 90)
+        for name in ("free_self_fed_step", "tilt_noise_deg", "joint_turn_noise_deg"):
+            if getattr(self, name) and not self.self_fed_steps:
+                raise ConfigError(f"{name} needs self_fed_steps > 0 (it changes the self-fed prediction), "
+                                  f"got {getattr(self, name)}")
         check_range(self, "latent_samples", 1)
         check_range(self, "self_fed_stride", 1)
         if self.teacher_forced_weight < 0 or (self.teacher_forced_weight and not self.self_fed_steps):

@@ -6,7 +6,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from rd_jax import motion
+from rd_jax import motion, skeleton
 from rd_jax.data.sampler import empty_batch
 from rd_jax.errors import plural
 from rd_jax.model import losses
@@ -55,6 +55,36 @@ def height_shifted_window(motion_window, rng, std: float):
         return motion_window
     shift = std * jax.random.normal(rng, motion_window.shape[:1], motion_window.dtype)
     return jnp.asarray(motion_window).at[..., 1].add(shift[:, None])
+
+
+def tilted_window(motion_window, rng, max_deg: float, joint_max_deg: float = 0.0):
+    """(B, W, 221) input frames with each sample's whole window turned about one random
+    horizontal axis (world x-z plane, through the root) by an angle drawn uniformly from
+    [0, max_deg] degrees (the root rotation R becomes T R in every frame), and each of its
+    joints 1-23 turned by its own random rotation (axis uniform on the sphere, angle uniform in
+    [0, joint_max_deg]; the local rotation R_j becomes T_j R_j in every frame); root position
+    and contacts are unchanged.
+
+    The rollout's lean is an orientation error, of the root and of the spine, that the model
+    carries on (docs/long_dances.md, "Where the lean comes from"): windows so turned against
+    targets that are not teach the model to come back. Both angles 0: unchanged.
+    """
+    if max_deg == 0 and joint_max_deg == 0:
+        return motion_window
+    angle_rng, axis_rng = jax.random.split(rng)
+    joint_angle_rng, joint_axis_rng = jax.random.split(jax.random.fold_in(rng, 1))
+    batch, frames = motion_window.shape[:2]
+    angle = jnp.deg2rad(max_deg) * jax.random.uniform(angle_rng, (batch, 1))
+    heading = 2 * jnp.pi * jax.random.uniform(axis_rng, (batch,))
+    root_axis = jnp.stack([jnp.cos(heading), jnp.zeros_like(heading), jnp.sin(heading)], axis=-1)[:, None]
+    joint_axis = jax.random.normal(joint_axis_rng, (batch, 23, 3))
+    joint_axis = joint_axis / jnp.linalg.norm(joint_axis, axis=-1, keepdims=True)
+    joint_angle = jnp.deg2rad(joint_max_deg) * jax.random.uniform(joint_angle_rng, (batch, 23, 1))
+    turns = skeleton.axis_angle_to_matrix(jnp.concatenate([root_axis * angle[..., None], joint_axis * joint_angle],
+                                                          axis=1)).astype(motion_window.dtype)  # (B, 24, 3, 3)
+    rotations = motion_window[..., motion.ROTATIONS].reshape(batch, frames, 24, 3, 3)
+    turned = jnp.einsum("bjik,btjkl->btjil", turns, rotations).reshape(batch, frames, 216)
+    return jnp.asarray(motion_window).at[..., motion.ROTATIONS].set(turned)
 
 
 def self_fed_window(model: RobustDancer, variables, batch: dict, steps: int, stride: int = 1, rng=None):
@@ -153,6 +183,8 @@ def make_loss_fn(model: RobustDancer, objective: ObjectiveConfig = ObjectiveConf
     self_fed_steps, self_fed_stride = objective.self_fed_steps, objective.self_fed_stride
     teacher_forced_weight, anchor_self_fed_root = objective.teacher_forced_weight, objective.anchor_self_fed_root
     latent_samples, latent_root_weight = objective.latent_samples, objective.latent_root_weight
+    free_self_fed_step, tilt_noise_deg = objective.free_self_fed_step, objective.tilt_noise_deg
+    joint_turn_noise_deg = objective.joint_turn_noise_deg
     window, predict = model.config.window, model.config.predict
 
     def loss_fn(params, batch, rng, deterministic):
@@ -171,6 +203,9 @@ def make_loss_fn(model: RobustDancer, objective: ObjectiveConfig = ObjectiveConf
             self_fed_last = inputs["motion_window"][:, -1]  # before any noise: where the model stands
             inputs["beats"] = batch["beats"][:, self_fed_steps:self_fed_steps + window + predict]
         if not deterministic:
+            if self_fed_steps:
+                inputs["motion_window"] = tilted_window(inputs["motion_window"], jax.random.fold_in(noise_rng, 4),
+                                                        tilt_noise_deg, joint_turn_noise_deg)
             inputs["motion_window"] = height_shifted_window(
                 noisy_window(inputs["motion_window"], noise_rng, input_noise), height_rng, height_noise)
             data_window = height_shifted_window(noisy_window(data_window, noise_rng, input_noise), height_rng,
@@ -189,7 +224,8 @@ def make_loss_fn(model: RobustDancer, objective: ObjectiveConfig = ObjectiveConf
 
         _, loss, terms = _predict_and_score(model, variables, inputs, batch, self_fed_targets, weights,
                                             deterministic, {"dropout": generation_rng}, {"dropout": style_rng},
-                                            self_fed_previous, chosen(inputs, self_fed_targets))
+                                            self_fed_previous, chosen(inputs, self_fed_targets),
+                                            first_change=not (self_fed_steps and free_self_fed_step))
         terms.pop("total")
         if teacher_forced_weight:
             teacher_inputs = dict(inputs, motion_window=data_window)
@@ -205,9 +241,10 @@ def make_loss_fn(model: RobustDancer, objective: ObjectiveConfig = ObjectiveConf
 
 
 def _predict_and_score(model, variables, inputs, batch, targets, weights, deterministic, rngs, style_rngs,
-                       target_previous=None, latent=None):
+                       target_previous=None, latent=None, first_change=True):
     """-> (prediction (B, n, 221), total loss, terms) of the model on `inputs` against `targets`
-    (whose frame changes start from target_previous, default the window's last frame), with the
+    (whose frame changes start from target_previous, default the window's last frame; the first
+    change scored or not by `first_change`, rd_jax.model.losses.total_loss), with the
     triplet loss on the batch's music exemplar, positive and negative windows; a model with a
     latent predicts from the (B, z) `latent`."""
     outputs = model.apply(variables, **inputs, deterministic=deterministic, rngs=rngs, latent=latent)
@@ -217,7 +254,8 @@ def _predict_and_score(model, variables, inputs, batch, targets, weights, determ
         deterministic, method=RobustDancer.encode_music_style, rngs=style_rngs)
     positive, negative = jnp.split(contrast, 2)
     loss, terms = losses.total_loss(outputs["prediction"], targets, outputs["music_style"], positive, negative,
-                                    weights, previous=inputs["motion_window"][:, -1], target_previous=target_previous)
+                                    weights, previous=inputs["motion_window"][:, -1], target_previous=target_previous,
+                                    first_change=first_change)
     return outputs["prediction"], loss, terms
 
 

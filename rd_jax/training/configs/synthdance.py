@@ -21,7 +21,12 @@ options) or says nothing, each measured in the README's SynthDance and "Long dan
   never seen, and the pose left the data's range within a second: README, Long dances), and each window's
   root height shifted by N(0, 5 cm²) against clean targets; the self-fed prediction's root is
   scored from where the self-fed window ended (anchor_self_fed_root: without it the root term
-  diverged), and the same prediction from the data's own window is added with weight 10;
+  diverged), and the same prediction from the data's own window is added with weight 3;
+- the self-fed window tilted as a whole by up to 15 degrees about a random horizontal axis
+  against the untilted targets (tilt_noise_deg), and the self-fed prediction's first frame
+  change left out of the velocity and speed terms (free_self_fed_step), so that stepping back
+  from a lean is in the data and not charged as motion (without them the model carried a 20
+  degree lean on unchanged: docs/long_dances.md, "Where the lean comes from");
 - a 16-dimensional latent in the conditional layer norm, scored best-of-16 (the sample nearest
   the target), so an uncertain future is one of the data's moves rather than their average,
   which is a standstill;
@@ -29,11 +34,11 @@ options) or says nothing, each measured in the README's SynthDance and "Long dan
   terms (rd_jax.model.losses);
 - rolled out by default (RolloutConfig) with the beat context from beat_track (about one event
   per beat, like the motion beats it was trained on; onsets are 0.1-3.9 per second on real
-  songs), dropout sampling at rate 0.1, and the physical constraints: the lowest joint on the
-  floor, planted feet that do not slide (those predicted in contact and those on the floor),
-  the torso within 12 degrees of vertical and every joint within 2 spreads of its training
-  mean rotation; and guided to the beat: at each latent draw 16 draws are tried and the one
-  whose predicted frames slow down most on the beats is held (latent_candidates).
+  songs), dropout sampling at rate 0.1, the lowest joint on the floor and planted feet that do
+  not slide (those predicted in contact and those on the floor) as cleanup, and nothing else:
+  the post-processing that would hide what the model does (an upright clamp, joint limits, a
+  beat guidance choosing among latent draws) is off by default and stays available as the
+  rollout flags --upright, --joint-limits and --latent-candidates.
 
 Ablations as for `paper`: --set data.paired=true, --set model.use_long_history=false,
 --set rollout.latent_candidates=1 --set model.latent_dim=0 --set model.fusion=mt (MT fusion
@@ -56,11 +61,10 @@ def get_config() -> TrainConfig:
                         validation_batch_size=32, normalize_motion=True, normalize_music=True),
         objective=ObjectiveConfig(
             loss=dataclasses.replace(LossWeights(), root=2.0, velocity=10.0, speed=10.0, contact=0.5),
-            self_fed_steps=56, self_fed_stride=1, height_noise=0.05, teacher_forced_weight=10.0,
-            anchor_self_fed_root=True, latent_samples=16),
+            self_fed_steps=56, self_fed_stride=1, height_noise=0.05, teacher_forced_weight=3.0,
+            anchor_self_fed_root=True, latent_samples=16, free_self_fed_step=True, tilt_noise_deg=15.0),
         rollout=RolloutConfig(beat_source="beat_track", ground=True, plant_feet=True, plant_floor_feet=True,
-                              upright_deg=12.0, joint_limit_sigmas=2.0, dropout_sampling=True,
-                              sampling_dropout=0.1, latent_candidates=16, motion_exemplar="style_dance"),
+                              dropout_sampling=True, sampling_dropout=0.1, motion_exemplar="style_dance"),
         batch_size=16,
         steps=2500,
         learning_rate=5e-4,
