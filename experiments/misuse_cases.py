@@ -43,6 +43,7 @@ usage:
   python experiments/misuse_cases.py --tree . --json new.json --only 'convert_*,generate_seconds_*'
   python experiments/misuse_cases.py --list [--only PATTERN]
   python experiments/misuse_cases.py --compare old.json new.json   (counts before -> after)
+  python experiments/misuse_cases.py --reclassify new.json --json new2.json   (after editing keywords)
 
 Run it with the project's Python (numpy and soundfile are needed to write the inputs); under
 `nice -n 19` on a busy machine (its children inherit the niceness).
@@ -140,6 +141,12 @@ def api(name, what, code, expect="error", keys=(), **kwargs):
 def driver(name, what, code, expect="error", keys=(), **kwargs):
     CASES.append(Case(name=name, what=what, driver=textwrap.dedent(code).strip(), expect=expect,
                       keys=tuple(keys), **kwargs))
+
+
+def flag(name: str, *more: str) -> tuple:
+    """The keyword of a message about option --name: the option, or the setting it sets
+    (--sampling-dropout: sampling_dropout), or one of `more`."""
+    return (f"--{name}", name.replace("-", "_"), *more)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -472,16 +479,16 @@ SYN = "synthdance --styles 1 --minutes 0.1"
 cli("synthdance_no_out", "--out missing", "synthdance", keys=["--out"], cheap=True)
 for value in ("0", "11", "-1"):
     cli(f"synthdance_styles_{value}", f"--styles {value} (1..10)", f"synthdance --out {{d}}/w --styles {value}",
-        keys=["--styles", value], cheap=True, check=absent("w"))
+        keys=[flag("styles"), value], cheap=True, check=absent("w"))
 cli("synthdance_styles_str", "--styles two", "synthdance --out {d}/w --styles two", keys=["--styles", "two"],
     cheap=True)
 for value in ("0", "-1", "nan", "inf", "1e9"):
     cli(f"synthdance_minutes_{value}", f"--minutes {value}", f"synthdance --out {{d}}/w --minutes {value}",
-        keys=["--minutes"], cheap=True, timeout=60, check=absent("w", ".w*"))
+        keys=[flag("minutes")], cheap=True, timeout=60, check=absent("w", ".w*"))
 cli("synthdance_minutes_str", "--minutes a lot", "synthdance --out {d}/w --minutes lots", keys=["--minutes", "lots"],
     cheap=True)
 cli("synthdance_seed_negative", "--seed -1", "synthdance --out {d}/w --styles 1 --minutes 0.1 --seed -1",
-    expect="either", keys=["--seed"], cheap=True)
+    expect="either", keys=[flag("seed")], cheap=True)
 cli("synthdance_seed_str", "--seed abc", "synthdance --out {d}/w --seed abc", keys=["--seed", "abc"], cheap=True)
 cli("synthdance_out_is_file", "--out names a file", f"{SYN} --out {{d}}/afile", keys=["afile"],
     setup=text("afile"), cheap=True)
@@ -601,7 +608,7 @@ cli("convert_pkl_not_dict", "a pkl holding a list", "convert {d}/in.pkl {d}/out.
     setup=lambda ctx: (ctx / "in.pkl").write_bytes(pickle.dumps([1, 2, 3])), cheap=True)
 for value in ("0", "-20", "7", "nan", "120", "abc"):
     cli(f"convert_fps_{value}", f"--fps {value} (a divisor of 60)", f"convert {{d}}/in.pkl {{d}}/out.npy --fps {value}",
-        keys=["--fps"], setup=lambda ctx: PKL(ctx / "in.pkl"), check=absent("out.npy"), cheap=True)
+        keys=[flag("fps")], setup=lambda ctx: PKL(ctx / "in.pkl"), check=absent("out.npy"), cheap=True)
 cli("convert_fps_60", "--fps 60 keeps AIST++'s rate", "convert {d}/in.pkl {d}/out.joints.npy --fps 60",
     expect="run", setup=lambda ctx: PKL(ctx / "in.pkl"), check=finite_npy("out.joints.npy"), cheap=True)
 
@@ -649,12 +656,12 @@ cli("preprocess_motion_nan", "a motion pkl with NaN poses", "preprocess --aist {
     setup=lambda ctx: (ctx.copy_fixture("aist", "aist"), write_motion_pkl(
         ctx / "aist/motions/gBR_sBM_cAll_d01_mBR0_ch01.pkl", np.full((300, 72), np.nan, np.float32),
         np.zeros((300, 3)))))
-for flag, value in (("workers", "0"), ("workers", "-1"), ("workers", "abc"), ("contact-threshold", "-1"),
+for option, value in (("workers", "0"), ("workers", "-1"), ("workers", "abc"), ("contact-threshold", "-1"),
                     ("contact-threshold", "nan"), ("contact-threshold", "inf"), ("contact-threshold", "0"),
                     ("beat-source", "bogus")):
-    cli(f"preprocess_{flag.replace('-', '_')}_{value}", f"--{flag} {value}",
-        f"preprocess --aist {{aist}} --music {{aist_music}} --out {{d}}/cache --{flag} {value}",
-        keys=[f"--{flag}"], needs=("aist",), check=absent("cache"), timeout=120)
+    cli(f"preprocess_{option.replace('-', '_')}_{value}", f"--{option} {value}",
+        f"preprocess --aist {{aist}} --music {{aist_music}} --out {{d}}/cache --{option} {value}",
+        keys=[flag(option)], needs=("aist",), check=absent("cache"), timeout=120)
 cli("preprocess_out_is_file", "--out names a file", f"{PRE} --out {{d}}/afile", keys=["afile"],
     setup=text("afile"), needs=("aist",))
 cli("preprocess_out_unwritable", "--out in /proc", f"{PRE} --out /proc/rd_misuse_cache",
@@ -703,7 +710,7 @@ cli("train_data_damaged", "a cache with a truncated file", "train --config tiny 
                                     key=lambda p: p.stat().st_size))))
 for value in ("0", "-5", "abc", "1.5"):
     cli(f"train_steps_{value}", f"--steps {value}", f"train --config tiny --data {{cache}} --workdir {{d}}/run "
-        f"--steps {value}", keys=["--steps"], needs=TRAIN_NEEDS, check=absent("run/checkpoints/*"))
+        f"--steps {value}", keys=[flag("steps")], needs=TRAIN_NEEDS, check=absent("run/checkpoints/*"))
 for tag, item, keys in (
         ("no_equals", "batch_size", ["batch_size"]),
         ("empty_key", "=3", ["--set"]),
@@ -776,8 +783,9 @@ for kind, keys in (("chunk", ["checkpoints"]), ("metadata", ["_METADATA"]), ("no
                    ("seeds_garbage", ["style_seeds"]), ("params_gone", ["params"])):
     cli(f"generate_ckpt_{kind}", f"a checkpoint workdir with {kind.replace('_', ' ')}",
         f"generate --checkpoint {{d}}/ckpt --music {WAV} --seconds 3 --formats npy --out {{d}}/out",
-        expect="warn" if kind == "no_seeds" else "error", keys=keys, setup=damaged_ckpt(kind),
-        needs=GEN_NEEDS, check=None if kind == "no_seeds" else NO_OUT)
+        # without config.json the checkpoint's own stored config may do
+        expect={"no_seeds": "warn", "no_config": "either"}.get(kind, "error"), keys=keys, setup=damaged_ckpt(kind),
+        needs=GEN_NEEDS, check=None if kind in ("no_seeds", "no_config") else NO_OUT)
 for value, keys in (("999", ["999"]), ("abc", [("abc", "--step")]), ("-1", [("-1", "--step")])):
     cli(f"generate_step_{value}", f"--step {value}", f"{GEN} --step {value}", keys=keys, needs=GEN_NEEDS, check=NO_OUT)
 cli("generate_step_latest", "--step latest", f"{GEN} --step latest", expect="run", needs=GEN_NEEDS,
@@ -828,16 +836,19 @@ cli("generate_music_mp3_named_wav", "a wav named .mp3", f"{GEN_M} {{d}}/mBR0.mp3
     check=finite_npy("out/mBR0.npy"))
 
 # --- generate: the numbers
-for flag, values in (("seconds", ("0", "-3", "nan", "inf", "abc", "1e-3")), ("samples", ("0", "-1", "2.5", "abc")),
-                     ("sampling-dropout", ("-0.1", "1.5", "nan")), ("joint-limits", ("-1", "nan", "inf")),
+for option, values in (("seconds", ("0", "-3", "nan", "inf", "abc", "1e-3")), ("samples", ("0", "-1", "2.5", "abc")),
+                     ("sampling-dropout", ("-0.1", "1.5", "nan")), ("joint-limits", ("-1", "nan")),
                      ("upright", ("-5", "200", "nan")), ("latent-candidates", ("0", "-1", "2.5", "1e9"))):
     for value in values:
-        extra = " --dropout-sampling" if flag == "sampling-dropout" else ""
-        cli(f"generate_{flag.replace('-', '_')}_{value}", f"--{flag} {value}",
-            f"generate --checkpoint {CKPT} --music {WAV} --formats npy --out {{d}}/out --{flag}={value}{extra}",
-            keys=[f"--{flag}"], needs=GEN_NEEDS, check=NO_OUT, timeout=180)
+        extra = " --dropout-sampling" if option == "sampling-dropout" else ""
+        cli(f"generate_{option.replace('-', '_')}_{value}", f"--{option} {value}",
+            f"generate --checkpoint {CKPT} --music {WAV} --formats npy --out {{d}}/out --{option}={value}{extra}",
+            keys=[flag(option, *(["joint_limit"] if option == "joint-limits" else []))], needs=GEN_NEEDS,
+            check=NO_OUT, timeout=180)
+cli("generate_joint_limits_inf", "--joint-limits inf (no limit, like 0)", f"{GEN} --joint-limits=inf",
+    expect="either", keys=[flag("joint-limits", "joint_limit")], needs=GEN_NEEDS, check=finite_npy("out/mBR0.npy"))
 cli("generate_seconds_1", "--seconds 1, shorter than the 2-s seed", f"{GEN} --seconds 1", expect="either",
-    keys=["--seconds"], needs=GEN_NEEDS)
+    keys=[flag("seconds")], needs=GEN_NEEDS)
 cli("generate_seconds_1e9", "--seconds 1e9: refused for memory, at once", f"{GEN} --seconds 1e9",
     keys=[("--seconds", "seconds"), "memory"], needs=GEN_NEEDS, timeout=120, check=NO_OUT)
 cli("generate_samples_10000", "--samples 10000 of 4-s dances: refused or done in batches",
@@ -895,6 +906,7 @@ for value, keys, expect in (("", ["--formats"], "error"), ("bogus", ["bogus"], "
                             ("npy,npy", ["--formats"], "either"), ("NPY", ["NPY"], "either"),
                             ("npy,", ["--formats"], "either")):
     tag = {"": "empty", ",": "comma", "npy,": "trailing_comma", "npy,npy": "twice"}.get(value, value.replace(",", "_"))
+    keys = [flag("formats") if key == "--formats" else key for key in keys]
     cli(f"generate_formats_{tag}", f"--formats '{value}'", f"generate --checkpoint {CKPT} --music {WAV} --seconds 3 "
         f"--out {{d}}/out --formats={value}", expect=expect, keys=keys, needs=GEN_NEEDS,
         check=NO_OUT if expect == "error" else exists("out/mBR0*"))
@@ -928,7 +940,7 @@ cli("demo_music_and_clip", "--music and --clip together", f"demo --music {WAV} -
     cheap=True, needs=("aist",))
 for value in ("0", "-1", "nan", "inf", "abc"):
     cli(f"demo_seconds_{value}", f"--seconds {value}", f"demo --seconds={value} --out {{d}}/demo",
-        keys=["--seconds"], check=absent("demo"), timeout=180)
+        keys=[flag("seconds")], check=absent("demo"), timeout=180)
 cli("demo_seconds_1e9", "--seconds 1e9: refused for memory", "demo --seconds 1e9 --out {d}/demo",
     keys=[("--seconds", "seconds"), "memory"], check=absent("demo"), timeout=120)
 cli("demo_model_missing", "--model does not exist", f"{DEMO} --model {{d}}/nosuch", keys=["nosuch"],
@@ -985,12 +997,12 @@ cli("evaluate_json_unwritable", "--json in /proc", "evaluate --protocol robustda
 cli("evaluate_json_is_dir", "--json names a folder", "evaluate --protocol robustdancer --joints-fps 20 --pred "
     "{eval_pred} --gt {eval_gt} --cache-dir {d}/fcache --json {d}/adir", keys=["adir"], setup=mkdir("adir"),
     needs=EV_NEEDS)
-for flag, value in (("frames", "abc"), ("frames", "0"), ("frames", "-5"), ("seed-frames", "-1"),
+for option, value in (("frames", "abc"), ("frames", "0"), ("frames", "-5"), ("seed-frames", "-1"),
                     ("joints-fps", "0"), ("joints-fps", "-20"), ("joints-fps", "abc")):
-    cli(f"evaluate_{flag.replace('-', '_')}_{value}", f"--{flag} {value}", f"{EV_OK} --{flag}={value}",
-        keys=[f"--{flag}"], needs=EV_NEEDS, check=absent("r.json"))
+    cli(f"evaluate_{option.replace('-', '_')}_{value}", f"--{option} {value}", f"{EV_OK} --{option}={value}",
+        keys=[flag(option)], needs=EV_NEEDS, check=absent("r.json"))
 cli("evaluate_frames_too_many", "--frames 100000 of 460-frame dances", f"{EV_OK} --frames 100000",
-    expect="warn", keys=["--frames"], needs=EV_NEEDS)
+    expect="warn", keys=[flag("frames")], needs=EV_NEEDS)
 
 
 def eval_pred_with(name, array):
@@ -1036,19 +1048,20 @@ cli("longterm_no_args", "no arguments", "evaluate-longterm", keys=["--pred"], ch
 cli("longterm_pred_missing", "--pred does not exist", f"{EL} --pred {{d}}/nosuch", keys=["nosuch"], needs=EV_NEEDS)
 cli("longterm_pred_is_file", "--pred a file", f"{EL} --pred {{d}}/dance.npy", keys=["dance.npy"],
     setup=npy("dance.npy", lambda: joints(800)), needs=EV_NEEDS)
-for flag, value in (("interval", "0"), ("interval", "-3"), ("interval", "nan"), ("interval", "abc"),
+for option, value in (("interval", "0"), ("interval", "-3"), ("interval", "nan"), ("interval", "abc"),
                     ("window", "0"), ("window", "-1"), ("window", "inf")):
-    cli(f"longterm_{flag}_{value}", f"--{flag} {value}", f"{EL_OK} --{flag}={value}", keys=[f"--{flag}"],
+    cli(f"longterm_{option}_{value}", f"--{option} {value}", f"{EL_OK} --{option}={value}", keys=[flag(option)],
         needs=EV_NEEDS, check=absent("r.json", "p.png"))
 cli("longterm_window_longer_than_dances", "--window 1000 s", f"{EL_OK} --window 1000", expect="warn",
-    keys=["--window"], needs=EV_NEEDS)
+    keys=[flag("window")], needs=EV_NEEDS)
 cli("longterm_interval_tiny", "--interval 1e-6 (millions of anchors)", f"{EL_OK} --interval 1e-6", expect="either",
     keys=["--interval"], needs=EV_NEEDS, timeout=180)
 cli("longterm_plot_unwritable", "--plot in /proc", "evaluate-longterm --pred {eval_long} --gt {eval_gt} "
     "--json {d}/r.json --plot /proc/rd_misuse.png", keys=["/proc/rd_misuse.png"], needs=EV_NEEDS,
     check=absent("r.json"))
 cli("longterm_short_dances", "dances shorter than one window", f"{EL} --pred {{d}}/pred",
-    keys=[("pred", "short", "frames")], setup=lambda ctx: write_joints_dir(ctx / "pred", 3, frames=10),
+    keys=[("pred", "short", "frames", "generated dance")],
+    setup=lambda ctx: write_joints_dir(ctx / "pred", 3, frames=10),
     needs=EV_NEEDS, expect="warn")
 cli("longterm_valid", "two 40-s dances", EL_OK, expect="run", needs=EV_NEEDS, check=exists("r.json", "p.png"))
 
@@ -1090,8 +1103,9 @@ cli("import_dims_garbage", "--dims not JSON", f"{IR} {{d}}/model.npz --dims {{d}
 cli("import_out_exists", "--out an existing workdir", "import-release {d}/model.npz --out {d}/ckpt",
     keys=["ckpt"], setup=lambda ctx: (ctx.copy_fixture("ckpt", "ckpt"), np.savez(ctx / "model.npz", foo=np.zeros(3))),
     needs=("ckpt",), check=exists("ckpt/checkpoints/*"))
-cli("import_seeds_from_missing", "--seeds-from does not exist", f"{IR} {{d}}/model.npz --seeds-from {{d}}/nosuch",
-    keys=["nosuch"], setup=lambda ctx: np.savez(ctx / "model.npz", foo=np.zeros(3)), check=absent("run"))
+cli("import_seeds_from_missing", "--seeds-from does not exist (the npz is bad too: either may be named)",
+    f"{IR} {{d}}/model.npz --seeds-from {{d}}/nosuch", keys=[("nosuch", "model.npz")],
+    setup=lambda ctx: np.savez(ctx / "model.npz", foo=np.zeros(3)), check=absent("run"))
 
 # --- the Python API
 MODEL = "model = rd_jax.load_model(P['ckpt'])"
@@ -1453,7 +1467,8 @@ def run_case(case: Case, tree: pathlib.Path, fixtures: Fixtures, python: str, en
         category, reason = classify(case, result, problem)
         return {**record, "category": category, "reason": reason, "rc": result["rc"],
                 "wall_s": round(result["wall_s"], 2), "signal_sent": result["signal_sent"],
-                "stdout": result["stdout"][-3000:], "stderr": result["stderr"][-6000:],
+                "timed_out": result["timed_out"], "problem": problem, "leftovers": result["leftovers"],
+                "stray": result["stray"], "stdout": clip(result["stdout"], 4000), "stderr": clip(result["stderr"]),
                 "new_files": result["new_files"][:50], "command": [os.path.basename(command[0]), *command[1:]]}
     finally:
         if keep:
@@ -1463,6 +1478,38 @@ def run_case(case: Case, tree: pathlib.Path, fixtures: Fixtures, python: str, en
                 if path.is_dir() and not os.access(path, os.W_OK):
                     path.chmod(0o755)
             shutil.rmtree(case_dir, ignore_errors=True)
+
+
+def clip(text: str, limit: int = 20000) -> str:
+    """`text` whole, or its head and tail (a traceback's first line and the error's last)."""
+    return text if len(text) <= limit else text[:limit // 4] + "\n[...]\n" + text[-3 * limit // 4:]
+
+
+def reclassify(results: list[dict]) -> list[dict]:
+    """Outcomes stored by an earlier run, classified again by the table as it is now (its
+    keywords and expectations; the checks of outputs are not run again: their stored verdict
+    is kept). Cases no longer in the table are dropped."""
+    by_name = {case.name: case for case in CASES}
+    again = []
+    for record in results:
+        case = by_name.get(record["name"])
+        if case is None:
+            continue
+        if record.get("rc") is None and not record.get("timed_out"):  # never ran (harness)
+            again.append(record)
+            continue
+        result = {key: record.get(key) for key in ("rc", "stdout", "stderr", "timed_out", "signal_sent")}
+        result["timed_out"] = bool(result["timed_out"]) or record["category"] == "timeout"
+        result.update(leftovers=record.get("leftovers") or [], stray=record.get("stray") or [])
+        problem = record.get("problem")
+        if "problem" not in record and record["category"] == "wrong_silently" and \
+                not record["reason"].startswith("exit 0 "):  # a run stored before "problem" was
+            problem = record["reason"]
+        if case.expect in ("either", "warn") and record["rc"] != 0:
+            problem = None
+        category, reason = classify(case, result, problem)
+        again.append({**record, "expect": case.expect, "what": case.what, "category": category, "reason": reason})
+    return again
 
 
 def execute(command, cwd, env, timeout, sig: Signal | None) -> dict:
@@ -1705,7 +1752,10 @@ def report(results, out=sys.stdout) -> None:
             print(f"\n{category} ({len(chosen)}):", file=out)
             for r in chosen:
                 print(f"  {r['name']}: {r['what']}\n      why: {r['reason'][:400]}", file=out)
-                shown = first_lines(r.get("stderr", "") or r.get("stdout", ""), 3, 200)
+                text = r.get("stderr", "") or r.get("stdout", "")
+                if category == "traceback":  # where it was raised: the traceback's last lines
+                    text = "\n".join([line for line in text.splitlines() if line.strip()][-3:])
+                shown = first_lines(text, 3, 200)
                 if shown:
                     print(f"      output: {shown}", file=out)
 
@@ -1745,9 +1795,21 @@ def main(argv=None) -> int:
     parser.add_argument("--list", action="store_true", help="list the selected cases and exit")
     parser.add_argument("--compare", nargs=2, metavar=("BEFORE.json", "AFTER.json"),
                         help="counts before -> after of two runs' JSON, and what is not clean after")
+    parser.add_argument("--reclassify", type=pathlib.Path, metavar="RUN.json",
+                        help="classify a run's stored outcomes again by the table as it is now (no case is "
+                             "run; the output checks' stored verdicts are kept), report, and with --json write "
+                             "them there")
     args = parser.parse_args(argv)
     if args.compare:
         compare(*args.compare)
+        return 0
+    if args.reclassify:
+        stored = json.loads(args.reclassify.read_text())
+        stored["results"] = reclassify(stored["results"])
+        stored["counts"] = counts(stored["results"])
+        if args.json:
+            args.json.write_text(json.dumps(stored, indent=1))
+        report(stored["results"])
         return 0
     cases = select(args.only, args.cheap)
     if args.list:

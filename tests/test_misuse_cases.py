@@ -85,3 +85,12 @@ def test_cheap_cases_through_the_runner(tmp_path):
     assert {r["name"]: r["category"] for r in results} == CHEAP, [(r["name"], r["reason"]) for r in results]
     malicious = next(r for r in results if r["name"] == "convert_pkl_malicious")
     assert "in.pkl" in malicious["reason"]
+
+
+def test_stored_outcomes_are_classified_again_by_the_current_table():
+    stored = {"name": "top_no_command", "category": "cryptic", "reason": "old keywords", "rc": 2, "stdout": "",
+              "stderr": "usage: python -m rd_jax [-h] <command> ...\npython -m rd_jax: error: the following "
+                        "arguments are required: <command>\n", "timed_out": False, "signal_sent": None,
+              "problem": None, "leftovers": [], "stray": []}
+    (again,) = misuse_cases.reclassify([stored, {**stored, "name": "no_longer_a_case"}])
+    assert again["category"] == "clean_error"
