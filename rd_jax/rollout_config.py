@@ -11,6 +11,9 @@ events to count down to; `motion_exemplar` tells whoever picks the motion style 
 from __future__ import annotations
 
 import dataclasses
+import math
+
+from rd_jax.errors import ConfigError
 
 BEAT_SOURCES = ("onset", "beat_track")
 # The motion style exemplar at inference (SPEC §4): "seed", the seed clip itself (the paper's
@@ -71,25 +74,26 @@ class RolloutConfig:
 
     def __post_init__(self):
         if self.beat_source not in BEAT_SOURCES:
-            raise ValueError(f"beat_source must be one of {BEAT_SOURCES}, got {self.beat_source!r}")
+            raise ConfigError(f"beat_source must be one of {BEAT_SOURCES}, got {self.beat_source!r}")
         if self.motion_exemplar not in MOTION_EXEMPLARS:
-            raise ValueError(f"motion_exemplar must be one of {MOTION_EXEMPLARS}, got {self.motion_exemplar!r}")
+            raise ConfigError(f"motion_exemplar must be one of {MOTION_EXEMPLARS}, got {self.motion_exemplar!r}")
+        # written so that NaN fails every test
         if not 0.0 <= self.sampling_dropout < 1.0:
-            raise ValueError(f"sampling_dropout must be in [0, 1), got {self.sampling_dropout}")
-        if self.latent_hold_frames < 1:
-            raise ValueError(f"latent_hold_frames must be at least 1, got {self.latent_hold_frames}")
-        if self.latent_candidates < 1:
-            raise ValueError(f"latent_candidates must be at least 1, got {self.latent_candidates}")
-        if self.joint_limit_sigmas < 0:
-            raise ValueError(f"joint_limit_sigmas must be at least 0, got {self.joint_limit_sigmas}")
+            raise ConfigError(f"sampling_dropout must be in [0, 1), got {self.sampling_dropout}")
+        if not self.latent_hold_frames >= 1:
+            raise ConfigError(f"latent_hold_frames must be at least 1, got {self.latent_hold_frames}")
+        if not self.latent_candidates >= 1:
+            raise ConfigError(f"latent_candidates must be at least 1, got {self.latent_candidates}")
+        if not 0 <= self.joint_limit_sigmas < math.inf:
+            raise ConfigError(f"joint_limit_sigmas must be in [0, inf), got {self.joint_limit_sigmas}")
         if not 0.0 <= self.upright_deg < 180.0:
-            raise ValueError(f"upright_deg must be in [0, 180), got {self.upright_deg}")
+            raise ConfigError(f"upright_deg must be in [0, 180), got {self.upright_deg}")
 
     def check_model(self, model) -> None:
-        """ValueError when these settings cannot roll out `model` (a ModelConfig; the rollout,
+        """ConfigError when these settings cannot roll out `model` (a ModelConfig; the rollout,
         the CLI and a training config all ask here)."""
         if self.latent_candidates > 1 and not model.latent_dim:
-            raise ValueError(f"latent_candidates={self.latent_candidates} needs a model with a latent: it chooses "
+            raise ConfigError(f"latent_candidates={self.latent_candidates} needs a model with a latent: it chooses "
                              "among latent draws, so it needs model.latent_dim > 0; set "
                              "rollout.latent_candidates=1 for a model without one")
 

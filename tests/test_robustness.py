@@ -2,6 +2,7 @@
 31.3, 31.4): each is now one line naming the file or flag and what is wrong, exit status 2
 (130 for Ctrl-C, 143 for SIGTERM), nothing left behind."""
 import json
+import re
 import os
 import shutil
 import signal
@@ -452,3 +453,85 @@ def test_the_demo_prints_beat_align_with_its_baseline_and_tempo(tiny_checkpoint,
     report = scoring.beat_align_with_baseline(protocol, joints, beats)
     assert (score, shifted) == (round(report.score, 3), round(report.shifted, 3))
     assert tempo == round(report.tempo_bpm, 1)
+
+
+# --- issue 31's table rerun: what it still found ---------------------------------------------------
+
+@pytest.mark.parametrize("field, value, message", [
+    ("joint_limit_sigmas", float("nan"), "joint_limit_sigmas must be in [0, inf), got nan"),
+    ("joint_limit_sigmas", float("inf"), "joint_limit_sigmas must be in [0, inf), got inf"),
+    ("upright_deg", float("nan"), "upright_deg must be in [0, 180)"),
+    ("sampling_dropout", float("nan"), "sampling_dropout must be in [0, 1)"),
+    ("beat_source", "bogus", "beat_source must be one of"),
+    ("latent_candidates", 0, "latent_candidates must be at least 1"),
+])
+def test_rollout_settings_that_cannot_be_meant_are_user_errors(field, value, message):
+    from rd_jax.errors import ConfigError
+    from rd_jax.rollout_config import RolloutConfig
+    with pytest.raises(ConfigError, match=re.escape(message)) as raised:
+        RolloutConfig(**{field: value})
+    assert isinstance(raised.value, UserError) and isinstance(raised.value, ValueError)
+
+
+def test_an_unknown_protocol_is_a_user_error():
+    with pytest.raises(UserError, match="unknown protocol 'bogus'; choose one of"):
+        protocols.get_protocol("bogus")
+
+
+@pytest.mark.parametrize("interval, window, message", [
+    (float("nan"), 1.0, "--interval must be a finite number of seconds"),
+    (1e-6, 1.0, "--interval must be a finite number of seconds of at least one frame"),
+    (3.0, float("inf"), "--window must be a finite number of seconds"),
+    (3.0, 0.1, "--window must be a finite number of seconds of at least 3 frames"),
+])
+def test_longterm_anchors_that_cannot_be_meant_are_refused(interval, window, message):
+    from rd_jax.evaluation import longterm
+    with pytest.raises(UserError, match=re.escape(message)):
+        longterm.longterm_curve([], [], protocols.get_protocol("robustdancer"), interval, window)
+
+
+@pytest.mark.parametrize("workers, threshold, message", [
+    (0, 0.6, "workers must be a whole number of processes, at least 1, got 0"),
+    (-1, 0.6, "workers must be a whole number of processes, at least 1, got -1"),
+    (1, -1.0, "contact threshold must be a speed in m/s above 0 and finite, got -1.0"),
+    (1, 0.0, "contact threshold must be a speed in m/s above 0 and finite, got 0.0"),
+    (1, float("nan"), "contact threshold must be a speed in m/s above 0 and finite, got nan"),
+    (1, float("inf"), "contact threshold must be a speed in m/s above 0 and finite, got inf"),
+])
+def test_preprocess_refuses_impossible_workers_and_thresholds(aist_tree, tmp_path, capsys, workers, threshold,
+                                                              message):
+    status, _, err = run(capsys, "preprocess", "--aist", aist_tree.aist_dir, "--music", aist_tree.music_dir,
+                         "--out", tmp_path / "cache", "--workers", workers, "--contact-threshold", threshold)
+    assert status == 2 and error_lines(err) == [f"error: {message}"]
+    assert not (tmp_path / "cache").exists()
+
+
+@pytest.mark.parametrize("where", ["file", "proc"])
+def test_an_output_path_the_system_refuses_is_one_line(tmp_path, capsys, where):
+    """`synthdance --out` a file or under /proc: the system's refusal as one line, no traceback."""
+    target = tmp_path / "a_file" if where == "file" else pathlib_path("/proc/rd_jax_no_such_dir")
+    if where == "file":
+        target.write_text("not a folder")
+    status, _, err = run(capsys, "synthdance", "--out", target / "world" if where == "file" else target,
+                         "--styles", 2, "--minutes", 2.5)
+    assert status == 2 and "Traceback" not in err
+    assert len(error_lines(err)) == 1 and error_lines(err)[0].startswith("error: ") and str(target) in err
+
+
+def test_a_damaged_style_model_is_one_line(tmp_path):
+    damaged = tmp_path / "style.npz"
+    damaged.write_bytes(b"PK\x03\x04 not really a zip")
+    with pytest.raises(UserError, match="not a style classifier"):
+        scoring._style_classifier(str(damaged), [], None)
+
+
+def test_the_memory_plan_respects_the_address_space_limit():
+    """A process under `ulimit -v` is killed at its limit however much the machine has free:
+    the planner counts only what the limit leaves."""
+    code = ("import resource; from rd_jax.generation import planning; "
+            "print(planning.available_memory()[0]); "
+            "resource.setrlimit(resource.RLIMIT_AS, (8 * 2**30, resource.RLIM_INFINITY)); "
+            "print(planning.available_memory()[0])")
+    lines = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    free, limited = map(float, lines)
+    assert limited < min(free, 8 * 2**30)

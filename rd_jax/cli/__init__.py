@@ -152,6 +152,11 @@ def main(argv=None) -> int:
         if isinstance(error, CheckpointError):
             _UNFINISHED_READS.set()
         return 2
+    except OSError as error:  # a path the system refuses (unwritable, a file where a folder goes): one line
+        if error.filename is None:
+            raise
+        print(f"error: {error.filename}: {error.strerror or error}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: files being written are discarded (rd_jax.data.files)
         pass  # reported below, after the interrupted work (and its progress bars) is let go
     terminated = _TERMINATED.is_set()

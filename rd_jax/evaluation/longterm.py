@@ -8,6 +8,8 @@ motion is read. Writes the numbers as JSON and a PNG plot.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from rd_jax.data import files
@@ -43,10 +45,12 @@ def window_kinetic_features(joints, windows, protocol) -> dict:
 
 def longterm_curve(pred_files, gt_files, protocol, interval_s, window_s) -> dict:
     """FID_k per anchor. Anchors with fewer than 2 generated windows get FID_k None."""
-    if window_s * protocol.fps < 3:
-        raise UserError(f"--window {window_s:g} s is under 3 frames at {protocol.fps} fps")
-    if interval_s <= 0:
-        raise UserError(f"--interval must be positive, got {interval_s:g}")
+    if not math.isfinite(window_s) or window_s * protocol.fps < 3:
+        raise UserError(f"--window must be a finite number of seconds of at least 3 frames at {protocol.fps} fps, "
+                        f"got {window_s:g}")
+    if not math.isfinite(interval_s) or interval_s * protocol.fps < 1:
+        raise UserError(f"--interval must be a finite number of seconds of at least one frame at {protocol.fps} fps "
+                        f"({1 / protocol.fps:g} s), got {interval_s:g}")
     gt_windows = []
     for path in progress_bar(gt_files, desc="ground truth", unit="file"):
         joints = inputs.load_joints(path, protocol.fps)

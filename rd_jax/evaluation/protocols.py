@@ -10,7 +10,7 @@ import dataclasses
 
 import numpy as np
 
-from rd_jax.errors import plural
+from rd_jax.errors import ConfigError, plural
 from rd_jax.evaluation import features
 
 BEAT_DIRECTIONS = ("motion", "music")
@@ -103,7 +103,7 @@ PROTOCOLS = {
 
 def get_protocol(name: str) -> Protocol:
     if name not in PROTOCOLS:
-        raise ValueError(f"unknown protocol {name!r}; choose one of {', '.join(PROTOCOLS)}")
+        raise ConfigError(f"unknown protocol {name!r}; choose one of {', '.join(PROTOCOLS)}")
     return PROTOCOLS[name]
 
 

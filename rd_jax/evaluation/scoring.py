@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import pathlib
 import warnings
+import zipfile
 from typing import NamedTuple
 
 import numpy as np
@@ -195,7 +196,7 @@ def _style_classifier(style_model, gt_files, gt_style_features):
     if style_model and pathlib.Path(style_model).is_file():
         try:
             return metrics.StyleClassifier.load(style_model), "loaded"
-        except (OSError, ValueError, KeyError) as error:
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as error:  # a damaged npz is a BadZipFile
             raise UserError(f"{style_model}: not a style classifier ({error})") from None
     labels = [inputs.genre_of(path) for path in gt_files]
     try:

@@ -290,6 +290,7 @@ def available_memory() -> tuple[int, int | None]:
         pass
     if host is None:
         host = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+    host = min(host, _address_space_left())
     import jax
 
     device = jax.devices()[0]
@@ -298,6 +299,25 @@ def available_memory() -> tuple[int, int | None]:
     stats = device.memory_stats() or {}
     limit = stats.get("bytes_limit")
     return host, None if limit is None else int(limit - stats.get("bytes_in_use", 0))
+
+
+def _address_space_left() -> float:
+    """Bytes this process may still map under its address-space limit (ulimit -v; inf when it
+    has none): a limited process is killed by it long before the machine runs out."""
+    import resource
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    if soft == resource.RLIM_INFINITY:
+        return float("inf")
+    in_use = 0
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmSize:"):
+                    in_use = int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return max(0, soft - in_use)
 
 
 def _size(count: float) -> str:

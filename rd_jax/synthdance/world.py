@@ -335,8 +335,11 @@ def write_world(out_dir, num_styles: int = 4, minutes_per_style: float = 2.5, se
     problem = size_warning(plan, minutes_per_style)
     if problem is not None:
         warnings.warn(problem)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = pathlib.Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+        staging = pathlib.Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    except OSError as error:  # the world is staged beside its place: say where it cannot go
+        raise DataError(f"{out_dir}: cannot write a world there ({error.strerror or error})") from None
     try:
         _write_into(staging, plan, progress)
         if out_dir.exists():
