@@ -32,7 +32,7 @@ from rd_jax.export.motion_files import check_motion_array, read_motion
 from rd_jax.generation import inputs, planning, rollout
 from rd_jax.generation.planning import Music
 from rd_jax.model import ModelConfig, RobustDancer
-from rd_jax.rollout_config import RolloutConfig
+from rd_jax.rollout_config import BEAT_SOURCES, RolloutConfig
 from rd_jax.training.config import field_defaults, grouped_dict
 
 SEED_EXTENSIONS = (".npy", ".pkl", ".bvh")
@@ -210,6 +210,8 @@ def _rollout_settings(model: Model, rollout_config, beats) -> RolloutConfig:
         _expect(rollout_config, RolloutConfig, "rollout_config", "a RolloutConfig or None")
     settings = model.rollout if rollout_config is None else rollout_config
     if beats is not None:
+        if beats not in BEAT_SOURCES:
+            raise ArgumentError(f"beats must be one of {', '.join(map(repr, BEAT_SOURCES))} or None, got {beats!r}")
         settings = dataclasses.replace(settings, beat_source=beats)
     beats = settings.beat_source
     check_beat_source(beats)

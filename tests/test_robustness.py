@@ -493,10 +493,10 @@ def test_longterm_anchors_that_cannot_be_meant_are_refused(interval, window, mes
 @pytest.mark.parametrize("workers, threshold, message", [
     (0, 0.6, "workers must be a whole number of processes, at least 1, got 0"),
     (-1, 0.6, "workers must be a whole number of processes, at least 1, got -1"),
-    (1, -1.0, "contact threshold must be a speed in m/s above 0 and finite, got -1.0"),
-    (1, 0.0, "contact threshold must be a speed in m/s above 0 and finite, got 0.0"),
-    (1, float("nan"), "contact threshold must be a speed in m/s above 0 and finite, got nan"),
-    (1, float("inf"), "contact threshold must be a speed in m/s above 0 and finite, got inf"),
+    (1, -1.0, "contact threshold (--contact-threshold, contact_threshold_m_s) must be a speed in m/s above 0 and finite, got -1.0"),
+    (1, 0.0, "contact threshold (--contact-threshold, contact_threshold_m_s) must be a speed in m/s above 0 and finite, got 0.0"),
+    (1, float("nan"), "contact threshold (--contact-threshold, contact_threshold_m_s) must be a speed in m/s above 0 and finite, got nan"),
+    (1, float("inf"), "contact threshold (--contact-threshold, contact_threshold_m_s) must be a speed in m/s above 0 and finite, got inf"),
 ])
 def test_preprocess_refuses_impossible_workers_and_thresholds(aist_tree, tmp_path, capsys, workers, threshold,
                                                               message):
@@ -535,3 +535,21 @@ def test_the_memory_plan_respects_the_address_space_limit():
     lines = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     free, limited = map(float, lines)
     assert limited < min(free, 8 * 2**30)
+
+
+def test_an_output_file_the_system_refuses_names_that_file(tmp_path):
+    """The atomic writer's temporary is refused (a folder under /proc cannot hold it): the
+    error names the file asked for, not the temporary."""
+    target = pathlib_path("/proc/rd_jax_no_such_output.json")
+    with pytest.raises(UserError, match=re.escape(f"{target}: cannot be written")):
+        files.atomic_write_json(target, {"a": 1})
+    with pytest.raises(OSError):  # an error about another file is not renamed
+        with files.atomic_path(tmp_path / "out.txt"):
+            open(tmp_path / "missing" / "other.txt")
+
+
+def test_generate_names_the_beats_argument(tiny_checkpoint, tmp_path):
+    from rd_jax import api
+    from rd_jax.errors import ArgumentError
+    with pytest.raises(ArgumentError, match=r"beats must be one of 'onset', 'beat_track' or None, got 'bogus'"):
+        api._rollout_settings(api.load_model(tiny_checkpoint), None, "bogus")

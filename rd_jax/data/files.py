@@ -77,6 +77,10 @@ def atomic_path(path, keep_suffix: bool = False):
     try:
         yield temporary
         temporary.replace(path)
+    except OSError as error:  # the system refused the temporary: name the file the user asked for
+        if error.filename is None or pathlib.Path(error.filename) != temporary:
+            raise
+        raise UserError(f"{path}: cannot be written ({error.strerror or error})") from None
     finally:
         temporary.unlink(missing_ok=True)
 

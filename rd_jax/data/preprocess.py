@@ -94,7 +94,8 @@ def preprocess(aist_dir, music_dir, out_dir, *, workers: int = 1, beat_source: s
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise DataError(f"workers must be a whole number of processes, at least 1, got {workers!r}")
     if not 0 < contact_threshold_m_s < float("inf"):  # NaN fails too
-        raise DataError(f"contact threshold must be a speed in m/s above 0 and finite, got {contact_threshold_m_s!r}")
+        raise DataError(f"contact threshold (--contact-threshold, contact_threshold_m_s) must be a speed in m/s above 0 "
+                        f"and finite, got {contact_threshold_m_s!r}")
     if not music_dir.is_dir():
         raise DataError(f"{music_dir}: music directory not found")
     motion_files = aist.list_motion_files(aist_dir)
