@@ -178,16 +178,10 @@ def check_audio_path(path) -> pathlib.Path:
     return path
 
 
-def load_audio(path, min_duration_s: float = MIN_DURATION_S, max_seconds: float | None = None):
-    """Read any file librosa/soundfile can decode (wav, flac, ogg, mp3; any rate, mono or
-    stereo) as mono float32 at MUSIC_SR, only its first `max_seconds` when given. Returns
-    (samples (N,), MUSIC_SR).
-
-    Raises DataError naming the file when it is missing (or a directory), unreadable, empty,
-    non-finite, silent (peak below -80 dBFS) or shorter than `min_duration_s`.
-    """
-    librosa = import_librosa()
-
+def _decoded_mono(path, max_seconds: float | None):
+    """(mono float samples (N,), the file's own rate) of the audio file at `path` (its first
+    `max_seconds` when given); DataError naming the file when it is missing, a directory,
+    undecodable, empty, cut short of its header's length, or not finite."""
     path = check_audio_path(path)
     try:
         samples, native_sr = _decode(path, max_seconds)
@@ -200,7 +194,20 @@ def load_audio(path, min_duration_s: float = MIN_DURATION_S, max_seconds: float 
         raise DataError(f"{path}: cannot decode audio: {cut_short}")
     if not np.all(np.isfinite(samples)):
         raise DataError(f"{path}: audio contains NaN/inf samples")
-    samples = librosa.to_mono(samples)
+    return import_librosa().to_mono(samples), native_sr
+
+
+def load_audio(path, min_duration_s: float = MIN_DURATION_S, max_seconds: float | None = None):
+    """Read any file librosa/soundfile can decode (wav, flac, ogg, mp3; any rate, mono or
+    stereo) as mono float32 at MUSIC_SR, only its first `max_seconds` when given. Returns
+    (samples (N,), MUSIC_SR).
+
+    Raises DataError naming the file when it is missing (or a directory), unreadable, empty,
+    non-finite, silent (peak below -80 dBFS) or shorter than `min_duration_s`.
+    """
+    librosa = import_librosa()
+
+    samples, native_sr = _decoded_mono(path, max_seconds)
     sr = MUSIC_SR
     if native_sr != MUSIC_SR:
         samples = librosa.resample(samples, orig_sr=native_sr, target_sr=MUSIC_SR)
@@ -290,20 +297,12 @@ def librosa_default_beats(path, fps: float = motion.FPS, max_seconds: float | No
     placed at round(t * fps) -> int64 frame indices at `fps`, ascending and unique. Only the
     first `max_seconds` when given.
 
-    Raises DataError naming the file when it is missing, undecodable, empty or non-finite.
+    Raises DataError naming the file when it is missing, undecodable, empty, cut short or
+    non-finite.
     """
     librosa = import_librosa()
 
-    path = check_audio_path(path)
-    try:
-        samples, native_sr = _decode(path, max_seconds)
-    except Exception:  # soundfile / audioread raise assorted types, often with no message
-        raise DataError(f"{path}: cannot decode audio: {_undecodable_reason(path)}") from None
-    if samples.size == 0:
-        raise DataError(f"{path}: audio is empty (0 samples)")
-    if not np.all(np.isfinite(samples)):
-        raise DataError(f"{path}: audio contains NaN/inf samples")
-    samples = librosa.to_mono(samples)
+    samples, native_sr = _decoded_mono(path, max_seconds)
     if native_sr != LIBROSA_DEFAULT_SR:  # librosa.load's own resampling (its default res_type)
         samples = librosa.resample(samples, orig_sr=native_sr, target_sr=LIBROSA_DEFAULT_SR)
     _, frames = librosa.beat.beat_track(y=samples, sr=LIBROSA_DEFAULT_SR)

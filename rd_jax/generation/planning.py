@@ -280,14 +280,7 @@ def buffer_frames(num_frames: int, window: int) -> int:
 
 def available_memory() -> tuple[int, int | None]:
     """(host bytes available, accelerator bytes free or None when the rollout runs on the host)."""
-    host = None
-    try:
-        with open("/proc/meminfo") as meminfo:
-            for line in meminfo:
-                if line.startswith("MemAvailable:"):
-                    host = int(line.split()[1]) * 1024
-    except OSError:
-        pass
+    host = _proc_kilobytes("/proc/meminfo", "MemAvailable:")
     if host is None:
         host = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
     host = min(host, _address_space_left())
@@ -309,15 +302,19 @@ def _address_space_left() -> float:
     soft, _ = resource.getrlimit(resource.RLIMIT_AS)
     if soft == resource.RLIM_INFINITY:
         return float("inf")
-    in_use = 0
+    return max(0, soft - (_proc_kilobytes("/proc/self/status", "VmSize:") or 0))
+
+
+def _proc_kilobytes(path: str, key: str) -> int | None:
+    """Bytes of the `key` line ("Name:  N kB") of a /proc file, None when it has none (or no /proc)."""
     try:
-        with open("/proc/self/status") as status:
-            for line in status:
-                if line.startswith("VmSize:"):
-                    in_use = int(line.split()[1]) * 1024
+        with open(path) as lines:
+            for line in lines:
+                if line.startswith(key):
+                    return int(line.split()[1]) * 1024
     except OSError:
         pass
-    return max(0, soft - in_use)
+    return None
 
 
 def _size(count: float) -> str:
