@@ -202,6 +202,8 @@ def song(path, seconds=8.0, bpm=100.0, **kwargs):
     return write_wav(path, click_track(bpm, seconds), **kwargs)
 
 
+# The harness imports no rd_jax (rd_jax.skeleton has the same Rodrigues, tests/aist_fixture.py the
+# same beat-resting motion): its fixtures are the same bytes whichever tree it tests, old or new.
 def axis_angle_to_matrix(vectors: np.ndarray) -> np.ndarray:
     """(..., 3) axis-angle -> (..., 3, 3) rotation matrices (Rodrigues)."""
     angle = np.linalg.norm(vectors, axis=-1, keepdims=True)

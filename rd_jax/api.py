@@ -24,7 +24,6 @@ import numpy as np
 from rd_jax import motion, workdir as workdir_lib
 from rd_jax.bundled import BUNDLED_MODEL
 from rd_jax.data import labels, seeds
-from rd_jax.data.music import check_beat_source
 from rd_jax.errors import ArgumentError, UserError
 from rd_jax.evaluation import inputs as evaluation_inputs, protocols, scoring
 from rd_jax.export import FORMATS, check_output_directory, output_paths, write_outputs
@@ -213,9 +212,7 @@ def _rollout_settings(model: Model, rollout_config, beats) -> RolloutConfig:
         if beats not in BEAT_SOURCES:
             raise ArgumentError(f"beats must be one of {', '.join(map(repr, BEAT_SOURCES))} or None, got {beats!r}")
         settings = dataclasses.replace(settings, beat_source=beats)
-    beats = settings.beat_source
-    check_beat_source(beats)
-    return settings
+    return settings  # a RolloutConfig checks its own beat source
 
 
 def _dances(plan: planning.Plan, generated: np.ndarray) -> Dances:

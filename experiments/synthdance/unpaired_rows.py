@@ -29,6 +29,7 @@ class RunPaths(common.Paths):
     def __init__(self, work, run: pathlib.Path, name: str):
         super().__init__(work)
         self.run, self.name = pathlib.Path(run).absolute(), name
+        self.eval = self.work / name / "eval"  # its evaluate JSONs apart from run_all's; the classifier shared
 
     def train(self, model: str) -> pathlib.Path:
         return self.run if model == "unpaired" else super().train(model)
@@ -45,8 +46,6 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     settings = common.Settings()
     paths = RunPaths(args.work, args.run, args.name)
-    paths.eval = args.work / args.name / "eval"  # its evaluate JSONs apart from run_all's
-    paths.style_model = args.work / "eval" / "style_classifier.npz"
     run_all.prepare(paths, settings)
     rows = run_all.ground_truth_rows(paths) + run_all.model_rows(paths, settings, ("unpaired",))
     common.generate(paths, settings, "unpaired", long=True)

@@ -17,6 +17,7 @@ import math
 import numbers
 import os
 import pathlib
+import resource
 import warnings
 from typing import NamedTuple
 
@@ -297,8 +298,6 @@ def available_memory() -> tuple[int, int | None]:
 def _address_space_left() -> float:
     """Bytes this process may still map under its address-space limit (ulimit -v; inf when it
     has none): a limited process is killed by it long before the machine runs out."""
-    import resource
-
     soft, _ = resource.getrlimit(resource.RLIMIT_AS)
     if soft == resource.RLIM_INFINITY:
         return float("inf")
