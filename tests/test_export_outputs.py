@@ -49,6 +49,23 @@ def test_every_format_describes_the_same_motion(tmp_path):
     assert paths["mp4"].stat().st_size > 1000
 
 
+def test_a_failing_mp4_leaves_the_other_formats_complete(tmp_path):
+    """The other formats are written beside the mp4 (by a second thread): when its encoder
+    fails on music it cannot decode, they are still complete and the same as written alone,
+    and no mp4 is left."""
+    frames = random_frames(np.random.default_rng(4), 30, contacts=True)
+    bogus = tmp_path / "bogus.wav"
+    bogus.write_bytes(b"not audio at all" * 10)
+    with pytest.raises(ExportError, match="ffmpeg failed.*bogus.wav"):
+        write_outputs(frames, tmp_path / "with" / "dance", music_path=bogus, progress=False)
+    alone = write_outputs(frames, tmp_path / "alone" / "dance", formats=[f for f in FORMATS if f != "mp4"],
+                          progress=False)
+    written = sorted(p.name for p in (tmp_path / "with").iterdir())
+    assert written == sorted(p.name for p in alone.values())
+    for path in alone.values():
+        assert (tmp_path / "with" / path.name).read_bytes() == path.read_bytes(), path.name
+
+
 def test_predicted_rotations_are_projected_once_for_all_formats(tmp_path):
     """Slightly non-orthonormal blocks (as a network predicts them) give rigid, consistent files."""
     frames = random_frames(np.random.default_rng(2), 6).astype(np.float64)

@@ -378,6 +378,9 @@ def test_style_data_measures_of_a_hand_made_cache():
     assert result["PO"]["body_speed_median_m_s"] == pytest.approx(speed, rel=1e-4)
     assert result["PO"]["pose_spread_median_m"] == pytest.approx(spread, rel=1e-4)
     assert result["HO"]["body_speed_median_m_s"] == pytest.approx(0.0, abs=1e-5)
+    # a still body's coherence is 0, a steady spin's the cosine of the turn between frames
+    assert result["BR"]["velocity_coherence_median"] == pytest.approx(np.cos(step) / 2, rel=1e-3)
+    assert result["PO"]["velocity_coherence_median"] == pytest.approx(np.cos(step), rel=1e-3)
     train = long_dance.style_data_measures(dataset, splits=["train"])
     assert list(train) == ["BR"]  # HO's train dance is too short, its other one and PO's are not train
 
@@ -406,7 +409,8 @@ def test_data_measures_of_a_cache_round_trip_through_their_json(aist_cache, tmp_
         long_dance.read_data_measures(tmp_path / "bad.json")
 
 
-BR_DATA = {"dances": 8, "torso_tilt_median_max_deg": 5.8, "body_speed_median_m_s": 0.47, "pose_spread_median_m": 0.081}
+BR_DATA = {"dances": 8, "torso_tilt_median_max_deg": 5.8, "body_speed_median_m_s": 0.47, "pose_spread_median_m": 0.081,
+           "velocity_coherence_median": 0.91}
 
 
 def healthy_measures(**changes) -> dict:
@@ -454,7 +458,7 @@ def test_robust_targets_on_hand_made_measures():
 
 def test_side_by_side_table_marks_each_target():
     defaults = healthy_measures(window_s=20.0, beat_tempo_mean_bpm=137.0, librosa_tempo_mean_bpm=106.0,
-                                tempi_agree=False)
+                                tempi_agree=False, velocity_coherence=-0.35)
     off = healthy_measures(window_s=20.0, travel_max_m=93.0, floor_drift_m=3.9, torso_tilt_median_deg=31.0)
     result = long_dance.robust_passes(defaults, BR_DATA, off)
     table = long_dance.format_side_by_side("song.wav (BR)", defaults, off, "BR", BR_DATA, result)
@@ -467,6 +471,7 @@ def test_side_by_side_table_marks_each_target():
     assert "3.90 FAIL" in row["floor drift (m)"]
     assert "0.081" in row["pose spread (m)"] and "= 0.065" in row["pose spread (m)"]
     assert "137/106" in row["tempo protocol/librosa"]
+    assert "-0.35" in row["velocity coherence"] and "0.91" in row["velocity coherence"] and "FAIL" not in row["velocity coherence"]
     assert "fails all_off_travel, all_off_floor" in table
     assert "tempi differ by more than 5%" in table
     no_data = long_dance.format_side_by_side("x", defaults, None, "BR", None, long_dance.robust_passes(defaults))

@@ -163,3 +163,142 @@ def test_train_config_takes_statistics_from_the_cache_only_when_asked():
     differences = workdir.config_differences(filled.to_dict(), other.to_dict())
     assert len(differences) == 1
     assert differences[0].startswith("model.extensions.music_mean: [") and len(differences[0]) < 170
+
+
+def _turned_about_vertical(frames, angle):
+    """Frames turned by `angle` about the world's vertical axis through the origin, by hand."""
+    c, s = np.cos(angle), np.sin(angle)
+    turn = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]], np.float32)
+    out = np.array(frames, np.float32, copy=True)
+    out[..., 0:3] = frames[..., 0:3] @ turn.T
+    out[..., 3:12] = (turn @ frames[..., 3:12].reshape(frames.shape[:-1] + (3, 3))).reshape(frames.shape[:-1] + (9,))
+    return out
+
+
+def _random_rotations(rng, shape):
+    q = rng.normal(size=shape + (4,))
+    w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
+    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+                     2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+                     2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1).astype(np.float32)
+
+
+def _rigid_inputs(config, seed=5):
+    """random_inputs whose 24 rotation blocks are rotations (the heading tests' frames)."""
+    rng = np.random.default_rng(seed)
+    inputs = random_inputs(rng, config)
+    for name in ("motion_window", "motion_exemplar", "history"):
+        inputs[name][..., 3:219] = _random_rotations(rng, inputs[name].shape[:-1] + (24,)).reshape(
+            inputs[name].shape[:-1] + (216,))
+    return inputs
+
+
+@pytest.mark.parametrize("absolute_outputs", ["none", "root", "pose"])
+def test_heading_frame_model_turns_its_prediction_with_its_inputs(absolute_outputs):
+    """Every input turned by the same angle about the vertical (and moved on the floor): the
+    prediction turns and moves with it, the music style is unchanged; without the heading frame
+    the turn changes the prediction."""
+    config = small_config(root_xz_relative=True, velocity_input=True, heading_frame=True,
+                          absolute_outputs=absolute_outputs, **STATS)
+    model = RobustDancer(config)
+    inputs = _rigid_inputs(config)
+    params = random_params(model, inputs, seed=7)
+    turned = dict(inputs)
+    for name in ("motion_window", "motion_exemplar", "history"):
+        turned[name] = _turned_about_vertical(inputs[name], 2.1)
+        turned[name][..., [0, 2]] += np.float32([1.5, -4.0])
+    base, moved = call(model, params, inputs), call(model, params, turned)
+    expected = _turned_about_vertical(np.asarray(base["prediction"]), 2.1)
+    expected[..., [0, 2]] += np.float32([1.5, -4.0])
+    np.testing.assert_allclose(moved["prediction"], expected, atol=2e-4)
+    np.testing.assert_allclose(moved["music_style"], base["music_style"], atol=1e-5)
+    plain = RobustDancer(config.replace(heading_frame=False, absolute_outputs="none"))
+    expected_plain = _turned_about_vertical(np.asarray(call(plain, params, inputs)["prediction"]), 2.1)
+    expected_plain[..., [0, 2]] += np.float32([1.5, -4.0])
+    assert np.abs(call(plain, params, turned)["prediction"] - expected_plain).max() > 1e-2
+
+
+@pytest.mark.parametrize("absolute_outputs", ["none", "root", "pose"])
+def test_absolute_outputs_state_the_mean_pose_from_a_zero_head(absolute_outputs):
+    """A zero head (a fresh model's) predicts, at the last frame's place and heading: with
+    "none" the last frame itself; with "root" the mean height and contacts, an upright root
+    and the last frame's joint rotations; with "pose" the mean joint rotations too."""
+    config = small_config(root_xz_relative=True, heading_frame=True, absolute_outputs=absolute_outputs, **STATS)
+    model = RobustDancer(config)
+    inputs = _rigid_inputs(config)
+    params = random_params(model, inputs, seed=7)
+    head = params["params"]["generator"]["head"]
+    params["params"]["generator"]["head"] = jax.tree.map(np.zeros_like, head)
+    predicted = np.asarray(call(model, params, inputs)["prediction"])
+    last = inputs["motion_window"][:, -1:]
+    chex.assert_shape(predicted, (2, 7, 221))
+    np.testing.assert_allclose(predicted[..., [0, 2]], np.broadcast_to(last[..., [0, 2]], (2, 7, 2)), atol=1e-5)
+    if absolute_outputs == "none":
+        np.testing.assert_allclose(predicted, np.broadcast_to(last, predicted.shape), atol=1e-5)
+        return
+    cos, sin = (np.asarray(v) for v in conditioning.heading(last[:, 0]))
+    facing = np.zeros((2, 1, 221), np.float32)
+    facing[..., 3:12] = np.eye(3, dtype=np.float32).reshape(9)  # an upright root, turned to the last heading
+    for b in range(2):
+        facing[b] = _turned_about_vertical(facing[b], np.arctan2(sin[b], cos[b]))
+    np.testing.assert_allclose(predicted[..., 3:12], np.broadcast_to(facing[..., 3:12], (2, 7, 9)), atol=1e-5)
+    np.testing.assert_allclose(predicted[..., 1], np.full((2, 7), MOTION_MEAN[1]), atol=1e-5)
+    np.testing.assert_allclose(predicted[..., 219:], np.broadcast_to(MOTION_MEAN[219:], (2, 7, 2)), atol=1e-5)
+    joints = MOTION_MEAN[12:219] if absolute_outputs == "pose" else last[..., 12:219]
+    np.testing.assert_allclose(predicted[..., 12:219], np.broadcast_to(joints, (2, 7, 207)), atol=1e-5)
+
+
+def test_heading_is_the_nearest_turn_about_the_vertical_and_safe_upside_down():
+    rng = np.random.default_rng(1)
+    frames = np.zeros((5, 221), np.float32)
+    frames[:, 3:12] = _random_rotations(rng, (5,))
+    angles = np.float32([0.3, -2.0, 3.0, 1.0, -0.5])
+    turned = np.stack([_turned_about_vertical(frames[i], angles[i]) for i in range(5)])
+    (c0, s0), (c1, s1) = conditioning.heading(frames), conditioning.heading(turned)
+    np.testing.assert_allclose(np.angle((np.asarray(c1) + 1j * np.asarray(s1)) / (np.asarray(c0) + 1j * np.asarray(s0))),
+                               angles, atol=1e-5)
+    # in the heading frame of each frame, its root faces +z: heading 0
+    c, s = conditioning.heading(conditioning.turn(turned, c1, -s1))
+    np.testing.assert_allclose(np.asarray(c), 1.0, atol=1e-5)
+    upside_down = np.zeros((1, 221), np.float32)
+    upside_down[:, 3:12] = np.diag([-1.0, -1.0, 1.0]).reshape(9)  # half a turn about z
+    grad = jax.grad(lambda f: conditioning.turn(f, *conditioning.heading(f)).sum())(upside_down)
+    assert np.isfinite(np.asarray(grad)).all()
+    assert [float(v[0]) for v in conditioning.heading(upside_down)] == [1.0, 0.0]
+
+
+def test_heading_options_are_checked():
+    with pytest.raises(ValueError, match="heading_frame .* needs root_xz_relative"):
+        small_config(heading_frame=True)
+    with pytest.raises(ValueError, match="absolute_outputs='pose' .* needs heading_frame"):
+        small_config(root_xz_relative=True, absolute_outputs="pose")
+    with pytest.raises(ValueError, match="absolute_outputs must be one of"):
+        small_config(root_xz_relative=True, heading_frame=True, absolute_outputs="all")
+    config = small_config(root_xz_relative=True, heading_frame=True, absolute_outputs="root")
+    assert ModelConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+
+
+def test_mean_pull_moves_the_last_frame_that_share_of_the_way_to_the_mean():
+    """With mean_pull p a zero head predicts last + p (mean - last) in the heading frame for
+    the "pose" channels (the root rotation's mean: upright), and the last frame's root x, z
+    and heading; p = 1 is absolute_outputs' stated mean pose."""
+    config = small_config(root_xz_relative=True, heading_frame=True, absolute_outputs="pose", mean_pull=0.25, **STATS)
+    model = RobustDancer(config)
+    inputs = _rigid_inputs(config)
+    params = random_params(model, inputs, seed=7)
+    params["params"]["generator"]["head"] = jax.tree.map(np.zeros_like, params["params"]["generator"]["head"])
+    predicted = np.asarray(call(model, params, inputs)["prediction"])
+    last = inputs["motion_window"][:, -1]
+    cos, sin = (np.asarray(v) for v in conditioning.heading(last))
+    canonical = np.stack([_turned_about_vertical(last[b], -np.arctan2(sin[b], cos[b])) for b in range(2)])
+    mean = MOTION_MEAN.copy()
+    mean[3:12] = np.eye(3).reshape(9)
+    expected = canonical + 0.25 * (mean - canonical)
+    expected[:, [0, 2]] = canonical[:, [0, 2]]
+    expected = np.stack([_turned_about_vertical(expected[b], np.arctan2(sin[b], cos[b])) for b in range(2)])
+    expected[:, [0, 2]] = last[:, [0, 2]]
+    np.testing.assert_allclose(predicted, np.broadcast_to(expected[:, None], predicted.shape), atol=1e-4)
+    with pytest.raises(ValueError, match="mean_pull=0.5 pulls the absolute_outputs channels"):
+        small_config(root_xz_relative=True, heading_frame=True, mean_pull=0.5)
+    with pytest.raises(ValueError, match="mean_pull"):
+        small_config(root_xz_relative=True, heading_frame=True, absolute_outputs="pose", mean_pull=0.0)

@@ -389,19 +389,20 @@ def robust_passes(measures: dict, style_data: dict | None = None, all_off: dict 
 
 def dance_data_measures(joints) -> dict:
     """(T, 24, 3) joints of a data dance at 20 fps -> its torso tilt median (deg), body speed
-    (mean root-relative joint speed over the whole dance, m/s) and pose spread median (m, the
-    4-s windows of long_dance_measures; one window when it is shorter)."""
+    (mean root-relative joint speed over the whole dance, m/s), pose spread median (m, the
+    4-s windows of long_dance_measures; one window when it is shorter) and velocity coherence."""
     joints = np.asarray(joints, np.float64)
     return {"torso_tilt_median_deg": float(np.median(torso_tilt_deg(joints))),
             "body_speed_m_s": body_speed(joints),
-            "pose_spread_median_m": float(np.median(pose_spread(joints, round(POSE_SPREAD_WINDOW_S * motion.FPS))))}
+            "pose_spread_median_m": float(np.median(pose_spread(joints, round(POSE_SPREAD_WINDOW_S * motion.FPS)))),
+            "velocity_coherence": velocity_coherence(joints)}
 
 
 def style_data_measures(dataset, splits=None) -> dict:
     """Per style (genre code) of a loaded cache (rd_jax.data.cache.Dataset), over its dances of
     `splits` (None: every split; too-short ones left out): {"dances", "torso_tilt_median_max_deg"
-    (the largest of the dances' tilt medians), "body_speed_median_m_s", "pose_spread_median_m"
-    (the medians over the dances)}, by dance_data_measures."""
+    (the largest of the dances' tilt medians), "body_speed_median_m_s", "pose_spread_median_m",
+    "velocity_coherence_median" (the medians over the dances)}, by dance_data_measures."""
     per_style: dict = {}
     for record in dataset.sequences:
         if record.too_short or (splits is not None and record.split not in splits):
@@ -414,7 +415,8 @@ def style_data_measures(dataset, splits=None) -> dict:
         result[style] = {"dances": len(dances),
                          "torso_tilt_median_max_deg": max(d["torso_tilt_median_deg"] for d in dances),
                          "body_speed_median_m_s": float(np.median([d["body_speed_m_s"] for d in dances])),
-                         "pose_spread_median_m": float(np.median([d["pose_spread_median_m"] for d in dances]))}
+                         "pose_spread_median_m": float(np.median([d["pose_spread_median_m"] for d in dances])),
+                         "velocity_coherence_median": float(np.median([d["velocity_coherence"] for d in dances]))}
     return result
 
 
@@ -500,6 +502,9 @@ def format_side_by_side(name: str, defaults: dict, all_off: dict | None, style: 
         ("pose spread (m)", defaults["pose_spread_median_m"], off.get("pose_spread_median_m"), ".3f",
          data.get("pose_spread_median_m"),
          f">= {t['pose_spread_of_data']:g} x data = {limit(limits['pose_spread_min_m'], '.3f')}", "pose_spread", None),
+        # no target: a body can meet the speed targets by trembling (coherence near -1), which this shows
+        ("velocity coherence", defaults.get("velocity_coherence"), off.get("velocity_coherence"), ".2f",
+         data.get("velocity_coherence_median"), "(no target; smooth motion is near the data's)", None, None),
         ("travel max (m)", defaults["travel_max_m"], off.get("travel_max_m"), ".1f", None,
          f"<= {t['travel_max_m']:g}; all off <= {t['all_off_travel_max_m']:g}", "travel", "all_off_travel"),
         ("pelvis p5 (m)", defaults["pelvis_height_p5_m"], off.get("pelvis_height_p5_m"), ".2f", None,

@@ -15,6 +15,7 @@ blocks are projected onto the nearest rotation first, so all formats describe th
 """
 from __future__ import annotations
 
+import concurrent.futures
 from pathlib import Path
 
 import numpy as np
@@ -89,9 +90,10 @@ def write_outputs(frames, out_stem, formats=FORMATS, fps: float = motion.FPS, mu
       format -> path written, and "joints_sidecar" -> the joints file's rate record with "joints".
     Raises:
       ExportError naming the output for an unknown format, bad frames (shape, NaN, empty),
-      bad fps or a missing music file; nothing is written in that case. Formats are written in
-      the order of FORMATS (mp4 last, the only one that can still fail, e.g. on undecodable
-      music); files completed before a failure stay, and no partial file is left.
+      bad fps or a missing music file; nothing is written in that case. The mp4 (the only
+      format that can still fail, e.g. on undecodable music) is written while the others are,
+      in FORMATS order, by a second thread; the others are complete when this returns or
+      raises, and no partial file is left.
     """
     paths = output_paths(out_stem, formats)
     frames = check_frames(frames, name=str(out_stem))
@@ -112,7 +114,20 @@ def write_outputs(frames, out_stem, formats=FORMATS, fps: float = motion.FPS, mu
         "mp4": lambda path: write_stick_figure_video(path, joints, fps, music_path=music_path, title=title,
                                                      progress=progress),
     }
-    for name, path in paths.items():
-        if name in writers:  # (the joints' sidecar is written with them)
+    # (the joints' sidecar is written with them)
+    others = [(name, path) for name, path in paths.items() if name in writers and name != "mp4"]
+
+    def write_others():
+        for name, path in others:
             writers[name](path)
+
+    if "mp4" not in paths:
+        write_others()
+        return paths
+    # The mp4's encoder (ffmpeg, a process of its own) is the slowest writer and this thread
+    # mostly waits on it: the other formats are written meanwhile, by a second thread.
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="rd_jax_outputs") as pool:
+        written = pool.submit(write_others)
+        writers["mp4"](paths["mp4"])  # on a failure, leaving the `with` still waits for the others
+        written.result()  # their error, if any
     return paths

@@ -108,6 +108,7 @@ RELEASED = ReleaseVariant(head_dim=64, music_encoder_head_dim=64, zero_first_pos
                           beat_table_rows=101, padding_table_rows=4, mag_variant="two_branch", acoustic_layers=3,
                           history_query="history", history_rows="all", orthonormalize_feedback=False)
 
+ABSOLUTE_OUTPUTS = ("none", "root", "pose")
 STATISTICS = ("motion_mean", "motion_std", "music_mean", "music_std")
 
 
@@ -125,6 +126,17 @@ class Extensions:
     # filled in by `train` when data.normalize_motion / data.normalize_music ask for them.
     root_xz_relative: bool = False
     velocity_input: bool = False
+    # The heading frame (rd_jax.model.conditioning): windows turned about the vertical so that
+    # their last frame faces +z, history frames each with its own heading taken out, predictions
+    # turned back. `absolute_outputs` then says which channels the head states instead of adding
+    # to the last frame: "root" (root height, the root rotation in the heading frame, i.e. its
+    # pitch and roll with the small change of heading, and the contacts) or "pose" (also every
+    # joint rotation); root x, z and the heading stay residuals either way.
+    # `mean_pull` below 1 makes those channels a residual that decays: the head's output is added
+    # to the last frame moved that share of the way to the base an absolute channel has.
+    heading_frame: bool = False
+    absolute_outputs: str = "none"
+    mean_pull: float = 1.0
     motion_mean: tuple = ()
     motion_std: tuple = ()
     music_mean: tuple = ()
@@ -134,6 +146,16 @@ class Extensions:
         for name in STATISTICS:
             object.__setattr__(self, name, tuple(getattr(self, name)))  # hashable
         check_range(self, "latent_dim", 0)
+        if self.absolute_outputs not in ABSOLUTE_OUTPUTS:
+            raise ConfigError(f"absolute_outputs must be one of {ABSOLUTE_OUTPUTS}, got {self.absolute_outputs!r}")
+        check_range(self, "mean_pull", 0, 1, low_open=True)
+        if self.heading_frame and not self.root_xz_relative:
+            raise ConfigError("heading_frame turns the window about its last frame's root: it needs root_xz_relative")
+        if self.mean_pull != 1.0 and self.absolute_outputs == "none":
+            raise ConfigError(f"mean_pull={self.mean_pull:g} pulls the absolute_outputs channels: set absolute_outputs")
+        if self.absolute_outputs != "none" and not self.heading_frame:
+            raise ConfigError(f"absolute_outputs={self.absolute_outputs!r} states the root's pitch and roll in the "
+                              "heading frame: it needs heading_frame")
 
 
 # Field name -> the group holding it.
@@ -250,6 +272,8 @@ class ModelConfig:
                 (self.music_encoder_dim, self.music_encoder_heads, r.music_encoder_head_dim, "music_encoder_dim")):
             if head_dim == 0 and dim % heads:
                 raise ConfigError(f"{what}={dim} is not divisible by its {heads} heads; set its head_dim")
+        if x.absolute_outputs != "none" and not self.residual_on_last_frame:
+            raise ConfigError("absolute_outputs names the channels that are not residuals: it needs residual_on_last_frame")
         if x.latent_dim and self.fusion != "cln":
             raise ConfigError(f"latent_dim must be >= 0 and needs fusion='cln', got {x.latent_dim}")
         if r.mag_variant == "two_branch" and (self.fusion != "cln" or not self.use_long_history):

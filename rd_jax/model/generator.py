@@ -8,7 +8,8 @@ Style enters every sub-layer through CLN (fusion "cln"), or as extra tokens appe
 motion tokens of a plain-LN Transformer (fusion "mt"). The long-history embedding enters
 through the MAG after layer `mag_after_layer`; only the n padded positions carry its rows.
 The head's output, times the motion std when inputs are standardised, is added to the last
-input frame (`residual_on_last_frame`).
+input frame (`residual_on_last_frame`; in the heading frame, and some channels stated instead,
+with `heading_frame` / `absolute_outputs`: rd_jax.model.conditioning.prediction).
 
 The release's variants (SPEC §2b, rd_jax.model.config): the token embedding may be shared with
 the motion exemplar and history values, the sinusoid's row 0 zero, the beat embedding looked up
@@ -96,5 +97,5 @@ class Generator(nn.Module):
                        name="head")(x[:, c.window:c.tokens])
         out = out.astype(jnp.float32) * conditioning.output_scale(c)
         if c.residual_on_last_frame:
-            out = out + padded[:, c.window:].astype(jnp.float32)
+            out = conditioning.prediction(c, out, padded.astype(jnp.float32))
         return out
