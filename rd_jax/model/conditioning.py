@@ -142,8 +142,8 @@ def _absolute_base(config: ModelConfig):
 def prediction(config: ModelConfig, change, padded):
     """The generator head's output times output_scale (B, n, 221) and the padded raw window
     (B, L, 221) -> the predicted raw frames (B, n, 221): the last frame plus the change, or with
-    `heading_frame` that sum (the absolute channels: their base plus it) taken in the heading
-    frame and turned back."""
+    `heading_frame` that sum taken in the heading frame and turned back, the absolute channels'
+    last frame first moved `mean_pull` of the way to their base (_absolute_base)."""
     if not config.extensions.heading_frame:
         return change + padded[:, config.window:]
     window, (cos, sin) = window_frame(config, padded)

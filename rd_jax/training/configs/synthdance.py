@@ -14,6 +14,12 @@ options) or says nothing, each measured in the README's SynthDance and "Long dan
 - motion and music inputs standardised with the cache's training statistics;
 - horizontally invariant inputs (root x, z relative to the window's last frame) and frame
   velocities as extra input channels (rd_jax.model.conditioning);
+- the heading frame and a restoring pose (rd_jax.model.conditioning): each window turned so its
+  last frame faces +z, and the root's height, pitch and roll, every joint rotation and the
+  contacts predicted as a change from the last frame moved a tenth of the way to the training
+  mean (mean_pull=0.1), so that an error decays instead of being carried on: with the plain
+  residual the torso leaned 12-22 degrees on its own over a song (docs/long_dances.md), with
+  the pose stated outright (mean_pull=1) it trembled frame to frame;
 - 56 self-fed frames (2.8 s) before each training prediction, generated one per model call
   as the rollout generates them (rd_jax.training.objective: 56 calls), so the model learns to
   bring its own errors back over seconds instead of compounding them (generated 7 per call,
@@ -26,7 +32,8 @@ options) or says nothing, each measured in the README's SynthDance and "Long dan
   against the untilted targets (tilt_noise_deg), and the self-fed prediction's first frame
   change left out of the velocity and speed terms (free_self_fed_step), so that stepping back
   from a lean is in the data and not charged as motion (without them the model carried a 20
-  degree lean on unchanged: docs/long_dances.md, "Where the lean comes from");
+  degree lean on unchanged, and with the restoring pose but without them it tumbled on a
+  House song: docs/long_dances.md, "Where the lean comes from");
 - a 16-dimensional latent in the conditional layer norm, scored best-of-16 (the sample nearest
   the target), so an uncertain future is one of the data's moves rather than their average,
   which is a standstill;
@@ -56,7 +63,8 @@ from rd_jax.training.config import DataConfig, ObjectiveConfig, TrainConfig
 def get_config() -> TrainConfig:
     return TrainConfig(
         model=get_model_config("tiny", cln_hidden_dim=64,
-                               extensions=Extensions(latent_dim=16, root_xz_relative=True, velocity_input=True)),
+                               extensions=Extensions(latent_dim=16, root_xz_relative=True, velocity_input=True,
+                                                     heading_frame=True, absolute_outputs="pose", mean_pull=0.1)),
         data=DataConfig(paired=False, history_frames=120, mirror=True, validation_split="val",
                         validation_batch_size=32, normalize_motion=True, normalize_music=True),
         objective=ObjectiveConfig(
