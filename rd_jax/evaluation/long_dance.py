@@ -43,8 +43,8 @@ of `style_data_measures`, and for a rollout with every correction off).
 
 `style_data_measures(dataset)` gives a style's own numbers by the same measures, per style of a
 preprocessed cache: over its dances, the maximum of each dance's torso tilt median, the median
-of each dance's body speed (mean root-relative joint speed over the dance) and the median of
-each dance's pose spread median; `write_data_measures` / `read_data_measures` keep them as a
+of each dance's body speed (mean root-relative joint speed over the dance), the median of
+each dance's pose spread median and the median of its velocity coherence; `write_data_measures` / `read_data_measures` keep them as a
 small JSON (DATA_MEASURES_FILE) beside a model that travels without its cache.
 """
 from __future__ import annotations

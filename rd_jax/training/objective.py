@@ -203,9 +203,9 @@ def make_loss_fn(model: RobustDancer, objective: ObjectiveConfig = ObjectiveConf
             self_fed_last = inputs["motion_window"][:, -1]  # before any noise: where the model stands
             inputs["beats"] = batch["beats"][:, self_fed_steps:self_fed_steps + window + predict]
         if not deterministic:
-            if self_fed_steps:
-                inputs["motion_window"] = tilted_window(inputs["motion_window"], jax.random.fold_in(noise_rng, 4),
-                                                        tilt_noise_deg, joint_turn_noise_deg)
+            # (the tilts need self_fed_steps, ObjectiveConfig checks; at 0 the window is unchanged)
+            inputs["motion_window"] = tilted_window(inputs["motion_window"], jax.random.fold_in(noise_rng, 4),
+                                                    tilt_noise_deg, joint_turn_noise_deg)
             inputs["motion_window"] = height_shifted_window(
                 noisy_window(inputs["motion_window"], noise_rng, input_noise), height_rng, height_noise)
             data_window = height_shifted_window(noisy_window(data_window, noise_rng, input_noise), height_rng,
@@ -225,7 +225,7 @@ def make_loss_fn(model: RobustDancer, objective: ObjectiveConfig = ObjectiveConf
         _, loss, terms = _predict_and_score(model, variables, inputs, batch, self_fed_targets, weights,
                                             deterministic, {"dropout": generation_rng}, {"dropout": style_rng},
                                             self_fed_previous, chosen(inputs, self_fed_targets),
-                                            first_change=not (self_fed_steps and free_self_fed_step))
+                                            first_change=not free_self_fed_step)  # needs self_fed_steps
         terms.pop("total")
         if teacher_forced_weight:
             teacher_inputs = dict(inputs, motion_window=data_window)
