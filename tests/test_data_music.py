@@ -190,3 +190,17 @@ def test_librosa_kernels_are_loaded_by_one_process_at_a_time():
         process.kill()
     assert process.returncode == 0
     assert float(out) >= released, "import_librosa went on while another process held the lock"
+
+
+def test_librosa_beat_kernel_is_cached_on_disk():
+    """The one librosa kernel marked cache=False is compiled into numba's cache like the others
+    (else every process compiles it again), and numba.guvectorize is numba's own afterwards."""
+    script = ("import numba\n"
+              "original = numba.guvectorize\n"
+              "from rd_jax.data import music\n"
+              "librosa = music.import_librosa()\n"
+              "kernel = vars(librosa.beat)['__beat_local_score']\n"
+              "print(kernel.gufunc_builder.cache, numba.guvectorize is original)\n")
+    out = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["True", "True"]

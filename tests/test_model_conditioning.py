@@ -278,11 +278,14 @@ def test_heading_options_are_checked():
     assert ModelConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
 
 
-def test_mean_pull_moves_the_last_frame_that_share_of_the_way_to_the_mean():
+@pytest.mark.parametrize("torso_pull", [0.0, 0.6])
+def test_mean_pull_moves_the_last_frame_that_share_of_the_way_to_the_mean(torso_pull):
     """With mean_pull p a zero head predicts last + p (mean - last) in the heading frame for
     the "pose" channels (the root rotation's mean: upright), and the last frame's root x, z
-    and heading; p = 1 is absolute_outputs' stated mean pose."""
-    config = small_config(root_xz_relative=True, heading_frame=True, absolute_outputs="pose", mean_pull=0.25, **STATS)
+    and heading; p = 1 is absolute_outputs' stated mean pose. With torso_pull q the root's and
+    the spine joints' (3, 6, 9) rotations move q of the way instead."""
+    config = small_config(root_xz_relative=True, heading_frame=True, absolute_outputs="pose", mean_pull=0.25,
+                          torso_pull=torso_pull, **STATS)
     model = RobustDancer(config)
     inputs = _rigid_inputs(config)
     params = random_params(model, inputs, seed=7)
@@ -293,7 +296,11 @@ def test_mean_pull_moves_the_last_frame_that_share_of_the_way_to_the_mean():
     canonical = np.stack([_turned_about_vertical(last[b], -np.arctan2(sin[b], cos[b])) for b in range(2)])
     mean = MOTION_MEAN.copy()
     mean[3:12] = np.eye(3).reshape(9)
-    expected = canonical + 0.25 * (mean - canonical)
+    pull = np.full(221, 0.25)
+    if torso_pull:
+        for joint in (0, 3, 6, 9):
+            pull[3 + 9 * joint:12 + 9 * joint] = torso_pull
+    expected = canonical + pull * (mean - canonical)
     expected[:, [0, 2]] = canonical[:, [0, 2]]
     expected = np.stack([_turned_about_vertical(expected[b], np.arctan2(sin[b], cos[b])) for b in range(2)])
     expected[:, [0, 2]] = last[:, [0, 2]]
@@ -302,3 +309,7 @@ def test_mean_pull_moves_the_last_frame_that_share_of_the_way_to_the_mean():
         small_config(root_xz_relative=True, heading_frame=True, mean_pull=0.5)
     with pytest.raises(ValueError, match="mean_pull"):
         small_config(root_xz_relative=True, heading_frame=True, absolute_outputs="pose", mean_pull=0.0)
+    with pytest.raises(ValueError, match="torso_pull=0.5 pulls the absolute_outputs channels"):
+        small_config(root_xz_relative=True, heading_frame=True, torso_pull=0.5)
+    with pytest.raises(ValueError, match="torso_pull"):
+        small_config(root_xz_relative=True, heading_frame=True, absolute_outputs="pose", torso_pull=1.5)

@@ -168,7 +168,7 @@ RELEASE_SWITCHES = ["head_dim", "music_encoder_head_dim", "zero_first_position",
                     "padding_table_rows", "mag_variant", "acoustic_layers", "history_query", "history_rows",
                     "orthonormalize_feedback"]
 EXTENSIONS = ["latent_dim", "root_xz_relative", "velocity_input", "heading_frame", "absolute_outputs", "mean_pull",
-              "motion_mean", "motion_std", "music_mean", "music_std"]
+              "torso_pull", "motion_mean", "motion_std", "music_mean", "music_std"]
 OBJECTIVE = ["loss", "input_noise", "height_noise", "self_fed_steps", "self_fed_stride", "teacher_forced_weight",
              "anchor_self_fed_root", "latent_samples", "latent_root_weight", "free_self_fed_step", "tilt_noise_deg", "joint_turn_noise_deg"]
 
@@ -361,6 +361,7 @@ OUT_OF_RANGE = [
     ("model.release.acoustic_layers=-1", "acoustic_layers must be in [0, inf)"),
     ("model.extensions.latent_dim=-1", "latent_dim must be in [0, inf)"),
     ("model.extensions.mean_pull=1.5", "mean_pull must be in (0, 1]"),
+    ("model.extensions.torso_pull=-0.1", "torso_pull must be in [0, 1]"),
 ]
 
 

@@ -75,10 +75,36 @@ def import_librosa():
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
             for name in LIBROSA_KERNEL_MODULES:
-                importlib.import_module(name)
+                with _numba_kernels_cached(name):
+                    importlib.import_module(name)
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
     return importlib.import_module("librosa")
+
+
+@contextlib.contextmanager
+def _numba_kernels_cached(module: str):
+    """While `module` is first imported, numba.guvectorize caches what it compiles even where the
+    module says cache=False. librosa 0.11 marks one beat kernel (`__beat_local_score`, a pure
+    function of its arrays like its cached neighbours) so: compiled again by every process that
+    imports librosa.beat, it took 2-3 s of every demo. Under import_librosa's lock, as the others."""
+    if module in sys.modules:
+        yield
+        return
+    import numba
+
+    compile_kernel = numba.guvectorize
+
+    def cached(*args, **kwargs):
+        if kwargs.get("cache") is False:
+            kwargs["cache"] = True
+        return compile_kernel(*args, **kwargs)
+
+    numba.guvectorize = cached
+    try:
+        yield
+    finally:
+        numba.guvectorize = compile_kernel
 
 
 def num_frames(num_samples: int) -> int:

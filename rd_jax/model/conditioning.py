@@ -26,7 +26,8 @@ the same raw frames (SPEC §1.2 layout) and music features (§1.4) and cannot di
   to the last frame: a step's error in them is then not carried into the next step, where a
   residual integrates it (the lean of docs/long_dances.md); with `mean_pull` < 1 they stay
   changes, but from the last frame moved that share of the way to the mean, so an error decays
-  instead of being carried on whole. Root x, z and the heading stay changes from the last frame.
+  instead of being carried on whole (the torso's rotations by their own share, `torso_pull`).
+  Root x, z and the heading stay changes from the last frame.
 """
 from __future__ import annotations
 
@@ -42,6 +43,8 @@ ROOT_ROTATION = slice(3, 12)
 # Channels the head states outright for each `absolute_outputs`: root height (1), the root
 # rotation (3:12), for "pose" every joint rotation (12:219), and the contacts (219:221).
 _ABSOLUTE = {"root": [1, *range(3, 12), 219, 220], "pose": [1, *range(3, 221)]}
+# The torso's rotations (`torso_pull`): the root's (3:12) and those of the spine joints 3, 6, 9.
+_TORSO = [*range(3, 12), *(channel for joint in (3, 6, 9) for channel in range(3 + 9 * joint, 12 + 9 * joint))]
 MOTION_STD_FLOOR = 0.1
 MUSIC_STD_FLOOR = 0.01
 
@@ -143,16 +146,18 @@ def prediction(config: ModelConfig, change, padded):
     """The generator head's output times output_scale (B, n, 221) and the padded raw window
     (B, L, 221) -> the predicted raw frames (B, n, 221): the last frame plus the change, or with
     `heading_frame` that sum taken in the heading frame and turned back, the absolute channels'
-    last frame first moved `mean_pull` of the way to their base (_absolute_base)."""
+    last frame first moved `mean_pull` of the way to their base (_absolute_base), the torso's
+    `torso_pull` of it where set."""
     if not config.extensions.heading_frame:
         return change + padded[:, config.window:]
     window, (cos, sin) = window_frame(config, padded)
     base = window[:, config.window:]
     if config.extensions.absolute_outputs != "none":
-        absolute = np.zeros(motion.FRAME_DIM, bool)
-        absolute[_ABSOLUTE[config.extensions.absolute_outputs]] = True
-        pulled = base + config.extensions.mean_pull * (_absolute_base(config) - base)
-        base = jnp.where(absolute, pulled, base)
+        pull = np.zeros(motion.FRAME_DIM, np.float32)
+        pull[_ABSOLUTE[config.extensions.absolute_outputs]] = config.extensions.mean_pull
+        if config.extensions.torso_pull:
+            pull[_TORSO] = np.where(pull[_TORSO] > 0, config.extensions.torso_pull, 0.0)
+        base = base + pull * (_absolute_base(config) - base)
     predicted = turn(change + base, cos, sin)
     return predicted.at[..., ROOT_XZ].add(padded[:, -1:, ROOT_XZ])
 

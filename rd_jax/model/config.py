@@ -133,10 +133,14 @@ class Extensions:
     # pitch and roll with the small change of heading, and the contacts) or "pose" (also every
     # joint rotation); root x, z and the heading stay residuals either way.
     # `mean_pull` below 1 makes those channels a residual that decays: the head's output is added
-    # to the last frame moved that share of the way to the base an absolute channel has.
+    # to the last frame moved that share of the way to the base an absolute channel has;
+    # `torso_pull` (0: mean_pull) is that share for the torso's channels among them (the root
+    # rotation and the spine joints 3, 6, 9, which set the torso's lean), so the lean can be
+    # restored harder than the limbs are drawn to the mean pose.
     heading_frame: bool = False
     absolute_outputs: str = "none"
     mean_pull: float = 1.0
+    torso_pull: float = 0.0
     motion_mean: tuple = ()
     motion_std: tuple = ()
     music_mean: tuple = ()
@@ -151,8 +155,11 @@ class Extensions:
         check_range(self, "mean_pull", 0, 1, low_open=True)
         if self.heading_frame and not self.root_xz_relative:
             raise ConfigError("heading_frame turns the window about its last frame's root: it needs root_xz_relative")
-        if self.mean_pull != 1.0 and self.absolute_outputs == "none":
-            raise ConfigError(f"mean_pull={self.mean_pull:g} pulls the absolute_outputs channels: set absolute_outputs")
+        check_range(self, "torso_pull", 0, 1)
+        for name, off in (("mean_pull", 1.0), ("torso_pull", 0.0)):
+            if getattr(self, name) != off and self.absolute_outputs == "none":
+                raise ConfigError(f"{name}={getattr(self, name):g} pulls the absolute_outputs channels: "
+                                  "set absolute_outputs")
         if self.absolute_outputs != "none" and not self.heading_frame:
             raise ConfigError(f"absolute_outputs={self.absolute_outputs!r} states the root's pitch and roll in the "
                               "heading frame: it needs heading_frame")
