@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rd_jax.model.losses import (LossWeights, reconstruction_losses, speed_loss, total_loss, triplet_loss,
-                                 velocity_loss)
+from rd_jax.model.losses import (LossWeights, excursion, excursion_loss, reconstruction_losses, speed_loss,
+                                 total_loss, triplet_loss, velocity_loss)
 
 
 def frames_with(root, rotation, contact, shape=(2, 7)):
@@ -120,6 +120,46 @@ def test_speed_loss_asks_for_the_targets_amount_of_body_motion_whatever_its_phas
     np.testing.assert_allclose(weighted, plain_loss + 4.0 * loss(damped), rtol=1e-5)
     with pytest.raises(ValueError, match="last frame"):
         total_loss(damped, target, anchor, positive, negative, LossWeights(speed=4.0))
+
+
+def test_excursion_loss_asks_for_the_targets_distance_from_the_windows_average_pose():
+    rng = np.random.default_rng(5)
+    window = rng.normal(size=(3, 40, 221))
+    target = rng.normal(size=(3, 7, 221))
+    centre = window[..., 12:219].mean(axis=1, keepdims=True)
+    target_excursion = np.linalg.norm(target[..., 12:219] - centre, axis=-1).mean(axis=1)  # (3,) by hand
+    np.testing.assert_allclose(excursion(jnp.asarray(target), jnp.asarray(window)), target_excursion, rtol=1e-5)
+    loss = lambda p, w=window, tw=None: float(excursion_loss(jnp.asarray(p), jnp.asarray(target), jnp.asarray(w),
+                                                             None if tw is None else jnp.asarray(tw)))
+    # the mean-seeking prediction, the window's average pose, pays for all the excursion it lacks
+    average = np.broadcast_to(window.mean(axis=1, keepdims=True), target.shape)
+    assert loss(average) == pytest.approx(np.mean(target_excursion ** 2), rel=1e-4)
+    # a pose as far away in another direction strays as much: free, though the MSE is not
+    mirrored = target.copy()
+    mirrored[..., 12:219] = 2 * centre - target[..., 12:219]
+    assert loss(mirrored) == pytest.approx(0.0, abs=1e-6)
+    # the root's rotation (turned by the tilt augmentation), the root and the contacts do not count
+    elsewhere = target.copy()
+    elsewhere[..., :12] += rng.normal(size=(3, 7, 12))
+    elsewhere[..., 219:] += 1.0
+    assert loss(elsewhere) == pytest.approx(0.0, abs=1e-6)
+    # each side from its own window: a self-fed window moved bodily with its prediction pays nothing
+    assert loss(target + 0.3, window + 0.3, window) == pytest.approx(0.0, abs=1e-6)
+    assert loss(target + 0.3, window + 0.3) > 0.1  # the target measured from the moved window
+    # the gradient pushes a too-near prediction away from the window's average
+    near = jnp.asarray(average + 0.1 * (target - average), jnp.float32)
+    grad = jax.grad(lambda p: excursion_loss(p, jnp.asarray(target), jnp.asarray(window)))(near)
+    outward = (target - average)[..., 12:219]
+    assert float(jnp.sum(grad[..., 12:219] * outward)) < 0  # descending the loss moves outward
+    anchor, positive, negative = jnp.zeros((3, 4)), jnp.ones((3, 4)), jnp.ones((3, 4)) * 2
+    plain_loss, plain = total_loss(average, target, anchor, positive, negative)
+    assert "excursion" not in plain  # weight 0: not computed, the paper's loss
+    weighted, terms = total_loss(average, target, anchor, positive, negative, LossWeights(excursion=2.0),
+                                 window=window)
+    np.testing.assert_allclose(terms["excursion"], loss(average), rtol=1e-5)
+    np.testing.assert_allclose(weighted, plain_loss + 2.0 * loss(average), rtol=1e-5)
+    with pytest.raises(ValueError, match="input window"):
+        total_loss(average, target, anchor, positive, negative, LossWeights(excursion=2.0))
 
 
 def test_without_the_first_change_a_step_back_from_a_drifted_window_is_free():

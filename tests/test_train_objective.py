@@ -38,12 +38,14 @@ def one_layer_model_and_batch(rng, batch_size, self_fed_steps=0, history_frames=
 
 
 def numpy_loss(prediction, target, anchor=None, positive=None, negative=None, weights=losses.LossWeights(),
-               previous=None, target_previous=None):
+               previous=None, target_previous=None, window=None, target_window=None):
     """(total, terms) of SPEC §3's loss in float64 numpy: MSE over the rotation (3:219), root
     (0:3) and contact (219:221) channels; triplet mean_b max(|a - p + eps| - |a - n + eps| +
     margin, 0); velocity: MSE of the 219 pose channels' frame-to-frame changes (the first from
     `previous` for the prediction, from `target_previous` for the target); speed: mean_b of the
-    squared difference of the mean norm of the rotation channels' frame changes."""
+    squared difference of the mean norm of the rotation channels' frame changes; excursion:
+    mean_b of the squared difference of the mean norm of the joint rotations (12:219) minus
+    their mean over `window` (the target's over `target_window`)."""
     prediction, target = np.asarray(prediction, np.float64), np.asarray(target, np.float64)
     error = (prediction - target) ** 2
     terms = {"rotation": error[..., 3:219].mean(), "root": error[..., 0:3].mean(), "contact": error[..., 219:].mean()}
@@ -60,6 +62,13 @@ def numpy_loss(prediction, target, anchor=None, positive=None, negative=None, we
             speed = lambda c: np.linalg.norm(c[..., 3:219], axis=-1).mean(axis=1)
             terms["speed"] = ((speed(predicted_changes) - speed(target_changes)) ** 2).mean()
             total += weights.speed * terms["speed"]
+    if weights.excursion:
+        window = np.asarray(window, np.float64)
+        target_window = window if target_window is None else np.asarray(target_window, np.float64)
+        away = lambda frames, before: np.linalg.norm(
+            frames[..., 12:219] - before[..., 12:219].mean(axis=1, keepdims=True), axis=-1).mean(axis=1)
+        terms["excursion"] = ((away(prediction, window) - away(target, target_window)) ** 2).mean()
+        total += weights.excursion * terms["excursion"]
     if anchor is not None:
         a, p, n = (np.asarray(x, np.float64) for x in (anchor, positive, negative))
         eps = weights.triplet_eps
@@ -112,10 +121,11 @@ def test_loss_is_teacher_forced_reconstruction_plus_triplet_on_music_style():
     assert float(noisy_1) != float(noisy_2)
 
 
-@pytest.mark.parametrize("term", ["velocity", "speed"])
+@pytest.mark.parametrize("term", ["velocity", "speed", "excursion"])
 def test_a_motion_term_weight_adds_its_error_from_the_windows_last_frame(term):
     """loss.velocity (frame changes) and loss.speed (how much the body moves) are scored from
-    the input window's last frame; weight 0 leaves them out, as the paper."""
+    the input window's last frame, loss.excursion (how far the pose strays) from the window's
+    average pose; weight 0 leaves them out, as the paper."""
     model, params, batch = one_layer_model_and_batch(np.random.default_rng(1), batch_size=2)
     plain = objective.make_loss_fn(model)
     weighted = objective.make_loss_fn(model, ObjectiveConfig(loss=losses.LossWeights(**{term: 3.0})))
@@ -123,7 +133,7 @@ def test_a_motion_term_weight_adds_its_error_from_the_windows_last_frame(term):
         lambda: (plain(params, batch, jax.random.key(0), True), weighted(params, batch, jax.random.key(0), True),
                  objective.evaluate_batch(model, {"params": params}, batch)))()
     expected = numpy_loss(prediction, batch["motion"][:, 40:], weights=losses.LossWeights(**{term: 3.0}),
-                          previous=batch["motion"][:, 39])[1][term]
+                          previous=batch["motion"][:, 39], window=batch["motion"][:, :40])[1][term]
     assert term not in plain_terms and float(expected) > 0
     np.testing.assert_allclose(terms[term], expected, rtol=1e-5)
     np.testing.assert_allclose(loss, plain_loss + 3.0 * expected, rtol=1e-5)
@@ -132,10 +142,11 @@ def test_a_motion_term_weight_adds_its_error_from_the_windows_last_frame(term):
 def test_self_fed_motion_terms_score_the_datas_own_frame_changes():
     """With a self-fed window the velocity and speed terms compare the prediction's changes from
     the model's last frame with the data's changes from the data's frame before the targets:
-    the data's motion, not a jump from the model's frame back to the data."""
+    the data's motion, not a jump from the model's frame back to the data; the excursion, the
+    prediction's from the self-fed window's average pose with the data's from its own window's."""
     steps = 3
     model, params, batch = one_layer_model_and_batch(np.random.default_rng(5), batch_size=2, self_fed_steps=steps)
-    weights = losses.LossWeights(velocity=3.0, speed=2.0)
+    weights = losses.LossWeights(velocity=3.0, speed=2.0, excursion=1.5)
     plain = objective.make_loss_fn(model, self_fed_steps=steps)
     weighted = objective.make_loss_fn(model, loss=weights, self_fed_steps=steps)
 
@@ -145,11 +156,14 @@ def test_self_fed_motion_terms_score_the_datas_own_frame_changes():
 
     (plain_loss, _), (loss, terms), window, prediction = jax.jit(run)()
     targets, data_previous = batch["motion"][:, 40 + steps:], batch["motion"][:, 39 + steps]
-    _, expected = numpy_loss(prediction, targets, weights=weights, previous=window[:, -1], target_previous=data_previous)
-    for name in ("velocity", "speed"):
+    _, expected = numpy_loss(prediction, targets, weights=weights, previous=window[:, -1],
+                             target_previous=data_previous, window=window,
+                             target_window=batch["motion"][:, steps:40 + steps])
+    for name in ("velocity", "speed", "excursion"):
         np.testing.assert_allclose(terms[name], expected[name], rtol=1e-4)
-    np.testing.assert_allclose(loss, plain_loss + 3.0 * expected["velocity"] + 2.0 * expected["speed"], rtol=1e-5)
-    from_window = numpy_loss(prediction, targets, weights=weights, previous=window[:, -1])[1]["velocity"]
+    np.testing.assert_allclose(loss, plain_loss + 3.0 * expected["velocity"] + 2.0 * expected["speed"]
+                               + 1.5 * expected["excursion"], rtol=1e-5)
+    from_window = numpy_loss(prediction, targets, weights=weights, previous=window[:, -1], window=window)[1]["velocity"]
     assert abs(float(from_window) - float(expected["velocity"])) > 1e-3  # the data's frame, not the window's
 
 

@@ -3,7 +3,8 @@
 total = 1 · MSE(rotations) + 0.2 · MSE(root) + 0.02 · MSE(contacts) + 0.1 · triplet(margin 3),
 plus, as options (weight 0 in the paper), a velocity term: the MSE of the pose's frame-to-frame
 changes, the first from the window's last frame, and a body-speed term: the squared difference of
-predicted and target mean rotation-change magnitudes.
+predicted and target mean rotation-change magnitudes, and an excursion term: the same for the
+joints' distance from the window's mean pose.
 """
 from __future__ import annotations
 
@@ -32,6 +33,10 @@ class LossWeights:
     # back frame after frame that damping compounds to a standstill. This term asks the
     # prediction to move as much as the target, whatever its phase.
     speed: float = 0.0
+    # Weight of excursion_loss (0: not computed, as the paper). The speed term keeps the body
+    # moving, but a dance can move fast and stay in one stance; this asks each predicted pose
+    # to stray as far from the window's average pose as the data's does.
+    excursion: float = 0.0
 
     def __post_init__(self):
         for field in dataclasses.fields(self):
@@ -87,6 +92,28 @@ def speed_loss(prediction, target, previous, target_previous=None, first_change:
                                - body_speed(target, target_previous, first_change)))
 
 
+# The 23 joints' local rotations (the root's, 3:12, turn the whole body and carry the tilt
+# augmentation's turns, which the prediction is to undo rather than reproduce).
+JOINT_ROTATIONS = slice(12, motion.POSE_DIM)
+
+
+def excursion(frames, window):
+    """(B, n, 221) frames, (B, W, 221) the window before them -> (B,) the mean over the n
+    frames of the Euclidean distance of their joint rotations (JOINT_ROTATIONS) from the
+    window's mean: how far the pose strays from where the dance has just been."""
+    centre = jnp.mean(window[..., JOINT_ROTATIONS].astype(jnp.float32), axis=1, keepdims=True)
+    poses = frames[..., JOINT_ROTATIONS].astype(jnp.float32)
+    return jnp.mean(euclidean_distance(poses, jnp.broadcast_to(centre, poses.shape)), axis=1)
+
+
+def excursion_loss(prediction, target, window, target_window=None):
+    """(B, n, 221) predicted and target frames, (B, W, 221) the input window and the data's
+    window before the targets (default: the same) -> the mean over the batch of
+    (excursion(prediction, window) − excursion(target, target_window))²."""
+    target_window = window if target_window is None else target_window
+    return jnp.mean(jnp.square(excursion(prediction, window) - excursion(target, target_window)))
+
+
 def euclidean_distance(a, b, eps: float = 0.0):
     """(..., d), (..., d) -> (...) L2 norm of a − b + eps, with a zero (not NaN) gradient at 0."""
     difference = a - b
@@ -105,9 +132,9 @@ def triplet_loss(anchor, positive, negative, margin: float = 3.0, eps: float = 0
 
 
 def pose_loss(prediction, target, weights: LossWeights = LossWeights(), previous=None, target_previous=None,
-              first_change: bool = True):
-    """-> (the weighted sum of the pose terms, {"rotation", "root", "contact"[, "velocity"][, "speed"]}):
-    total_loss without the triplet term (see there)."""
+              first_change: bool = True, window=None, target_window=None):
+    """-> (the weighted sum of the pose terms, {"rotation", "root", "contact"[, "velocity"][, "speed"]
+    [, "excursion"]}): total_loss without the triplet term (see there)."""
     terms = reconstruction_losses(prediction, target)
     total = weights.rotation * terms["rotation"] + weights.root * terms["root"] + weights.contact * terms["contact"]
     for name, term_loss in (("velocity", velocity_loss), ("speed", speed_loss)):
@@ -117,13 +144,19 @@ def pose_loss(prediction, target, weights: LossWeights = LossWeights(), previous
                 raise ValueError(f"the {name} loss needs the input window's last frame (previous)")
             terms[name] = term_loss(prediction, target, previous, target_previous, first_change)
             total = total + weight * terms[name]
+    if weights.excursion:
+        if window is None:
+            raise ValueError("the excursion loss needs the input window (window)")
+        terms["excursion"] = excursion_loss(prediction, target, window, target_window)
+        total = total + weights.excursion * terms["excursion"]
     return total, terms
 
 
 def total_loss(prediction, target, anchor_style, positive_style, negative_style,
-               weights: LossWeights = LossWeights(), previous=None, target_previous=None, first_change: bool = True):
+               weights: LossWeights = LossWeights(), previous=None, target_previous=None, first_change: bool = True,
+               window=None, target_window=None):
     """-> (scalar loss, {"rotation", "root", "contact", "triplet", "total"} terms, and
-    "velocity" / "speed" when weights.velocity / weights.speed > 0).
+    "velocity" / "speed" / "excursion" when their weights are > 0).
 
     prediction/target (B, n, 221); the three style vectors (B, d) are the music style of the
     music exemplar, of a same-style window (positive) and of another style's window (negative);
@@ -135,8 +168,11 @@ def total_loss(prediction, target, anchor_style, positive_style, negative_style,
     Without `first_change` the velocity and speed terms score only the changes between the
     predicted frames, so a prediction that steps from a drifted window back towards the data is
     not charged for the step (rd_jax.training.config.ObjectiveConfig.free_self_fed_step).
+    The excursion term needs the (B, W, 221) input window, and the data's window before the
+    targets as target_window where that is not the input's (default: the same).
     """
-    pose, terms = pose_loss(prediction, target, weights, previous, target_previous, first_change)
+    pose, terms = pose_loss(prediction, target, weights, previous, target_previous, first_change, window,
+                            target_window)
     terms["triplet"] = triplet_loss(anchor_style, positive_style, negative_style, weights.margin,
                                     weights.triplet_eps)
     total = pose + weights.triplet * terms["triplet"]

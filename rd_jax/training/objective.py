@@ -165,18 +165,20 @@ def make_loss_fn(model: RobustDancer, objective: ObjectiveConfig = ObjectiveConf
     (rd_jax.training.config.ObjectiveConfig) says how, with `fields` replacing its fields
     (make_loss_fn(model, self_fed_steps=4)).
 
-    The terms are weighted by objective.loss. With K = `self_fed_steps` = 0 the window is the data's (teacher forcing, as the paper
-    trains). With K > 0 its last K frames are the model's own (self_fed_window) while the
-    targets stay the data's, so the model learns to steer its own slightly wrong frames back
-    to the dance instead of compounding them, which is what the autoregressive rollout needs
-    (scheduled sampling / auto-conditioning); `self_fed_stride` frames per model call (see
-    self_fed_window). With `teacher_forced_weight` w > 0 (and K > 0) the loss adds w times the
-    pose terms of the same targets predicted from the data's window (frames K..W+K-1), reported
-    as "teacher_forced". With `anchor_self_fed_root` the self-fed prediction's targets are
-    the data's moved to where the self-fed window ended (anchored_targets). A model with a
-    latent scores, of `latent_samples` latents, the one nearest the target (nearest_latent,
-    with `latent_root_weight`). When not deterministic, the input frames also get
-    `input_noise` (see noisy_window) and `height_noise` (see height_shifted_window).
+    The terms are weighted by objective.loss. With K = `self_fed_steps` = 0 the window is the
+    data's (teacher forcing, as the paper trains). With K > 0 its last K frames are the model's
+    own (self_fed_window) while the targets stay the data's, so the model learns to steer its
+    own slightly wrong frames back to the dance instead of compounding them, which is what the
+    autoregressive rollout needs (scheduled sampling / auto-conditioning); `self_fed_stride`
+    frames per model call (see self_fed_window). With `teacher_forced_weight` w > 0 (and K > 0)
+    the loss adds w times the pose terms of the same targets predicted from the data's window
+    (frames K..W+K-1), reported as "teacher_forced". With `anchor_self_fed_root` the self-fed
+    prediction's targets are the data's moved to where the self-fed window ended
+    (anchored_targets). A model with a latent scores, of `latent_samples` latents, the one
+    nearest the target (nearest_latent, with `latent_root_weight`). When not deterministic, the
+    input frames also get `input_noise` (see noisy_window) and `height_noise` (see
+    height_shifted_window). The excursion term (rd_jax.model.losses.excursion_loss) measures the
+    target's from the data's clean window before it, the prediction's from its input window.
     """
     objective = dataclasses.replace(objective, **fields)
     weights, input_noise, height_noise = objective.loss, objective.input_noise, objective.height_noise
@@ -196,7 +198,7 @@ def make_loss_fn(model: RobustDancer, objective: ObjectiveConfig = ObjectiveConf
             latents = jax.random.normal(latent_rng, (batch["motion"].shape[0], latent_samples,
                                                      model.config.extensions.latent_dim))
         inputs = _model_inputs(batch, window)
-        data_window = batch["motion"][:, self_fed_steps:self_fed_steps + window]
+        data_window = clean_window = batch["motion"][:, self_fed_steps:self_fed_steps + window]
         if self_fed_steps:
             inputs["motion_window"] = self_fed_window(model, variables, batch, self_fed_steps,
                                                        self_fed_stride, jax.random.fold_in(latent_rng, 3))
@@ -225,7 +227,8 @@ def make_loss_fn(model: RobustDancer, objective: ObjectiveConfig = ObjectiveConf
         _, loss, terms = _predict_and_score(model, variables, inputs, batch, self_fed_targets, weights,
                                             deterministic, {"dropout": generation_rng}, {"dropout": style_rng},
                                             self_fed_previous, chosen(inputs, self_fed_targets),
-                                            first_change=not free_self_fed_step)  # needs self_fed_steps
+                                            first_change=not free_self_fed_step,  # needs self_fed_steps
+                                            target_window=clean_window)
         terms.pop("total")
         if teacher_forced_weight:
             teacher_inputs = dict(inputs, motion_window=data_window)
@@ -233,7 +236,8 @@ def make_loss_fn(model: RobustDancer, objective: ObjectiveConfig = ObjectiveConf
                                      rngs={"dropout": jax.random.fold_in(generation_rng, 1)},
                                      latent=chosen(teacher_inputs, targets))
             terms["teacher_forced"], _ = losses.pose_loss(prediction["prediction"], targets, weights,
-                                                          data_window[:, -1], data_previous)
+                                                          data_window[:, -1], data_previous, window=data_window,
+                                                          target_window=clean_window)
             loss = loss + teacher_forced_weight * terms["teacher_forced"]
         return loss, terms
 
@@ -241,10 +245,11 @@ def make_loss_fn(model: RobustDancer, objective: ObjectiveConfig = ObjectiveConf
 
 
 def _predict_and_score(model, variables, inputs, batch, targets, weights, deterministic, rngs, style_rngs,
-                       target_previous=None, latent=None, first_change=True):
+                       target_previous=None, latent=None, first_change=True, target_window=None):
     """-> (prediction (B, n, 221), total loss, terms) of the model on `inputs` against `targets`
     (whose frame changes start from target_previous, default the window's last frame; the first
-    change scored or not by `first_change`, rd_jax.model.losses.total_loss), with the
+    change scored or not by `first_change`; the excursion's window before them target_window,
+    default the input window: rd_jax.model.losses.total_loss), with the
     triplet loss on the batch's music exemplar, positive and negative windows; a model with a
     latent predicts from the (B, z) `latent`."""
     outputs = model.apply(variables, **inputs, deterministic=deterministic, rngs=rngs, latent=latent)
@@ -255,7 +260,8 @@ def _predict_and_score(model, variables, inputs, batch, targets, weights, determ
     positive, negative = jnp.split(contrast, 2)
     loss, terms = losses.total_loss(outputs["prediction"], targets, outputs["music_style"], positive, negative,
                                     weights, previous=inputs["motion_window"][:, -1], target_previous=target_previous,
-                                    first_change=first_change)
+                                    first_change=first_change, window=inputs["motion_window"],
+                                    target_window=target_window)
     return outputs["prediction"], loss, terms
 
 
