@@ -103,7 +103,7 @@ def excursion(frames, window):
     window's mean: how far the pose strays from where the dance has just been."""
     centre = jnp.mean(window[..., JOINT_ROTATIONS].astype(jnp.float32), axis=1, keepdims=True)
     poses = frames[..., JOINT_ROTATIONS].astype(jnp.float32)
-    return jnp.mean(euclidean_distance(poses, jnp.broadcast_to(centre, poses.shape)), axis=1)
+    return jnp.mean(euclidean_distance(poses, centre), axis=1)  # the centre broadcasts over the frames
 
 
 def excursion_loss(prediction, target, window, target_window=None):
