@@ -54,6 +54,10 @@ class RolloutConfig:
     sampling_dropout: the dropout rate of that sampling (0 = the model's training rate).
     latent_hold_frames: for a model with a latent (ModelConfig.latent_dim), frames generated
       with one latent draw before the next (rd_jax.generation.guidance.step_latent).
+    latent_scale: for a model with a latent, the spread of its draws: N(0, latent_scale² I)
+      instead of the training's N(0, I) (1 = as trained). A sampling temperature: best-of-N
+      training leaves each draw's prediction the average of the moves it was nearest to, and a
+      wider draw reaches further along the directions in which the moves differ.
     latent_candidates: for a model with a latent, draws tried at each latent draw, of which
       the one whose predicted frames slow down most on the beats is held (1 = one random draw,
       no guidance; rd_jax.generation.guidance.beat_dip).
@@ -69,6 +73,7 @@ class RolloutConfig:
     dropout_sampling: bool = False
     sampling_dropout: float = 0.0
     latent_hold_frames: int = 7
+    latent_scale: float = 1.0
     latent_candidates: int = 1
     motion_exemplar: str = "style_dance"
 
@@ -82,6 +87,8 @@ class RolloutConfig:
             raise ConfigError(f"sampling_dropout must be in [0, 1), got {self.sampling_dropout}")
         if not self.latent_hold_frames >= 1:
             raise ConfigError(f"latent_hold_frames must be at least 1, got {self.latent_hold_frames}")
+        if not 0.0 < self.latent_scale < math.inf:
+            raise ConfigError(f"latent_scale must be in (0, inf), got {self.latent_scale}")
         if not self.latent_candidates >= 1:
             raise ConfigError(f"latent_candidates must be at least 1, got {self.latent_candidates}")
         if not 0 <= self.joint_limit_sigmas < math.inf:
@@ -96,6 +103,10 @@ class RolloutConfig:
             raise ConfigError(f"latent_candidates={self.latent_candidates} needs a model with a latent: it chooses "
                              "among latent draws, so it needs model.latent_dim > 0; set "
                              "rollout.latent_candidates=1 for a model without one")
+        if self.latent_scale != 1.0 and not model.latent_dim:
+            raise ConfigError(f"latent_scale={self.latent_scale} needs a model with a latent (model.latent_dim "
+                             "> 0): it widens the latent's draws; set rollout.latent_scale=1 for a model "
+                             "without one")
 
     def program_settings(self, stochastic: bool) -> "RolloutConfig":
         """These settings with the fields a compiled rollout step does not read at their defaults,

@@ -278,9 +278,9 @@ def test_rollout_settings_are_the_checkpoints_with_the_given_flags_applied():
     assert settings([]) == rollout
     assert settings(["--beats", "onset", "--no-ground", "--plant-feet", "--plant-floor-feet", "--upright", "0",
                      "--joint-limits", "2.5", "--dropout-sampling", "--sampling-dropout", "0.05",
-                     "--latent-candidates", "16", "--motion-exemplar", "seed"]) == RolloutConfig(
+                     "--latent-candidates", "16", "--latent-scale", "1.5", "--motion-exemplar", "seed"]) == RolloutConfig(
         beat_source="onset", ground=False, plant_feet=True, plant_floor_feet=True, upright_deg=0.0, joint_limit_sigmas=2.5,
-        dropout_sampling=True, sampling_dropout=0.05, latent_candidates=16, motion_exemplar="seed")
+        dropout_sampling=True, sampling_dropout=0.05, latent_candidates=16, latent_scale=1.5, motion_exemplar="seed")
     seeded = RolloutConfig(motion_exemplar="seed")
     assert settings([], base_settings=seeded).motion_exemplar == "seed"
     assert settings(["--motion-exemplar", "style_dance"], base_settings=seeded).motion_exemplar == "style_dance"
@@ -291,3 +291,7 @@ def test_rollout_settings_are_the_checkpoints_with_the_given_flags_applied():
     assert settings(["--latent-candidates", "1"], latent_dim=0).latent_candidates == 1
     with pytest.raises(UserError, match="needs a model with a latent"):
         settings(["--latent-candidates", "4"], latent_dim=0)
+    with pytest.raises(UserError, match="latent_scale=2.0 needs a model with a latent"):
+        settings(["--latent-scale", "2"], latent_dim=0)
+    with pytest.raises(UserError, match="latent_scale must be in"):
+        settings(["--latent-scale", "-1"])

@@ -130,7 +130,16 @@ def test_step_latent_holds_each_draw_for_its_frames():
     assert np.abs(draws[6] - draws[7]).min() > 0 and np.abs(draws[13] - draws[14]).min() > 0
 
 
-def test_rollout_of_a_latent_model_equals_step_by_step_calls_with_its_latents():
+def test_step_latent_scales_the_same_draws():
+    key = jax.random.key(3)
+    config = small_config(latent_dim=LATENT)
+    for generated in (0, 9):
+        np.testing.assert_allclose(guidance.step_latent(config, key, generated, 7, 2, 2.5),
+                                   2.5 * np.asarray(guidance.step_latent(config, key, generated, 7, 2)), rtol=1e-6)
+
+
+@pytest.mark.parametrize("scale", [1.0, 2.0])
+def test_rollout_of_a_latent_model_equals_step_by_step_calls_with_its_latents(scale):
     model, params = latent_model(seed=6)
     rng = np.random.default_rng(7)
     frames_total, hold = 50, 4
@@ -138,7 +147,7 @@ def test_rollout_of_a_latent_model_equals_step_by_step_calls_with_its_latents():
     music = rng.normal(size=(1, frames_total, 32)).astype(np.float32)
     beats = rng.integers(0, 41, size=(1, frames_total)).astype(np.int32)
     exemplar = rng.normal(size=(1, 40, 221)).astype(np.float32)
-    settings = RolloutConfig(latent_hold_frames=hold)
+    settings = RolloutConfig(latent_hold_frames=hold, latent_scale=scale)
     out = rollout_module.rollout(model, params, seed, music, beats, exemplar, chunk_steps=8, settings=settings)
 
     call = jax.jit(lambda *args, latent: model.apply(params, *args, latent=latent)["prediction"])
@@ -146,13 +155,13 @@ def test_rollout_of_a_latent_model_equals_step_by_step_calls_with_its_latents():
     padded_beats = np.concatenate([beats, np.full((1, 7), 40, np.int32)], axis=1)
     frames = seed
     for t in range(40, frames_total):
-        latent = latent_draw(model.config, latent_key, (t - 40) // hold, 1)
+        latent = scale * latent_draw(model.config, latent_key, (t - 40) // hold, 1)
         prediction = call(frames[:, t - 40:t], padded_beats[:, t - 40:t + 7], music[:, t - 40:t], exemplar,
                           frames, np.ones((1, t), bool), latent=latent)
         frames = np.concatenate([frames, np.asarray(motion.rigid_frames(prediction[:, :1]))], axis=1)
     np.testing.assert_allclose(out, frames, rtol=1e-4, atol=1e-4)
     other = rollout_module.rollout(model, params, seed, music, beats, exemplar, chunk_steps=8,
-                                   settings=RolloutConfig(latent_hold_frames=1))
+                                   settings=RolloutConfig(latent_hold_frames=1, latent_scale=scale))
     assert np.abs(other - out).max() > 1e-3  # the hold decides which latent each frame gets
 
 
@@ -196,7 +205,8 @@ def _joint_speeds(frames):
     return np.linalg.norm(np.diff(relative, axis=0), axis=-1).mean(axis=-1)
 
 
-def test_beat_guided_rollout_equals_choosing_among_the_candidates_step_by_step():
+@pytest.mark.parametrize("scale", [1.0, 1.5])
+def test_beat_guided_rollout_equals_choosing_among_the_candidates_step_by_step(scale):
     model, params = latent_model(seed=6)
     rng = np.random.default_rng(8)
     frames_total, hold, candidates = 54, 5, 3
@@ -205,7 +215,7 @@ def test_beat_guided_rollout_equals_choosing_among_the_candidates_step_by_step()
     beat_frames = np.array([42, 47, 49, 53])
     beats = music_module.frames_to_next_beat(beat_frames, frames_total)[None]
     exemplar = rng.normal(size=(1, 40, 221)).astype(np.float32)
-    settings = RolloutConfig(latent_hold_frames=hold, latent_candidates=candidates)
+    settings = RolloutConfig(latent_hold_frames=hold, latent_candidates=candidates, latent_scale=scale)
     out = rollout_module.rollout(model, params, seed, music, beats, exemplar, chunk_steps=8, settings=settings)
     chex.assert_shape(out, (1, frames_total, 221))
 
@@ -217,8 +227,8 @@ def test_beat_guided_rollout_equals_choosing_among_the_candidates_step_by_step()
         args = (frames[:, t - 40:t], padded_beats[:, t - 40:t + 7], music[:, t - 40:t], exemplar, frames,
                 np.ones((1, t), bool))
         if (t - 40) % hold == 0:
-            draws = [latent_draw(model.config, latent_key if k == 0 else
-                                                jax.random.fold_in(latent_key, k), (t - 40) // hold, 1)
+            draws = [scale * latent_draw(model.config, latent_key if k == 0 else
+                                                        jax.random.fold_in(latent_key, k), (t - 40) // hold, 1)
                      for k in range(candidates)]
             on_beat = padded_beats[0, t:t + 7] == 0
             scores = []

@@ -464,6 +464,8 @@ def test_the_demo_prints_beat_align_with_its_baseline_and_tempo(tiny_checkpoint,
     ("sampling_dropout", float("nan"), "sampling_dropout must be in [0, 1)"),
     ("beat_source", "bogus", "beat_source must be one of"),
     ("latent_candidates", 0, "latent_candidates must be at least 1"),
+    ("latent_scale", 0.0, "latent_scale must be in (0, inf), got 0.0"),
+    ("latent_scale", float("nan"), "latent_scale must be in (0, inf), got nan"),
 ])
 def test_rollout_settings_that_cannot_be_meant_are_user_errors(field, value, message):
     from rd_jax.errors import ConfigError

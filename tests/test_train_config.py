@@ -278,6 +278,7 @@ def test_overrides_cover_the_ablation_switches_with_typed_values():
     ("rollout.motion_exemplar=middle", "motion_exemplar must be one of"),
     ("lr_boundaries=600,100", "increasing"),
     ("rollout.latent_candidates=4", "needs model.latent_dim > 0"),
+    ("rollout.latent_scale=2", "needs a model with a latent"),
     ("anchor_self_fed_root=true", "needs self_fed_steps"),
 ])
 def test_bad_overrides_raise_a_clear_error(override, message):

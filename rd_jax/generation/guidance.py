@@ -17,12 +17,12 @@ from rd_jax.model import ModelConfig
 from rd_jax.model.robust_dancer import feedback_frames, latent_draw
 
 
-def step_latent(config: ModelConfig, rng, generated: int, hold_frames: int, batch: int):
+def step_latent(config: ModelConfig, rng, generated: int, hold_frames: int, batch: int, scale: float = 1.0):
     """The (batch, latent_dim) latent of the step that generates frame `generated` after the
     seed (0 = the first): one draw (robust_dancer.latent_draw) per `hold_frames` frames from
     `rng`, so that a sampled future is followed for as long as the training's self-fed calls
-    followed one."""
-    return latent_draw(config, rng, generated // hold_frames, batch)
+    followed one, times `scale` (RolloutConfig.latent_scale)."""
+    return scale * latent_draw(config, rng, generated // hold_frames, batch)
 
 
 def candidate_keys(rng, candidates: int) -> list:
@@ -47,7 +47,7 @@ def beat_dip(predicted_frames, previous_frame, on_beat):
 
 
 def guided_prediction(config: ModelConfig, predict, window, beats, context, latent_rng, held_latent, t, *,
-                      candidates: int, hold: int):
+                      candidates: int, hold: int, scale: float = 1.0):
     """One guided step at frame t (t - window = frames generated so far).
 
     predict(window, beats, context, latent) -> (N, n, 221) is the model's prediction for N rows
@@ -61,7 +61,7 @@ def guided_prediction(config: ModelConfig, predict, window, beats, context, late
 
     def draw(_):
         keys = candidate_keys(latent_rng, candidates)
-        drawn = jnp.stack([step_latent(config, key, t - w, hold, batch) for key in keys], axis=1)  # (B, K, latent)
+        drawn = jnp.stack([step_latent(config, key, t - w, hold, batch, scale) for key in keys], axis=1)  # (B, K, latent)
         repeated = jax.tree.map(lambda x: jnp.repeat(x, candidates, axis=0) if x.shape[0] == batch else x,
                                 (window, beats, context))
         predicted = predict(*repeated, drawn.reshape(batch * candidates, -1))

@@ -13,14 +13,15 @@ from rd_jax.rollout_config import MOTION_EXEMPLARS
 ROLLOUT_FLAGS = {"beats": "beat_source", "ground": "ground", "plant_feet": "plant_feet",
                  "plant_floor_feet": "plant_floor_feet", "dropout_sampling": "dropout_sampling",
                  "upright": "upright_deg", "joint_limits": "joint_limit_sigmas",
-                 "sampling_dropout": "sampling_dropout", "latent_candidates": "latent_candidates",
+                 "sampling_dropout": "sampling_dropout", "latent_scale": "latent_scale",
+                 "latent_candidates": "latent_candidates",
                  "motion_exemplar": "motion_exemplar"}
 
 
 def add_rollout_arguments(parser):
     """--beats, --ground / --plant-feet / --plant-floor-feet / --dropout-sampling (each with a --no- form),
-    --sampling-dropout RATE, --upright DEG, --joint-limits SIGMAS, --latent-candidates N and --motion-exemplar:
-    RolloutConfig fields, default the checkpoint's."""
+    --sampling-dropout RATE, --upright DEG, --joint-limits SIGMAS, --latent-scale S, --latent-candidates N
+    and --motion-exemplar: RolloutConfig fields, default the checkpoint's."""
     parser.add_argument("--beats", choices=music.BEAT_SOURCES,
                         help="music events driving the beat context (default: the checkpoint's rollout "
                              "config; onset, as the paper, unless its preset says otherwise)")
@@ -44,6 +45,9 @@ def add_rollout_arguments(parser):
                              "style_dance (a window of another training dance of its style); a seed motion "
                              "given without a style is its own exemplar either way (default: the "
                              "checkpoint's rollout config)")
+    parser.add_argument("--latent-scale", type=float, metavar="S",
+                        help="for a model with a latent: draw it from N(0, S² I), 1 = as trained (a sampling "
+                             "temperature; default: the checkpoint's rollout config)")
     parser.add_argument("--latent-candidates", type=int, metavar="N",
                         help="for a model with a latent: try N latent draws at each draw and hold the one "
                              "whose predicted frames slow down most on the beats, 1 = off (default: the "

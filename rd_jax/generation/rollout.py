@@ -63,7 +63,7 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
             return model.apply(params, *args, True, method=method, **kwargs)
         return model.apply(params, *args, False, method=method, rngs={"dropout": rng}, **kwargs)
 
-    candidates, hold = settings.latent_candidates, settings.latent_hold_frames
+    candidates, hold, scale = settings.latent_candidates, settings.latent_hold_frames, settings.latent_scale
 
     def step(params, inputs, state, t):
         frames, keys, values, latent_rng = state["frames"], state["keys"], state["values"], inputs["latent_rng"]
@@ -85,10 +85,11 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
 
         if candidates > 1:
             predicted, latent = guidance.guided_prediction(config, predict, window, beats, context, latent_rng,
-                                                           state["latent"], t, candidates=candidates, hold=hold)
+                                                           state["latent"], t, candidates=candidates, hold=hold,
+                                                           scale=scale)
             state = {**state, "latent": latent}
         else:
-            latent = guidance.step_latent(config, latent_rng, t - w, hold, len(window)) if config.latent_dim else None
+            latent = guidance.step_latent(config, latent_rng, t - w, hold, len(window), scale) if config.latent_dim else None
             predicted = predict(window, beats, context, latent)
         new_frames = feedback_frames(config, predicted[:, :stride]).astype(frames.dtype)
         previous = jax.lax.dynamic_index_in_dim(frames, t - 1, axis=1, keepdims=False)
