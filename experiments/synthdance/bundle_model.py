@@ -5,7 +5,7 @@ project's bundled model: parameters, config and style seeds, without optimiser s
 
 The bundle is a training workdir as `generate` and rd_jax.training.checkpoint's
 load_checkpoint_for_inference read it (config.json, style_seeds.npz, checkpoints/<step>/ with
-the `params` and `config` items). It is written under a temporary name, checked by loading it
+the `params` and `config` items), with the run's data_measures.json or else the bundle's. It is written under a temporary name, checked by loading it
 back with that loader (same step, identical parameters), then moved into place; it must stay under
 20 MB.
 """
@@ -26,6 +26,7 @@ sys.path.insert(0, str(REPO))
 
 from rd_jax import workdir as workdir_lib  # noqa: E402
 from rd_jax.data import seeds  # noqa: E402
+from rd_jax.evaluation.long_dance import DATA_MEASURES_FILE  # noqa: E402
 
 BUNDLE = REPO / "rd_jax" / "assets" / "bundled_model"
 MAX_BYTES = 20 * 1024 * 1024
@@ -66,6 +67,12 @@ def bundle(run: pathlib.Path, out: pathlib.Path = BUNDLE) -> pathlib.Path:
     temporary.mkdir(parents=True)
     (temporary / "config.json").write_text(json.dumps(saved_config, indent=2) + "\n")
     shutil.copy(run / seeds.STYLE_SEEDS_FILE, temporary / seeds.STYLE_SEEDS_FILE)
+    # the style data numbers long_dance.py prints beside a dance: the run's, else the bundle's own
+    # (they are the training data's, which a new training on the same world keeps)
+    for measures in (run / DATA_MEASURES_FILE, out / DATA_MEASURES_FILE):
+        if measures.is_file():
+            shutil.copy(measures, temporary / DATA_MEASURES_FILE)
+            break
     manager = workdir_lib.open_manager(temporary, keep=1)
     manager.save(step, args=ocp.args.Composite(params=ocp.args.StandardSave(params),
                                                config=ocp.args.JsonSave(saved_config)))
