@@ -34,10 +34,6 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 TARGETS = {30.0: (25.0, None), 288.0: (45.0, 25.0)}
 
 
-
-
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=2)
