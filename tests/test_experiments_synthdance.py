@@ -134,8 +134,11 @@ def test_train_arguments_name_the_cache_and_ablation_switches(world):
     assert arguments[arguments.index("--data") + 1] == str(world.cache("paired_cache"))
     sets = [arguments[i + 1] for i, a in enumerate(arguments) if a == "--set"]
     assert sets == ["data.paired=true", "model.use_long_history=false", "rollout.latent_candidates=1",
-                    "model.latent_dim=0", "model.fusion=mt", "log_every=1"]
+                    "rollout.latent_scale=1", "model.latent_dim=0", "model.fusion=mt", "log_every=1"]
     assert arguments[arguments.index("--steps") + 1] == "7"
+    from rd_jax.training.config import apply_overrides, get_preset
+    ablation = apply_overrides(get_preset("synthdance"), sets)  # the ablation builds, in this order
+    assert (ablation.model.fusion, ablation.model.extensions.latent_dim, ablation.rollout.latent_scale) == ("mt", 0, 1.0)
 
 
 def test_bundled_model_loads_for_inference_and_fits_the_size_limit():
@@ -182,7 +185,7 @@ def test_count_params_counts_the_bundled_models_parameters():
     counts = count_params.parameter_counts(count_params.model_config("synthdance"))
     bundled = workdir.load_checkpoint_for_inference(bundle_model.BUNDLE, "latest").params
     assert counts == {name: sum(leaf.size for leaf in jax.tree.leaves(tree)) for name, tree in bundled.items()}
-    assert counts["latent_embedding"] == 16 * 64 + 64
+    assert counts["latent_embedding"] == 4 * 64 + 64
     assert count_params.model_config("tiny").latent_dim == 0
 
 
@@ -200,6 +203,10 @@ def test_run_all_rebundles_a_new_training_of_the_same_length(tiny_checkpoint, tm
 
     out = bundle_model.bundle(tiny_checkpoint, tmp_path / "bundle")
     assert bundle_model.holds(tiny_checkpoint, out)
+    # a rebundle keeps the bundle's style data numbers when the run has none
+    (out / "data_measures.json").write_text('{"version": 1}')
+    bundle_model.bundle(tiny_checkpoint, out)
+    assert (out / "data_measures.json").read_text() == '{"version": 1}'
     params, saved_config, step = workdir.load_params(tiny_checkpoint, "latest")
     other = tmp_path / "other_run"
     other.mkdir()

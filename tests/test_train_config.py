@@ -487,9 +487,15 @@ def test_the_synthdance_ablation_without_a_latent_builds_in_the_docstrings_order
     guided = config_lib.apply_overrides(preset, ["rollout.latent_candidates=16"])
     with pytest.raises(ValueError, match="set rollout.latent_candidates=1"):
         config_lib.apply_overrides(guided, ["model.latent_dim=0"])
-    assert config_lib.apply_overrides(preset, ["model.latent_dim=0"]).model.extensions.latent_dim == 0
-    only_mt = config_lib.apply_overrides(preset, ["rollout.latent_candidates=1", "model.latent_dim=0", "model.fusion=mt"])
-    assert (only_mt.model.fusion, only_mt.model.extensions.latent_dim, only_mt.rollout.latent_candidates) == ("mt", 0, 1)
+    assert preset.rollout.latent_scale > 1  # the bundle's draws are widened: a latent-free model must say 1
+    with pytest.raises(ValueError, match="set rollout.latent_scale=1"):
+        config_lib.apply_overrides(preset, ["model.latent_dim=0"])
+    assert config_lib.apply_overrides(preset, ["rollout.latent_scale=1", "model.latent_dim=0"]
+                                      ).model.extensions.latent_dim == 0
+    only_mt = config_lib.apply_overrides(preset, ["rollout.latent_candidates=1", "rollout.latent_scale=1",
+                                                  "model.latent_dim=0", "model.fusion=mt"])
+    assert (only_mt.model.fusion, only_mt.model.extensions.latent_dim, only_mt.rollout.latent_candidates,
+            only_mt.rollout.latent_scale) == ("mt", 0, 1, 1.0)
 
 
 def test_the_objective_reaches_the_loss_whole():

@@ -69,8 +69,8 @@ class Model:
 # same configuration here as "paired w/o long": the model has no switch that removes the motion
 # style encoder, so both rows come from one training (see the README section).
 # MT fusion has no conditional layer norm to carry the preset's latent, so "paired only MT" is
-# the same recipe without a latent (latent_dim=0, after its rollout stops choosing among latent
-# draws and before fusion=mt: the overrides apply in order).
+# the same recipe without a latent (latent_dim=0, after its rollout stops choosing among and
+# widening latent draws and before fusion=mt: the overrides apply in order).
 MODELS = {
     "unpaired": Model("unpaired", "Robust Dancer (unpaired)", "cache", ()),
     "paired": Model("paired", "Robust Dancer (paired)", "paired_cache", ("data.paired=true",)),
@@ -78,7 +78,7 @@ MODELS = {
                             ("data.paired=true", "model.use_long_history=false")),
     "paired_only_mt": Model("paired_only_mt", "paired only MT (w/o long history, MT fusion)", "paired_cache",
                             ("data.paired=true", "model.use_long_history=false", "rollout.latent_candidates=1",
-                             "model.latent_dim=0", "model.fusion=mt")),
+                             "rollout.latent_scale=1", "model.latent_dim=0", "model.fusion=mt")),
 }
 LONG_TERM_MODELS = ("unpaired", "paired", "paired_wo_long")
 
