@@ -5,9 +5,9 @@ project's bundled model: parameters, config and style seeds, without optimiser s
 
 The bundle is a training workdir as `generate` and rd_jax.training.checkpoint's
 load_checkpoint_for_inference read it (config.json, style_seeds.npz, checkpoints/<step>/ with
-the `params` and `config` items), with the run's data_measures.json or else the bundle's. It is written under a temporary name, checked by loading it
-back with that loader (same step, identical parameters), then moved into place; it must stay under
-20 MB.
+the `params` and `config` items), with the run's data_measures.json or else the bundle's. It is
+written under a temporary name, checked by loading it back with that loader (same step,
+identical parameters), then moved into place; it must stay under 20 MB.
 """
 from __future__ import annotations
 

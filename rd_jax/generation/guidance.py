@@ -61,7 +61,8 @@ def guided_prediction(config: ModelConfig, predict, window, beats, context, late
 
     def draw(_):
         keys = candidate_keys(latent_rng, candidates)
-        drawn = jnp.stack([step_latent(config, key, t - w, hold, batch, scale) for key in keys], axis=1)  # (B, K, latent)
+        drawn = jnp.stack([step_latent(config, key, t - w, hold, batch, scale) for key in keys],
+                          axis=1)  # (B, K, latent)
         repeated = jax.tree.map(lambda x: jnp.repeat(x, candidates, axis=0) if x.shape[0] == batch else x,
                                 (window, beats, context))
         predicted = predict(*repeated, drawn.reshape(batch * candidates, -1))

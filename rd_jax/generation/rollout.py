@@ -89,7 +89,8 @@ def _chunk_program(config: ModelConfig, stride: int, chunk_steps: int, stochasti
                                                            scale=scale)
             state = {**state, "latent": latent}
         else:
-            latent = guidance.step_latent(config, latent_rng, t - w, hold, len(window), scale) if config.latent_dim else None
+            latent = (guidance.step_latent(config, latent_rng, t - w, hold, len(window), scale)
+                      if config.latent_dim else None)
             predicted = predict(window, beats, context, latent)
         new_frames = feedback_frames(config, predicted[:, :stride]).astype(frames.dtype)
         previous = jax.lax.dynamic_index_in_dim(frames, t - 1, axis=1, keepdims=False)
