@@ -6,6 +6,7 @@ import jax.numpy as jnp
 
 from rd_jax.model.attention import sinusoidal_positions
 from rd_jax.model.config import ModelConfig
+from rd_jax.model.dropout import Dropout
 from rd_jax.model.transformer import TransformerBlock
 
 
@@ -41,7 +42,7 @@ class StyleEncoder(nn.Module):
         if embed is None:
             embed = nn.Dense(self.dim, dtype=c.compute_dtype, name="embed")
         x = embed(exemplar) + sinusoidal_positions(length, self.dim, c.release.zero_first_position)
-        x = nn.Dropout(c.dropout)(x, deterministic=deterministic)
+        x = Dropout(c.dropout)(x, deterministic=deterministic)
         for layer in range(self.num_layers):
             x = TransformerBlock(self.num_heads, self.ffn_dim, c.dropout, epsilon=c.layer_norm_eps,
                                  dtype=c.compute_dtype, head_dim=self.head_dim,

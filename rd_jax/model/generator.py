@@ -25,6 +25,7 @@ import jax.numpy as jnp
 from rd_jax.model import conditioning
 from rd_jax.model.attention import sinusoidal_positions
 from rd_jax.model.config import ModelConfig
+from rd_jax.model.dropout import Dropout
 from rd_jax.model.mag import MultimodalAdaptationGate
 from rd_jax.model.transformer import TransformerBlock
 
@@ -71,7 +72,7 @@ class Generator(nn.Module):
              + nn.Embed(c.release.padding_table_rows, c.model_dim, name="padding_embedding")(is_padded))
         if c.release.use_beat_embedding:
             x = x + beat
-        x = nn.Dropout(c.dropout)(x, deterministic=deterministic)
+        x = Dropout(c.dropout)(x, deterministic=deterministic)
         acoustic = None
         if c.release.acoustic_layers:  # every block sees the embedding; only the last one's output is used
             acoustic = [self.block(f"acoustic_{i}", False)(x, deterministic=deterministic)

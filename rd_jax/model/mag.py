@@ -17,6 +17,7 @@ import flax.linen as nn
 import jax.numpy as jnp
 
 from rd_jax.model.config import ModelConfig
+from rd_jax.model.dropout import Dropout
 
 
 def _norm(x):
@@ -75,4 +76,4 @@ class MultimodalAdaptationGate(nn.Module):
         self.sow("intermediates", "alpha", alpha)
         fused = z + alpha * h
         out = nn.LayerNorm(epsilon=c.layer_norm_eps, use_fast_variance=not c.release.precise_layer_norm, name="norm")(fused)
-        return nn.Dropout(c.dropout)(out, deterministic=deterministic)
+        return Dropout(c.dropout)(out, deterministic=deterministic)

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 
 from rd_jax.model.attention import MultiHeadSelfAttention
 from rd_jax.model.cln import ConditionalLayerNorm
+from rd_jax.model.dropout import Dropout
 
 
 class TransformerBlock(nn.Module):
@@ -43,7 +44,7 @@ class TransformerBlock(nn.Module):
         if self.conditional and condition is None:
             raise ValueError("a CLN Transformer block needs a condition vector")
         dim = x.shape[-1]
-        drop = nn.Dropout(self.dropout)
+        drop = Dropout(self.dropout)
         y = MultiHeadSelfAttention(self.num_heads, self.dtype, self.head_dim, name="attention")(x, key_mask)
         x = x + self.norm(drop(y, deterministic=deterministic), condition, "attention_norm")
         y = nn.Dense(self.ffn_dim, dtype=self.dtype, name="ffn_in")(x)
