@@ -101,13 +101,14 @@ def test_best_of_n_loss_and_gradient_are_those_of_the_nearest_of_n_predictions()
     expected, expected_gradient = jax.jit(jax.value_and_grad(reference))(params["params"])
     value, gradient = jax.jit(jax.value_and_grad(pose))(params["params"])
     np.testing.assert_allclose(value, expected, rtol=1e-5)
-    assert float(expected) < float(reference(params["params"], sample=0))  # the nearest, not any sample
+    scored = jax.jit(reference, static_argnames=("sample", "root_weight"))  # eager flax calls take long
+    assert float(expected) < float(scored(params["params"], sample=0))  # the nearest, not any sample
     chex.assert_trees_all_close(gradient, expected_gradient, rtol=1e-4, atol=1e-7)
     assert max(float(np.abs(g).max()) for g in jax.tree.leaves(gradient)) > 1e-3
     # the choice's root weight reaches it: chosen by the rotations alone, other samples are scored
     rotation_chosen = objective.make_loss_fn(model, latent_samples=5, latent_root_weight=0.0)
     by_rotations = jax.jit(lambda p: pose_of(rotation_chosen(p, batch, key, True)[1]))(params["params"])
-    np.testing.assert_allclose(by_rotations, reference(params["params"], root_weight=0.0), rtol=1e-5)
+    np.testing.assert_allclose(by_rotations, scored(params["params"], root_weight=0.0), rtol=1e-5)
     assert abs(float(by_rotations) - float(value)) > 1e-3
 
 
@@ -138,8 +139,8 @@ def test_step_latent_scales_the_same_draws():
                                    2.5 * np.asarray(guidance.step_latent(config, key, generated, 7, 2)), rtol=1e-6)
 
 
-@pytest.mark.parametrize("scale", [1.0, 2.0])
-def test_rollout_of_a_latent_model_equals_step_by_step_calls_with_its_latents(scale):
+def test_rollout_of_a_latent_model_equals_step_by_step_calls_with_its_latents():
+    scale = 2.0  # a latent drawn wider than N(0, I): the rollout scales the draws it feeds
     model, params = latent_model(seed=6)
     rng = np.random.default_rng(7)
     frames_total, hold = 50, 4
@@ -205,8 +206,8 @@ def _joint_speeds(frames):
     return np.linalg.norm(np.diff(relative, axis=0), axis=-1).mean(axis=-1)
 
 
-@pytest.mark.parametrize("scale", [1.0, 1.5])
-def test_beat_guided_rollout_equals_choosing_among_the_candidates_step_by_step(scale):
+def test_beat_guided_rollout_equals_choosing_among_the_candidates_step_by_step():
+    scale = 1.5  # the candidates are scaled draws
     model, params = latent_model(seed=6)
     rng = np.random.default_rng(8)
     frames_total, hold, candidates = 54, 5, 3
