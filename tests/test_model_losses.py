@@ -5,8 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rd_jax.model.losses import (LossWeights, excursion, excursion_loss, reconstruction_losses, speed_loss,
-                                 total_loss, triplet_loss, velocity_loss)
+from rd_jax import skeleton
+from rd_jax.model.losses import (LossWeights, excursion, excursion_loss, floor_loss, lowest_joint_height,
+                                 reconstruction_losses, speed_loss, total_loss, triplet_loss, velocity_loss)
 
 
 def frames_with(root, rotation, contact, shape=(2, 7)):
@@ -183,3 +184,41 @@ def test_without_the_first_change_a_step_back_from_a_drifted_window_is_free():
     _, terms = total_loss(jnp.asarray(prediction), jnp.asarray(target), anchor, positive, negative,
                           LossWeights(velocity=1.0), previous=jnp.asarray(drifted), first_change=False)
     np.testing.assert_allclose(terms["velocity"], expected, rtol=1e-5)
+
+
+def rest_frames(root_height, shape=(2, 7)):
+    """(B, n, 221) frames in the rest pose (identity rotations) with the root at `root_height`."""
+    frames = np.zeros(shape + (221,), np.float32)
+    frames[..., 1] = root_height
+    frames[..., 3:219] = np.tile(np.eye(3, dtype=np.float32).reshape(9), 24)
+    return frames
+
+
+def test_floor_loss_scores_the_lowest_joints_height_against_the_targets():
+    # identity rotations: the rest skeleton, translated by the root
+    lowest_rest = float(skeleton.rest_joint_positions()[:, 1].min())
+    target = rest_frames(0.9)
+    np.testing.assert_allclose(lowest_joint_height(jnp.asarray(target)), 0.9 + lowest_rest, atol=1e-6)
+    # the whole body lifted 0.3 m: the lowest joint with it
+    lifted = rest_frames(1.2)
+    assert float(floor_loss(jnp.asarray(lifted), jnp.asarray(target))) == pytest.approx(0.09, rel=1e-4)
+    # a pose change that keeps the lowest joint where it was costs nothing: moving the root
+    # horizontally, or raising one arm (the shoulders' rotations)
+    moved = target.copy()
+    moved[..., 0] += 0.5
+    arm = target.copy()
+    arm[..., 3 + 9 * 16:3 + 9 * 17] = np.array([0, -1, 0, 1, 0, 0, 0, 0, 1], np.float32)  # left shoulder 90 deg
+    for same_floor in (moved, arm):
+        assert float(floor_loss(jnp.asarray(same_floor), jnp.asarray(target))) == pytest.approx(0.0, abs=1e-10)
+    # a knee bent (the shin turned backwards) raises the lowest joint though the root stays put
+    bent = target.copy()
+    bent[..., 3 + 9 * 4:3 + 9 * 5] = np.array([1, 0, 0, 0, 0, -1, 0, 1, 0], np.float32)  # left knee 90 deg
+    bent[..., 3 + 9 * 5:3 + 9 * 6] = bent[..., 3 + 9 * 4:3 + 9 * 5]  # and the right
+    assert float(floor_loss(jnp.asarray(bent), jnp.asarray(target))) > 1e-3
+    # in total_loss with its weight only
+    style = jnp.zeros((2, 4))
+    plain, terms = total_loss(jnp.asarray(lifted), jnp.asarray(target), style, style, style)
+    weighted, weighted_terms = total_loss(jnp.asarray(lifted), jnp.asarray(target), style, style, style,
+                                          LossWeights(floor=10.0))
+    assert "floor" not in terms
+    np.testing.assert_allclose(weighted - plain, 10.0 * weighted_terms["floor"], rtol=1e-5)

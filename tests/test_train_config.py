@@ -31,7 +31,7 @@ def test_paper_preset_follows_the_paper_and_spec():
     # SPEC §3 "Loss: MSE(rotations) + 0.2 · MSE(root) + 0.02 · MSE(contacts) + 0.1 · triplet(margin 3.0, L2)"
     assert (loss.rotation, loss.root, loss.contact, loss.triplet, loss.margin) == (1.0, 0.2, 0.02, 0.1, 3.0)
     assert loss.triplet_eps == 0.0  # SPEC §3 "L2" (torch's eps 1e-6 is the release's: `released` preset)
-    assert loss.velocity == loss.speed == loss.excursion == 0.0  # not in the paper's loss (SPEC §3)
+    assert loss.velocity == loss.speed == loss.excursion == loss.floor == 0.0  # not in the paper's loss (SPEC §3)
     # SPEC §3 "Optimiser: Adam, batch 128, 100k steps, lr 1e-4 → 1e-5 at 35k → 1e-6 at 60k (paper),
     # global-norm clip 1.0" (Adam itself: test_paper_optimiser_is_clipped_adam_on_the_papers_schedule)
     assert (config.batch_size, config.steps) == (128, 100_000)
@@ -330,6 +330,7 @@ OUT_OF_RANGE = [
     ("loss.velocity=-1", "velocity must be in [0, inf)"),
     ("loss.speed=NaN", "speed must be in [0, inf), got nan"),
     ("loss.excursion=-2", "excursion must be in [0, inf), got -2"),
+    ("loss.floor=-1", "floor must be in [0, inf), got -1"),
     ("model.window=0", "window must be in [1, inf)"),
     ("model.window=9", "invalid layout: window=9 predict=7 key_window=10"),
     ("model.predict=0", "predict must be in [1, inf)"),

@@ -37,6 +37,10 @@ class LossWeights:
     # moving, but a dance can move fast and stay in one stance; this asks each predicted pose
     # to stray as far from the window's average pose as the data's does.
     excursion: float = 0.0
+    # Weight of floor_loss (0: not computed, as the paper). The root's height and the joint
+    # rotations are scored apart; the lowest joint's height, where the body meets the floor,
+    # depends on both, and a long rollout with no floor correction lifts it in short bursts.
+    floor: float = 0.0
 
     def __post_init__(self):
         for field in dataclasses.fields(self):
@@ -114,6 +118,17 @@ def excursion_loss(prediction, target, window, target_window=None):
     return jnp.mean(jnp.square(excursion(prediction, window) - excursion(target, target_window)))
 
 
+def lowest_joint_height(frames):
+    """(..., 221) frames -> (...) float32 height (y, m) of each frame's lowest FK joint."""
+    return jnp.min(motion.frames_to_joints(frames.astype(jnp.float32))[..., 1], axis=-1)
+
+
+def floor_loss(prediction, target):
+    """(B, n, 221) predicted and target frames -> the MSE over batch and frames of the lowest
+    joint's height, predicted against target (m²)."""
+    return jnp.mean(jnp.square(lowest_joint_height(prediction) - lowest_joint_height(target)))
+
+
 def euclidean_distance(a, b, eps: float = 0.0):
     """(..., d), (..., d) -> (...) L2 norm of a − b + eps, with a zero (not NaN) gradient at 0."""
     difference = a - b
@@ -134,7 +149,7 @@ def triplet_loss(anchor, positive, negative, margin: float = 3.0, eps: float = 0
 def pose_loss(prediction, target, weights: LossWeights = LossWeights(), previous=None, target_previous=None,
               first_change: bool = True, window=None, target_window=None):
     """-> (the weighted sum of the pose terms, {"rotation", "root", "contact"[, "velocity"][, "speed"]
-    [, "excursion"]}): total_loss without the triplet term (see there)."""
+    [, "excursion"][, "floor"]}): total_loss without the triplet term (see there)."""
     terms = reconstruction_losses(prediction, target)
     total = weights.rotation * terms["rotation"] + weights.root * terms["root"] + weights.contact * terms["contact"]
     for name, term_loss in (("velocity", velocity_loss), ("speed", speed_loss)):
@@ -149,6 +164,9 @@ def pose_loss(prediction, target, weights: LossWeights = LossWeights(), previous
             raise ValueError("the excursion loss needs the input window (window)")
         terms["excursion"] = excursion_loss(prediction, target, window, target_window)
         total = total + weights.excursion * terms["excursion"]
+    if weights.floor:
+        terms["floor"] = floor_loss(prediction, target)
+        total = total + weights.floor * terms["floor"]
     return total, terms
 
 
@@ -156,7 +174,7 @@ def total_loss(prediction, target, anchor_style, positive_style, negative_style,
                weights: LossWeights = LossWeights(), previous=None, target_previous=None, first_change: bool = True,
                window=None, target_window=None):
     """-> (scalar loss, {"rotation", "root", "contact", "triplet", "total"} terms, and
-    "velocity" / "speed" / "excursion" when their weights are > 0).
+    "velocity" / "speed" / "excursion" / "floor" when their weights are > 0).
 
     prediction/target (B, n, 221); the three style vectors (B, d) are the music style of the
     music exemplar, of a same-style window (positive) and of another style's window (negative);
