@@ -1,7 +1,7 @@
 """rd_jax: a JAX/Flax implementation of Robust Dancer (long-term 3D dance synthesis from unpaired data).
 
-The Python API (rd_jax.api): `load_model`, `generate`, `save`, `evaluate`, `music_features`,
-importable from here; the command line is `rd-jax` (or `python -m rd_jax`).
+The Python API (rd_jax.api): `load_model`, `compile_generate`, `generate`, `save`, `evaluate`,
+`music_features`, importable from here; the command line is `rd-jax` (or `python -m rd_jax`).
 
 Importing rd_jax has one side effect: JAX's persistent compilation cache is pointed at the
 user's cache folder (~/.cache/rd_jax/jax) unless RD_JAX_NO_COMPILATION_CACHE=1 or
@@ -35,7 +35,7 @@ def _quit_quietly_on_signals():
 if _sys.argv[:1] == ["-m"]:  # `python -m rd_jax` is starting (Python sets argv[0] so meanwhile)
     _quit_quietly_on_signals()
 # Loaded on first use, so that `import rd_jax.errors` or `rd-jax --help` does not import JAX.
-_API = ("load_model", "generate", "save", "evaluate", "music_features", "Model", "Dances", "Music")
+_API = ("load_model", "compile_generate", "generate", "save", "evaluate", "music_features", "Model", "Dances", "Music")
 __all__ = list(_API)
 _compilation_cache.enable()
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
+import warnings
 from typing import Any
 
 import numpy as np
@@ -195,6 +196,36 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
                                  rng=key, settings=settings, progress=progress)
         generated[plan.batch_rows(batch), :dances.shape[1]] = dances
     return _dances(plan, generated)
+
+
+def compile_generate(model: Model, seconds: float, *, samples: int = 1, beats: str | None = None,
+                     rollout_config: RolloutConfig | None = None, key=None) -> None:
+    """Compile what `generate(model, song, seconds=seconds, samples=samples, ...)` runs for one
+    song, before any song is chosen or analysed: the call that follows starts at once. The demo
+    compiles while its music is analysed on another thread. Other lengths (bucketed by the
+    rollout's chunks), settings or batches compile again when generated. Arguments as for
+    `generate`; `seconds` is required.
+    """
+    _expect(model, Model, "model", "a Model (rd_jax.load_model)")
+    if seconds is None:
+        raise ArgumentError("seconds must be given: the programs depend on the dance's length")
+    planning.check_request(samples=samples, seconds=seconds, key=key)
+    settings = _rollout_settings(model, rollout_config, beats)
+    config = model.config
+    frames = int(round(seconds * motion.FPS))
+    # Only the shapes matter: a silent song of the dance's length and a still seed clip.
+    song = Music(np.zeros((frames, config.music_dim), np.float32), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                 float(seconds), "compile_generate", None)
+    seed_clip = np.zeros((config.window, config.frame_dim), np.float32)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the still clip's "only 1 distinct seed" for several samples
+        plan = planning.plan_songs(config, model.style_seeds, [song], [None], seed_clip, samples=samples,
+                                   seconds=seconds, beats=settings.beat_source, per_song_batches=False,
+                                   progress=False, latent_candidates=settings.latent_candidates,
+                                   motion_exemplar=settings.motion_exemplar)
+    for batch in plan.batches:
+        rollout.compile_rollout(model.module, {"params": model.params}, **plan.batch_inputs(batch, config), rng=key,
+                                settings=settings)
 
 
 def _expect(value, kind, name: str, takes: str):

@@ -16,6 +16,7 @@ have been checked. `python -m rd_jax demo` is this module plus parsing and print
 """
 from __future__ import annotations
 
+import concurrent.futures
 import pathlib
 import tempfile
 from typing import NamedTuple
@@ -42,6 +43,13 @@ def generated_beat_align(joints: np.ndarray, music_beats: np.ndarray, seed_frame
     level -> (BeatAlignReport, that protocol)."""
     protocol = protocols.get_protocol(BEAT_PROTOCOL).with_crop(seed_frames, frames=None)
     return beat_align_with_baseline(protocol, joints, music_beats), protocol
+
+
+def _looped_music(source, seconds: float, folder):
+    """`source` looped or cut to `seconds` in `folder` -> (that file, the source's seconds, its
+    Music): analysed once, for the conditioning and the BeatAlign beats alike."""
+    looped, source_seconds = music_lib.write_looped_audio(source, seconds, folder)
+    return looped, source_seconds, api.music_features(looped)
 
 
 class DemoResult(NamedTuple):
@@ -78,6 +86,7 @@ def make_demo(model=BUNDLED_MODEL, *, music=None, clip: str = DEFAULT_CLIP, styl
         raise UserError(f"--seconds must be longer than the {seed_frames / motion.FPS:g} s seed, "
                         f"got {seconds:g}")
     source = pathlib.Path(music) if music is not None else MUSIC_DIR / BUNDLED_CLIPS[clip].file
+    music_lib.check_audio_path(source)  # at once; the decoding's checks come with the analysis
     clip_style = BUNDLED_CLIPS[clip].style if music is None else None
     (style,) = planning.song_styles(loaded.style_seeds, loaded.workdir / seeds.STYLE_SEEDS_FILE, [source], style,
                                     seeded=False, song_style=clip_style)
@@ -87,8 +96,15 @@ def make_demo(model=BUNDLED_MODEL, *, music=None, clip: str = DEFAULT_CLIP, styl
                             settings.latent_candidates)
 
     with tempfile.TemporaryDirectory(prefix="rd_jax_demo_") as folder:
-        looped, source_seconds = music_lib.write_looped_audio(source, seconds, folder)
-        song = api.music_features(looped)  # analysed once: conditioning and BeatAlign beats alike
+        # The music is looped and analysed on a second thread while this one compiles the
+        # rollout: librosa's import, decoding and spectra largely run outside the GIL, as
+        # does XLA's compiler, so on 2 cores the two mostly overlap (a few seconds of the demo).
+        with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="rd_jax_music") as pool:
+            analysed = pool.submit(_looped_music, source, seconds, folder)
+            try:
+                api.compile_generate(loaded, seconds, rollout_config=settings)
+            finally:
+                looped, source_seconds, song = analysed.result()  # the music's error, if any, first
         dances = api.generate(loaded, song, seconds=seconds, style=style, rollout_config=settings)
         (paths,) = api.save(dances, out, formats)
         joints = dances.joints[0, :dances.lengths[0]]

@@ -2,7 +2,10 @@
 first, joints = FK of the frames), one batched rollout against one rollout per song, songs given
 as files or as features, seed clips as files or arrays, and evaluate on Dances = evaluate on the
 same dances saved."""
+import logging
+
 import chex
+import jax
 import numpy as np
 import pytest
 
@@ -141,6 +144,14 @@ def bad_calls(model, songs, dances, damaged, out):
         "generate_model_str": (lambda: rd_jax.generate("bundled", song), "model must be a Model (rd_jax.load_model)"),
         "generate_rollout_config": (lambda: rd_jax.generate(model, song, rollout_config={"ground": True}),
                                     "rollout_config must be a RolloutConfig or None"),
+        "compile_generate_model_str": (lambda: rd_jax.compile_generate("bundled", 10.0),
+                                       "model must be a Model (rd_jax.load_model)"),
+        "compile_generate_seconds_none": (lambda: rd_jax.compile_generate(model, None),
+                                          "seconds must be given: the programs depend on the dance's length"),
+        "compile_generate_seconds_inf": (lambda: rd_jax.compile_generate(model, float("inf")),
+                                         "--seconds must be positive and finite, got inf"),
+        "compile_generate_samples_0": (lambda: rd_jax.compile_generate(model, 10.0, samples=0),
+                                       "--samples must be a whole number of at least 1, got 0"),
         "music_features_none": (lambda: rd_jax.music_features(None),
                                 "path must be an audio file (a str or pathlib.Path), got None"),
         "save_formats_empty": (lambda: rd_jax.save(dances, out, formats=[]), "formats is empty: give at least one of"),
@@ -173,7 +184,9 @@ BAD_CALLS = ["generate_music_none", "generate_music_int", "generate_music_list_o
              "generate_style_99", "generate_samples_2.5", "generate_seconds_str", "generate_seconds_inf",
              "generate_seconds_nan", "generate_key_int", "generate_key_str", "generate_key_array",
              "generate_music_features_100x5", "generate_onset_negative", "generate_onset_huge",
-             "generate_beats_out_of_range", "generate_model_str", "generate_rollout_config", "music_features_none",
+             "generate_beats_out_of_range", "generate_model_str", "generate_rollout_config", "compile_generate_model_str",
+             "compile_generate_seconds_none", "compile_generate_seconds_inf", "compile_generate_samples_0",
+             "music_features_none",
              "save_formats_empty", "save_formats_str", "save_dances_none", "save_out_none", "evaluate_pred_none",
              "evaluate_gt_none", "evaluate_protocol_int", "load_model_none", "load_model_step", "load_model_damaged",
              "load_released_none", "load_released_damaged", "released_generate_model_none", "released_generate_seed",
@@ -317,3 +330,23 @@ def test_dances_rolled_out_in_batches_are_the_dances_of_one_batch(model, songs, 
     assert pieces.names == whole.names and pieces.styles == whole.styles
     np.testing.assert_allclose(pieces.frames, whole.frames, atol=1e-5)
     np.testing.assert_allclose(pieces.joints, whole.joints, atol=1e-5)
+
+
+def test_compile_generate_leaves_generate_nothing_to_trace_or_compile(model, songs, caplog):
+    """compile_generate, given only a length, compiles what generate then runs for a song of
+    that length: generate traces and compiles nothing (jax.log_compiles logs every trace and
+    compilation), and its dances are those generate makes without it."""
+    seconds = 5.35
+    jax.clear_caches()  # whatever earlier tests compiled: the programs are traced here first
+    with jax.log_compiles(), caplog.at_level(logging.WARNING):
+        rd_jax.compile_generate(model, seconds)
+        compiled = [record.getMessage() for record in caplog.records]
+        caplog.clear()
+        dances = rd_jax.generate(model, songs[1], seconds=seconds, progress=False)
+        after = [record.getMessage() for record in caplog.records]
+    assert any(message.startswith("Finished tracing run_chunk") for message in compiled)
+    assert not [message for message in after if message.startswith(("Finished tracing", "Compiling"))]
+    np.testing.assert_array_equal(dances.lengths, [107])
+    again = rd_jax.generate(model, songs[1], seconds=seconds, progress=False)
+    np.testing.assert_array_equal(dances.frames, again.frames)
+

@@ -6,7 +6,6 @@ each group of three source frames so that no 60 fps event is lost by the decimat
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from rd_jax import motion, skeleton
 
@@ -36,6 +35,8 @@ def foot_contacts(joints, fps: float = 60.0, threshold_m_s: float = CONTACT_THRE
     speed = _frame_speed(joints[:, [LEFT_ANKLE, RIGHT_ANKLE]], fps)
     window = min(SAVGOL_WINDOW, len(speed) if len(speed) % 2 else len(speed) - 1)
     if window > SAVGOL_ORDER:
+        from scipy.signal import savgol_filter  # here: scipy.signal's import takes a second or two
+
         speed = savgol_filter(speed, window, SAVGOL_ORDER, axis=0)
     return speed < threshold_m_s
 

@@ -204,10 +204,10 @@ def check_audio_path(path) -> pathlib.Path:
     return path
 
 
-def _decoded_mono(path, max_seconds: float | None):
-    """(mono float samples (N,), the file's own rate) of the audio file at `path` (its first
-    `max_seconds` when given); DataError naming the file when it is missing, a directory,
-    undecodable, empty, cut short of its header's length, or not finite."""
+def _decoded(path, max_seconds: float | None):
+    """(float samples as decoded, (N,) or (C, N), the file's own rate) of the audio file at
+    `path` (its first `max_seconds` when given); DataError naming the file when it is missing,
+    a directory, undecodable, empty, cut short of its header's length, or not finite."""
     path = check_audio_path(path)
     try:
         samples, native_sr = _decode(path, max_seconds)
@@ -220,7 +220,17 @@ def _decoded_mono(path, max_seconds: float | None):
         raise DataError(f"{path}: cannot decode audio: {cut_short}")
     if not np.all(np.isfinite(samples)):
         raise DataError(f"{path}: audio contains NaN/inf samples")
-    return import_librosa().to_mono(samples), native_sr
+    return samples, native_sr
+
+
+def _check_sound(path, mono: np.ndarray, rate: float, min_duration_s: float) -> None:
+    """DataError naming the file when its (N,) mono samples at `rate` are silent (peak below
+    -80 dBFS) or shorter than `min_duration_s`."""
+    if np.max(np.abs(mono)) < SILENCE_PEAK:
+        raise DataError(f"{path}: audio is silent (peak below {SILENCE_PEAK:g})")
+    duration = mono.size / rate
+    if duration < min_duration_s:
+        raise DataError(f"{path}: audio is too short ({duration:.2f} s < {min_duration_s:g} s)")
 
 
 def load_audio(path, min_duration_s: float = MIN_DURATION_S, max_seconds: float | None = None):
@@ -233,16 +243,12 @@ def load_audio(path, min_duration_s: float = MIN_DURATION_S, max_seconds: float 
     """
     librosa = import_librosa()
 
-    samples, native_sr = _decoded_mono(path, max_seconds)
-    sr = MUSIC_SR
+    samples, native_sr = _decoded(path, max_seconds)
+    samples = librosa.to_mono(samples)
     if native_sr != MUSIC_SR:
         samples = librosa.resample(samples, orig_sr=native_sr, target_sr=MUSIC_SR)
-    if np.max(np.abs(samples)) < SILENCE_PEAK:
-        raise DataError(f"{path}: audio is silent (peak below {SILENCE_PEAK:g})")
-    duration = samples.size / sr
-    if duration < min_duration_s:
-        raise DataError(f"{path}: audio is too short ({duration:.2f} s < {min_duration_s:g} s)")
-    return samples.astype(np.float32), sr
+    _check_sound(path, samples, MUSIC_SR, min_duration_s)
+    return samples.astype(np.float32), MUSIC_SR
 
 
 def loop_to_length(samples: np.ndarray, num_samples: int) -> np.ndarray:
@@ -261,9 +267,9 @@ def write_looped_audio(source, seconds: float, folder) -> tuple[pathlib.Path, fl
     import soundfile
 
     source = pathlib.Path(source)
-    load_audio(source)  # every check, with errors that name the user's file
-    samples, rate = _decode(source)
+    samples, rate = _decoded(source, None)  # load_audio's checks, at the file's own rate
     samples, rate = np.atleast_2d(samples).astype(np.float32), int(rate)
+    _check_sound(source, samples.mean(axis=0), rate, MIN_DURATION_S)
     looped = loop_to_length(samples, int(np.ceil(seconds * rate)))
     path = pathlib.Path(folder) / f"{source.stem}.wav"
     soundfile.write(path, looped.T, rate, subtype="FLOAT")
@@ -328,7 +334,8 @@ def librosa_default_beats(path, fps: float = motion.FPS, max_seconds: float | No
     """
     librosa = import_librosa()
 
-    samples, native_sr = _decoded_mono(path, max_seconds)
+    samples, native_sr = _decoded(path, max_seconds)
+    samples = librosa.to_mono(samples)
     if native_sr != LIBROSA_DEFAULT_SR:  # librosa.load's own resampling (its default res_type)
         samples = librosa.resample(samples, orig_sr=native_sr, target_sr=LIBROSA_DEFAULT_SR)
     _, frames = librosa.beat.beat_track(y=samples, sr=LIBROSA_DEFAULT_SR)

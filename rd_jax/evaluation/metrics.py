@@ -17,12 +17,11 @@ import logging
 import warnings
 
 import numpy as np
-import scipy.linalg
-import scipy.ndimage
-import scipy.signal
-import scipy.spatial.distance
 
 from rd_jax.data.files import atomic_open
+
+# scipy is imported inside the functions that use it: its import takes 1-2 s on 2 cores, which
+# every command importing this module (the demo's included) would otherwise spend first.
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +64,7 @@ class FrechetResult:
 
 def frechet_distance(mu1, sigma1, mu2, sigma2) -> FrechetResult:
     """|mu1 - mu2|^2 + tr(S1) + tr(S2) - 2 tr(Re sqrtm(S1 S2)), float64. mu (D,), sigma (D, D)."""
+    import scipy.linalg
     mu1, mu2 = np.atleast_1d(np.float64(mu1)), np.atleast_1d(np.float64(mu2))
     sigma1, sigma2 = np.atleast_2d(np.float64(sigma1)), np.atleast_2d(np.float64(sigma2))
     regularised = False
@@ -98,6 +98,7 @@ def fid(normalised_gt, normalised_generated) -> FrechetResult:
 
 def average_pairwise_distance(features) -> float:
     """Mean L2 distance over all unordered pairs. (N, D) -> float."""
+    import scipy.spatial.distance
     return float(np.mean(scipy.spatial.distance.pdist(_feature_matrix(features, "features"))))
 
 
@@ -125,6 +126,7 @@ def kinematic_beats(joints, order, root_relative=False) -> np.ndarray:
 
     root_relative subtracts the root joint first (Robust Dancer), so travelling does not count.
     """
+    import scipy.signal
     joints = np.asarray(joints)
     if root_relative:
         joints = joints - joints[:, :1]
@@ -157,6 +159,8 @@ def bailando_kinematic_beats(joints, smoothing_sigma=5.0) -> np.ndarray:
 
     (T, J, 3) -> int indices into the T-1 speeds (speed i is between frames i and i+1).
     """
+    import scipy.ndimage
+    import scipy.signal
     joints = np.asarray(joints, dtype=np.float64)
     speed = np.mean(np.sqrt(np.sum((joints[1:] - joints[:-1]) ** 2, axis=-1)), axis=-1)
     smoothed = scipy.ndimage.gaussian_filter(speed, smoothing_sigma)

@@ -165,7 +165,7 @@ class RolloutRun(NamedTuple):
     def finish(self, state) -> np.ndarray:
         """Final state -> (B, max(lengths), 221) frames, zeros past each dance's length."""
         out_frames = int(self.lengths.max())
-        frames = np.array(state["frames"][:, :out_frames])
+        frames = np.array(state["frames"])[:, :out_frames]  # cut on the host: no program per length
         frames[np.arange(out_frames)[None] >= self.lengths[:, None]] = 0.0
         return frames
 
@@ -224,6 +224,18 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
     program = _chunk_program(config, stride, chunk_steps, rng is not None, fixed_music,
                              settings.program_settings(rng is not None))
     return RolloutRun(program, state, inputs, chunk_starts, steps, lengths)
+
+
+def compile_rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat,
+                    motion_exemplar, num_frames=None, *, stride: int = 1, rng=None, music_exemplar=None,
+                    chunk_steps: int = CHUNK_STEPS, settings: RolloutConfig = RolloutConfig()) -> None:
+    """Compile the programs `rollout` runs for arguments of these shapes and settings (their
+    values do not matter), and run none of its steps: a `rollout` call with such arguments then
+    starts at once, JAX keeping what was compiled. Arguments as for `rollout`."""
+    run = prepare_rollout(model, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
+                          num_frames, stride=stride, rng=rng, music_exemplar=music_exemplar, chunk_steps=chunk_steps,
+                          settings=settings)
+    run.run_chunk.lower(params, run.state, run.inputs, jnp.int32(run.chunk_starts[0])).compile()
 
 
 def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
