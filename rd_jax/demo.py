@@ -17,6 +17,7 @@ have been checked. `python -m rd_jax demo` is this module plus parsing and print
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import pathlib
 import tempfile
 from typing import NamedTuple
@@ -29,7 +30,7 @@ from rd_jax.data import music as music_lib, seeds
 from rd_jax.errors import UserError
 from rd_jax.evaluation import inputs as evaluation_inputs, protocols
 from rd_jax.evaluation.scoring import BeatAlignReport, beat_align_with_baseline
-from rd_jax.export import FORMATS
+from rd_jax.export import FORMATS, video
 from rd_jax.generation import options, planning
 
 DEFAULT_SECONDS = 30.0
@@ -105,7 +106,13 @@ def make_demo(model=BUNDLED_MODEL, *, music=None, clip: str = DEFAULT_CLIP, styl
                 api.compile_generate(loaded, seconds, rollout_config=settings)
             finally:
                 looped, source_seconds, song = analysed.result()  # the music's error, if any, first
-        dances = api.generate(loaded, song, seconds=seconds, style=style, rollout_config=settings)
+        with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="rd_jax_soundtrack") as pool:
+            # the mp4's AAC track, encoded by ffmpeg on the core the rollout leaves idle
+            soundtrack = pool.submit(video.encode_soundtrack, looped, pathlib.Path(folder) / "soundtrack.m4a",
+                                     seconds) if "mp4" in formats else None
+            dances = api.generate(loaded, song, seconds=seconds, style=style, rollout_config=settings)
+            if soundtrack is not None:
+                dances = dataclasses.replace(dances, music=(soundtrack.result(),))
         (paths,) = api.save(dances, out, formats)
         joints = dances.joints[0, :dances.lengths[0]]
         # beat_track at the protocols' settings, start_bpm from the source's music id (the looped

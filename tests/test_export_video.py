@@ -86,6 +86,30 @@ def test_music_is_muxed_as_aac_and_cut_to_the_dance(video_with_music, tmp_path):
     assert np.abs(samples).max() > 0.1  # the tone, not silence
 
 
+def aac_packets(path, tmp_path):
+    """The bytes of the file's AAC packets as they are stored (no decoding)."""
+    raw = tmp_path / f"{path.stem}.aac"
+    subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-loglevel", "error", "-y", "-i", str(path), "-map", "0:a",
+                    "-c", "copy", "-f", "adts", str(raw)], check=True)
+    return raw.read_bytes()
+
+
+def test_a_soundtrack_encoded_ahead_is_muxed_as_it_is(music, tmp_path):
+    """encode_soundtrack writes the mp4's AAC track on its own (the demo, while it generates);
+    a video given it copies its packets instead of encoding them again, while a WAV is encoded."""
+    track = video.encode_soundtrack(music, tmp_path / "track.m4a", 2.0)
+    assert re.search(r"Stream #0:\d.*Audio: aac", probe(track)) and video.holds_aac(track)
+    assert not video.holds_aac(music) and not video.holds_aac(tmp_path / "missing.wav")
+    path = write_stick_figure_video(tmp_path / "dance.mp4", walking_joints(2 * FPS), FPS, music_path=track,
+                                    progress=False)
+    assert aac_packets(path, tmp_path) == aac_packets(track, tmp_path)
+    seconds, samples = decoded_audio_seconds(path, tmp_path)
+    assert seconds == pytest.approx(2.0, abs=0.1) and np.abs(samples).max() > 0.1
+    with pytest.raises(ExportError, match="ffmpeg failed"):
+        video.encode_soundtrack(tmp_path / "dance_joints.txt", tmp_path / "bad.m4a", 2.0)
+    assert not (tmp_path / "bad.m4a").exists()
+
+
 def test_no_audio_stream_without_music(tmp_path):
     path = write_stick_figure_video(tmp_path / "silent.mp4", walking_joints(10), FPS, progress=False)
     listing = probe(path)

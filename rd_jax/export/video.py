@@ -21,6 +21,7 @@ imageio-ffmpeg while the next chunk is drawn, so no image files are written.
 from __future__ import annotations
 
 import queue
+import re
 import subprocess
 import tempfile
 import threading
@@ -414,14 +415,42 @@ class _StickFigureVideo:
         return frames.buffer
 
 
+# the fast AAC coder: 40 % less encoder CPU than the default two-loop search, at 128 kb/s
+AAC = ["-c:a", "aac", "-aac_coder", "fast", "-b:a", "128k"]
+
+
+def holds_aac(path) -> bool:
+    """Whether the audio file at `path` is an AAC stream (in ffmpeg's listing of it), which a
+    video muxes as it is instead of encoding it again."""
+    listing = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-i", str(path)],
+                             capture_output=True, text=True, errors="replace").stderr
+    return re.search(r"Stream #0:\d+.*: Audio: aac", listing) is not None
+
+
+def encode_soundtrack(music_path, output, duration: float) -> Path:
+    """`music_path` cut to `duration` seconds, encoded as the mp4's AAC track into the .m4a file
+    `output` (no partial file on failure: ExportError with ffmpeg's message). A video given it
+    as its music muxes it without encoding again: the demo encodes it while the rollout leaves
+    a core idle, a few CPU-seconds fewer when the video's encoder sets the pace."""
+    output = Path(output)
+    with atomic_path(output, keep_suffix=True) as temporary:
+        result = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-y",
+                                 "-i", str(music_path), "-map", "0:a:0", *AAC, "-t", f"{duration:.6f}",
+                                 "-f", "mp4", str(temporary)], capture_output=True, text=True, errors="replace")
+        if result.returncode != 0:
+            lines = result.stderr.strip().splitlines()
+            raise ExportError(f"{output}: ffmpeg failed (music {music_path}): "
+                              f"{lines[-1] if lines else f'exit {result.returncode}'}")
+    return output
+
+
 def _ffmpeg_command(output: Path, fps: float, duration: float, music_path: Path | None) -> list[str]:
     command = [imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-y",
                "-f", "rawvideo", "-pix_fmt", "yuv420p", "-s", f"{WIDTH}x{HEIGHT}", "-framerate", f"{fps}",
                "-i", "pipe:0"]
     if music_path is not None:
-        # the fast AAC coder: 40 % less encoder CPU than the default two-loop search, at 128 kb/s
-        command += ["-i", str(music_path), "-map", "0:v:0", "-map", "1:a:0", "-c:a", "aac", "-aac_coder", "fast",
-                    "-b:a", "128k"]
+        command += ["-i", str(music_path), "-map", "0:v:0", "-map", "1:a:0",
+                    *(["-c:a", "copy"] if holds_aac(music_path) else AAC)]
     # -t trims the music to the dance; the video stream has exactly that length already.
     # the frames are BT.601 limited range (rgb_to_yuv): said in the stream, so that players
     # that would guess BT.709 do not shift the colours
@@ -455,7 +484,8 @@ def write_stick_figure_video(path, joints, fps: float, music_path=None, title: s
                              progress: bool = True) -> Path:
     """Render (T, 24, 3) FK joints (metres, y up) at `fps` to an H.264 mp4 at `path`.
 
-    With `music_path` the audio is encoded as AAC and cut to the dance length T / fps.
+    With `music_path` the audio is encoded as AAC (muxed as it is when it is AAC already, e.g.
+    from encode_soundtrack) and cut to the dance length T / fps.
     Raises ExportError naming the file for bad joints, a missing music file or an ffmpeg failure
     (which includes music ffmpeg cannot decode); no partial mp4 is left behind.
     """
