@@ -98,8 +98,8 @@ def make_demo(model=BUNDLED_MODEL, *, music=None, clip: str = DEFAULT_CLIP, styl
 
     with tempfile.TemporaryDirectory(prefix="rd_jax_demo_") as folder:
         # The music is looped and analysed on a second thread while this one compiles the
-        # rollout: librosa's import, decoding and spectra largely run outside the GIL, as
-        # does XLA's compiler, so on 2 cores the two mostly overlap (a few seconds of the demo).
+        # rollout. They overlap where the GIL is free: XLA's compiler, the decoding and the
+        # spectra (most of a cold run's compile); librosa's import holds it (little when warm).
         with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="rd_jax_music") as pool:
             analysed = pool.submit(_looped_music, source, seconds, folder)
             try:
