@@ -427,6 +427,13 @@ def holds_aac(path) -> bool:
     return re.search(r"Stream #0:\d+.*: Audio: aac", listing) is not None
 
 
+def _ffmpeg_failed(output, music_path, stderr: str, status: int) -> ExportError:
+    """The ExportError of an ffmpeg run that wrote `output`: its last line of error output."""
+    lines = stderr.strip().splitlines()
+    where = f" (music {music_path})" if music_path is not None else ""
+    return ExportError(f"{output}: ffmpeg failed{where}: {lines[-1] if lines else f'exit {status}'}")
+
+
 def encode_soundtrack(music_path, output, duration: float) -> Path:
     """`music_path` cut to `duration` seconds, encoded as the mp4's AAC track into the .m4a file
     `output` (no partial file on failure: ExportError with ffmpeg's message). A video given it
@@ -438,9 +445,7 @@ def encode_soundtrack(music_path, output, duration: float) -> Path:
                                  "-i", str(music_path), "-map", "0:a:0", *AAC, "-t", f"{duration:.6f}",
                                  "-f", "mp4", str(temporary)], capture_output=True, text=True, errors="replace")
         if result.returncode != 0:
-            lines = result.stderr.strip().splitlines()
-            raise ExportError(f"{output}: ffmpeg failed (music {music_path}): "
-                              f"{lines[-1] if lines else f'exit {result.returncode}'}")
+            raise _ffmpeg_failed(output, music_path, result.stderr, result.returncode)
     return output
 
 
@@ -529,7 +534,5 @@ def write_stick_figure_video(path, joints, fps: float, music_path=None, title: s
             status = encoder.wait()
         if status != 0:
             log.seek(0)
-            message = log.read().decode(errors="replace").strip().splitlines()
-            where = f" (music {music})" if music is not None else ""
-            raise ExportError(f"{path}: ffmpeg failed{where}: {message[-1] if message else f'exit {status}'}")
+            raise _ffmpeg_failed(path, music, log.read().decode(errors="replace"), status)
     return path
