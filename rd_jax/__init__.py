@@ -35,7 +35,7 @@ def _quit_quietly_on_signals():
 if _sys.argv[:1] == ["-m"]:  # `python -m rd_jax` is starting (Python sets argv[0] so meanwhile)
     _quit_quietly_on_signals()
 # Loaded on first use, so that `import rd_jax.errors` or `rd-jax --help` does not import JAX.
-_API = ("load_model", "compile_generate", "generate", "save", "evaluate", "music_features", "Model", "Dances", "Music")
+_API = ("load_model", "compile_generate", "generate", "save", "generate_and_save", "evaluate", "music_features", "Model", "Dances", "Music")
 __all__ = list(_API)
 _compilation_cache.enable()
 

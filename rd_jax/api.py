@@ -15,6 +15,8 @@ with the one-line message the command line prints; every function checks its arg
 """
 from __future__ import annotations
 
+import concurrent.futures
+import contextlib
 import dataclasses
 import pathlib
 import warnings
@@ -27,7 +29,7 @@ from rd_jax.bundled import BUNDLED_MODEL
 from rd_jax.data import labels, seeds
 from rd_jax.errors import ArgumentError, UserError
 from rd_jax.evaluation import inputs as evaluation_inputs, protocols, scoring
-from rd_jax.export import FORMATS, check_output_directory, output_paths, write_outputs
+from rd_jax.export import FORMATS, check_output_directory, output_paths, video, write_outputs
 from rd_jax.export.motion_files import check_motion_array, read_motion
 from rd_jax.generation import inputs, planning, rollout
 from rd_jax.generation.planning import Music
@@ -178,6 +180,14 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
     Returns Dances; the first W (= model.config.window) frames of each are its seed. Every
     input is checked (ArgumentError, a UserError, naming it) before anything is generated.
     """
+    plan, settings = _plan(model, music, seconds, style, seed_motion, samples, beats, rollout_config, key,
+                           per_song_batches, progress)
+    return _dances(plan, _roll_out(model, plan, settings, key, progress))
+
+
+def _plan(model, music, seconds, style, seed_motion, samples, beats, rollout_config, key, per_song_batches,
+          progress) -> tuple[planning.Plan, RolloutConfig]:
+    """generate's arguments checked, its songs analysed and batched -> (plan, rollout settings)."""
     _expect(model, Model, "model", "a Model (rd_jax.load_model)")
     songs = planning.song_list(music)
     planning.check_request(samples=samples, seconds=seconds, key=key)
@@ -190,12 +200,64 @@ def generate(model: Model, music, *, seconds: float | None = None, style=None, s
     plan = planning.plan_songs(config, stored, songs, styles, seed_clip, samples=samples, seconds=seconds,
                                beats=settings.beat_source, per_song_batches=per_song_batches, progress=progress,
                                latent_candidates=settings.latent_candidates, motion_exemplar=settings.motion_exemplar)
+    return plan, settings
+
+
+def _roll_out(model: Model, plan: planning.Plan, settings: RolloutConfig, key, progress: bool,
+              on_frames=None) -> np.ndarray:
+    """The plan's batches rolled out -> (N, T, 221) frames of its dances (song-major), zeros
+    past each dance's length. on_frames(rows, first, frames): called with each chunk's (rows,
+    F, 221) frames [first, first + F) of the dances `rows` while the next chunk runs."""
+    config = model.config
     generated = np.zeros((len(plan.lengths), plan.lengths.max(), config.frame_dim), np.float32)
     for batch in plan.batches:
-        dances = rollout.rollout(model.module, {"params": model.params}, **plan.batch_inputs(batch, config),
-                                 rng=key, settings=settings, progress=progress)
-        generated[plan.batch_rows(batch), :dances.shape[1]] = dances
-    return _dances(plan, generated)
+        rows = plan.batch_rows(batch)
+        run = rollout.prepare_rollout(model.module, {"params": model.params}, **plan.batch_inputs(batch, config),
+                                      rng=key, settings=settings)
+        for first, frames in run.frames({"params": model.params}, progress):
+            generated[rows, first:first + frames.shape[1]] = frames
+            if on_frames is not None:
+                on_frames(rows, first, frames)
+    return generated
+
+
+def generate_and_save(model: Model, music, out_dir, formats=FORMATS, *, seconds: float | None = None, style=None,
+                      seed_motion=None, samples: int = 1, beats: str | None = None,
+                      rollout_config: RolloutConfig | None = None, key=None, per_song_batches: bool = False,
+                      progress: bool = True) -> tuple[Dances, list[dict[str, pathlib.Path]]]:
+    """`generate(model, music, ...)` then `save(dances, out_dir, formats)`, with each dance's mp4
+    drawn and encoded while the rollout makes its frames (rd_jax.export.video.VideoStream, its
+    music encoded beside it): on 2 cores the video costs little more than the rollout alone.
+    The files are those `save` writes; the other formats are written after the rollout, while
+    the last videos finish. Arguments as for `generate` and `save` -> (Dances, per dance:
+    format -> path written). Nothing is written before every argument is checked; an error or
+    an interruption leaves no partial file.
+    """
+    out_dir, formats = check_save(out_dir, formats)
+    plan, settings = _plan(model, music, seconds, style, seed_motion, samples, beats, rollout_config, key,
+                           per_song_batches, progress)
+    names, titles, music_paths = _names(plan), _titles(plan), plan.per_dance(lambda song: song.music.path)
+    streams: dict[int, video.VideoStream] = {}
+    with contextlib.ExitStack() as open_streams:
+
+        def on_frames(rows, first, frames):
+            for row, dance in zip(rows.tolist(), frames):
+                length = int(plan.lengths[row])
+                if first == 0:  # the seed: the dance's mp4 starts
+                    streams[row] = open_streams.enter_context(video.VideoStream(
+                        output_paths(out_dir / names[row], ("mp4",))["mp4"], length, motion.FPS,
+                        music_path=music_paths[row], title=titles[row], progress=False))
+                streams[row].add(_joints(dance[:max(0, length - first)]))
+
+        dances = _dances(plan, _roll_out(model, plan, settings, key, progress,
+                                         on_frames if "mp4" in formats else None))
+        others = [name for name in formats if name != "mp4"]
+        with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="rd_jax_outputs") as pool:
+            written = pool.submit(save, dances, out_dir, others, progress=False) if others else None
+            for stream in streams.values():  # the encoders finish what is queued meanwhile
+                stream.close()
+            paths = written.result() if written is not None else [{} for _ in names]
+    return dances, [{**output_paths(out_dir / name, formats), **dance_paths} for name, dance_paths in zip(names, paths)]
 
 
 def compile_generate(model: Model, seconds: float, *, samples: int = 1, beats: str | None = None,
@@ -246,18 +308,37 @@ def _rollout_settings(model: Model, rollout_config, beats) -> RolloutConfig:
     return settings  # a RolloutConfig checks its own beat source
 
 
+def _joints(frames: np.ndarray) -> np.ndarray:
+    """(T, 221) rolled-out frames -> (T, 24, 3) float64 FK joints, as write_outputs computes them
+    (and draws the mp4 from: Dances keep them as float32)."""
+    pose = motion.rigid_frames(frames.astype(np.float64))[:, :motion.POSE_DIM]
+    return motion.frames_to_joints(pose)
+
+
+def _names(plan: planning.Plan) -> list[str]:
+    """Output name of each dance: its song's, + "_sample<i>" with several samples."""
+    return [song.music.name if plan.samples == 1 else f"{song.music.name}_sample{i}"
+            for song in plan.songs for i in range(plan.samples)]
+
+
+def _titles(plan: planning.Plan) -> tuple:
+    """The mp4's caption of each dance: its song and the style it dances."""
+    return plan.per_dance(lambda song: _title(song.music.name, song.style))
+
+
+def _title(song: str, style) -> str:
+    return f"{song} ({style or 'seed style'})"
+
+
 def _dances(plan: planning.Plan, generated: np.ndarray) -> Dances:
     """Rolled-out frames (N, T, 221) of a plan -> Dances, with the joints write_outputs computes."""
-    lengths, samples = plan.lengths, plan.samples
+    lengths = plan.lengths
     joints = np.zeros(generated.shape[:2] + (24, 3), np.float32)
-    for index, length in enumerate(lengths):  # as rd_jax.export.write_outputs computes them
-        pose = motion.rigid_frames(generated[index, :length].astype(np.float64))[:, :motion.POSE_DIM]
-        joints[index, :length] = motion.frames_to_joints(pose)
-    names = [song.music.name if samples == 1 else f"{song.music.name}_sample{i}"
-             for song in plan.songs for i in range(samples)]
+    for index, length in enumerate(lengths):
+        joints[index, :length] = _joints(generated[index, :length])
     return Dances(generated[..., :motion.POSE_DIM], generated[..., motion.POSE_DIM:], joints, lengths,
-                  tuple(names), plan.per_dance(lambda song: song.music.name), plan.per_dance(lambda song: song.style),
-                  plan.per_dance(lambda song: song.music.path))
+                  tuple(_names(plan)), plan.per_dance(lambda song: song.music.name),
+                  plan.per_dance(lambda song: song.style), plan.per_dance(lambda song: song.music.path))
 
 
 def check_save(out_dir, formats=FORMATS) -> tuple[pathlib.Path, tuple[str, ...]]:
@@ -286,7 +367,7 @@ def save(dances: Dances, out_dir, formats=FORMATS, *, lock_feet: bool = False,
     for index, name in enumerate(dances.names):
         length = dances.lengths[index]
         frames = np.concatenate([dances.frames[index, :length], dances.contacts[index, :length]], axis=-1)
-        title = f"{dances.songs[index]} ({dances.styles[index] or 'seed style'})"
+        title = _title(dances.songs[index], dances.styles[index])
         written.append(write_outputs(frames, out_dir / name, formats, fps=dances.fps, music_path=dances.music[index],
                                      title=title, lock_feet=lock_feet, progress=progress))
     return written

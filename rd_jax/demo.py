@@ -6,7 +6,8 @@
    audio signal.
 2. rd_jax.api.generate dances to it with the bundled model (rd_jax/assets/bundled_model/, a
    training workdir; `model` takes any other) from the stored seed of the style, and
-   rd_jax.api.save writes `<out>/<music name>.{pkl,npy,bvh,mp4}` and `<out>/<music name>_joints.npy`.
+   `<out>/<music name>.{pkl,npy,bvh,mp4}` and `<out>/<music name>_joints.npy` are written
+   (rd_jax.api.generate_and_save: the mp4 drawn and encoded as the rollout makes its frames).
 3. The BeatAlign of the generated frames (all frames after the 2 s seed) is computed from the
    dance's joints with the robustdancer protocol's beat detector (SPEC §5: kinematic beats =
    order-3 minima of the root-relative joint speed, music beats from beat_track, sigma 1 frame).
@@ -17,7 +18,6 @@ have been checked. `python -m rd_jax demo` is this module plus parsing and print
 from __future__ import annotations
 
 import concurrent.futures
-import dataclasses
 import pathlib
 import tempfile
 from typing import NamedTuple
@@ -30,7 +30,7 @@ from rd_jax.data import music as music_lib, seeds
 from rd_jax.errors import UserError
 from rd_jax.evaluation import inputs as evaluation_inputs, protocols
 from rd_jax.evaluation.scoring import BeatAlignReport, beat_align_with_baseline
-from rd_jax.export import FORMATS, video
+from rd_jax.export import FORMATS
 from rd_jax.generation import options, planning
 
 DEFAULT_SECONDS = 30.0
@@ -106,14 +106,9 @@ def make_demo(model=BUNDLED_MODEL, *, music=None, clip: str = DEFAULT_CLIP, styl
                 api.compile_generate(loaded, seconds, rollout_config=settings)
             finally:
                 looped, source_seconds, song = analysed.result()  # the music's error, if any, first
-        with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="rd_jax_soundtrack") as pool:
-            # the mp4's AAC track, encoded by ffmpeg on the core the rollout leaves idle
-            soundtrack = pool.submit(video.encode_soundtrack, looped, pathlib.Path(folder) / "soundtrack.m4a",
-                                     seconds) if "mp4" in formats else None
-            dances = api.generate(loaded, song, seconds=seconds, style=style, rollout_config=settings)
-            if soundtrack is not None:
-                dances = dataclasses.replace(dances, music=(soundtrack.result(),))
-        (paths,) = api.save(dances, out, formats)
+        # the mp4 is drawn and encoded (its music too) while the rollout runs, on the core it leaves idle
+        dances, (paths,) = api.generate_and_save(loaded, song, out, formats, seconds=seconds, style=style,
+                                                 rollout_config=settings)
         joints = dances.joints[0, :dances.lengths[0]]
         # beat_track at the protocols' settings, start_bpm from the source's music id (the looped
         # file keeps its name): what evaluation_inputs.audio_beats would compute again

@@ -159,6 +159,10 @@ def bad_calls(model, songs, dances, damaged, out):
                              "formats must be a list of output format names (pkl, npy, joints, bvh, mp4), got 'npy'"),
         "save_dances_none": (lambda: rd_jax.save(None, out), "dances must be Dances (rd_jax.generate), got None"),
         "save_out_none": (lambda: rd_jax.save(dances, None), "out_dir must be a folder to write into"),
+        "generate_and_save_formats_str": (lambda: rd_jax.generate_and_save(model, song, out, formats="mp4"),
+                                          "formats must be a list of output format names"),
+        "generate_and_save_model_str": (lambda: rd_jax.generate_and_save("bundled", song, out),
+                                        "model must be a Model (rd_jax.load_model)"),
         "evaluate_pred_none": (lambda: rd_jax.evaluate(None, out),
                                "pred must be Dances (rd_jax.generate) or a folder of generated motion files"),
         "evaluate_gt_none": (lambda: rd_jax.evaluate(dances, None), "gt must be a folder of ground-truth motion files"),
@@ -187,7 +191,8 @@ BAD_CALLS = ["generate_music_none", "generate_music_int", "generate_music_list_o
              "generate_beats_out_of_range", "generate_model_str", "generate_rollout_config", "compile_generate_model_str",
              "compile_generate_seconds_none", "compile_generate_seconds_inf", "compile_generate_samples_0",
              "music_features_none",
-             "save_formats_empty", "save_formats_str", "save_dances_none", "save_out_none", "evaluate_pred_none",
+             "save_formats_empty", "save_formats_str", "save_dances_none", "save_out_none",
+             "generate_and_save_formats_str", "generate_and_save_model_str", "evaluate_pred_none",
              "evaluate_gt_none", "evaluate_protocol_int", "load_model_none", "load_model_step", "load_model_damaged",
              "load_released_none", "load_released_damaged", "released_generate_model_none", "released_generate_seed",
              "released_generate_style_nan"]
@@ -316,14 +321,14 @@ def test_dances_rolled_out_in_batches_are_the_dances_of_one_batch(model, songs, 
     whole = rd_jax.generate(model, list(songs), samples=2, seconds=5.0, per_song_batches=per_song_batches,
                             progress=False)
     batch_sizes = []
-    original = rollout.rollout
+    original = rollout.prepare_rollout
 
     def counted(*args, **kwargs):
         batch_sizes.append(len(kwargs["seed_frames"]))
         return original(*args, **kwargs)
 
     monkeypatch.setattr(planning, "available_memory", lambda: budget_for(model.config, [100, 100], 2, 1 if per_song_batches else 3))
-    monkeypatch.setattr(rollout, "rollout", counted)
+    monkeypatch.setattr(rollout, "prepare_rollout", counted)
     pieces = rd_jax.generate(model, list(songs), samples=2, seconds=5.0, per_song_batches=per_song_batches,
                              progress=False)
     assert batch_sizes == ([1, 1, 1, 1] if per_song_batches else [3, 1])
@@ -350,3 +355,45 @@ def test_compile_generate_leaves_generate_nothing_to_trace_or_compile(model, son
     again = rd_jax.generate(model, songs[1], seconds=seconds, progress=False)
     np.testing.assert_array_equal(dances.frames, again.frames)
 
+
+
+def test_generate_and_save_writes_what_generate_then_save_write(model, songs, dances, tmp_path):
+    """The mp4s drawn during the rollout (two songs of different lengths in one batch, one with
+    its music, one without) are the pictures `save` draws afterwards, and every other file is
+    byte for byte the one `save` writes."""
+    import imageio_ffmpeg
+
+    streamed, paths = rd_jax.generate_and_save(model, list(songs), tmp_path / "streamed", samples=2, progress=False)
+    np.testing.assert_array_equal(streamed.frames, dances.frames)
+    np.testing.assert_array_equal(streamed.joints, dances.joints)
+    saved = rd_jax.save(dances, tmp_path / "saved", progress=False)
+    assert [{name: path.name for name, path in dance.items()} for dance in paths] == \
+        [{name: path.name for name, path in dance.items()} for dance in saved]
+    for dance, expected in zip(paths, saved):
+        for name in ("pkl", "npy", "joints", "joints_sidecar", "bvh"):
+            assert dance[name].read_bytes() == expected[name].read_bytes(), dance[name]
+        frames, again = ([np.frombuffer(frame, np.uint8) for frame in list(imageio_ffmpeg.read_frames(str(path)))[1:]]
+                         for path in (dance["mp4"], expected["mp4"]))
+        assert len(frames) == len(again) == dances.lengths[paths.index(dance)]
+        assert all(np.array_equal(a, b) for a, b in zip(frames, again))
+    listings = [imageio_ffmpeg.count_frames_and_secs(str(dance["mp4"])) for dance in paths]
+    assert listings == [(70, 3.5), (70, 3.5), (160, 8.0), (160, 8.0)]
+
+
+def test_generate_and_save_interrupted_in_the_rollout_leaves_nothing(model, songs, tmp_path, monkeypatch):
+    """Ctrl-C while the second chunk of the rollout runs, the videos half drawn: no file is left."""
+    from rd_jax.generation import rollout
+
+    original, calls = rollout.RolloutRun._host_frames, []
+
+    def interrupted(self, state, start, stop):
+        calls.append(start)
+        if len(calls) == 3:  # the seed, chunk one, then chunk two
+            raise KeyboardInterrupt
+        return original(self, state, start, stop)
+
+    monkeypatch.setattr(rollout.RolloutRun, "_host_frames", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        rd_jax.generate_and_save(model, songs[1], tmp_path / "out", seconds=12.0, progress=False)
+    assert calls == [0, 40, 140]
+    assert list((tmp_path / "out").iterdir()) == []

@@ -94,20 +94,83 @@ def aac_packets(path, tmp_path):
     return raw.read_bytes()
 
 
-def test_a_soundtrack_encoded_ahead_is_muxed_as_it_is(music, tmp_path):
-    """encode_soundtrack writes the mp4's AAC track on its own (the demo, while it generates);
-    a video given it copies its packets instead of encoding them again, while a WAV is encoded."""
-    track = video.encode_soundtrack(music, tmp_path / "track.m4a", 2.0)
-    assert re.search(r"Stream #0:\d.*Audio: aac", probe(track)) and video.holds_aac(track)
+def test_an_aac_soundtrack_is_muxed_as_it_is(music, tmp_path):
+    """Music that is AAC already (an .m4a at 64 kb/s here) is copied into the video packet for
+    packet, not encoded again; a WAV is encoded (at the video's 128 kb/s: other packets)."""
+    track = tmp_path / "track.m4a"
+    subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-loglevel", "error", "-i", str(music), "-c:a", "aac",
+                    "-b:a", "64k", "-t", "2", str(track)], check=True)
+    assert video.holds_aac(track)
     assert not video.holds_aac(music) and not video.holds_aac(tmp_path / "missing.wav")
     path = write_stick_figure_video(tmp_path / "dance.mp4", walking_joints(2 * FPS), FPS, music_path=track,
                                     progress=False)
     assert aac_packets(path, tmp_path) == aac_packets(track, tmp_path)
     seconds, samples = decoded_audio_seconds(path, tmp_path)
     assert seconds == pytest.approx(2.0, abs=0.1) and np.abs(samples).max() > 0.1
-    with pytest.raises(ExportError, match="ffmpeg failed"):
-        video.encode_soundtrack(tmp_path / "dance_joints.txt", tmp_path / "bad.m4a", 2.0)
-    assert not (tmp_path / "bad.m4a").exists()
+    from_wav = write_stick_figure_video(tmp_path / "from_wav.mp4", walking_joints(2 * FPS), FPS, music_path=music,
+                                        progress=False)
+    assert video.holds_aac(from_wav) and aac_packets(from_wav, tmp_path) != aac_packets(track, tmp_path)
+
+
+def test_a_video_streamed_in_uneven_runs_is_the_video_drawn_whole(music, tmp_path):
+    """VideoStream given the joints in runs of any length (the rollout's chunks; 0 too) draws
+    the frames that one call with every frame draws: the camera follows, the floor and the
+    clock carry over from run to run. Decoded by ffmpeg, the two mp4s are the same picture."""
+    joints = walking_joints(80)
+    joints[:, :, 0] += np.linspace(0, 6, 80)[:, None]  # far enough for the camera to follow
+    whole = write_stick_figure_video(tmp_path / "whole.mp4", joints, FPS, music_path=music, title="walk",
+                                     progress=False)
+    with video.VideoStream(tmp_path / "streamed.mp4", len(joints), FPS, music_path=music, title="walk",
+                           progress=False) as stream:
+        for start, stop in [(0, 7), (7, 7), (7, 60), (60, 61), (61, 79), (79, 80)]:
+            stream.add(joints[start:stop])
+            assert not (tmp_path / "streamed.mp4").exists()
+        streamed = stream.close()
+    (_, frames), (_, again) = read_rgb_frames(whole), read_rgb_frames(streamed)
+    chex.assert_shape(again, (80, HEIGHT, WIDTH, 3))
+    assert np.array_equal(frames, again)
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).max() > 100
+    assert decoded_audio_seconds(streamed, tmp_path)[0] == pytest.approx(4.0, abs=0.1)  # of the 5 s tone
+
+
+def test_the_camera_followed_in_runs_is_the_camera_followed_whole():
+    """The panels' corners for a dance given in runs of frames (how VideoStream draws) are the
+    corners for the whole dance: the camera's centres carry over from run to run."""
+    joints = walking_joints(80)
+    joints[:, :, 0] += np.linspace(0, 6, 80)[:, None]
+    joints[:, :, 1] += np.linspace(0, 2, 80)[:, None]
+    views = video._projections(joints)
+    whole = video._Camera(0.0).corners(views)
+    camera = video._Camera(0.0)
+    runs = [camera.corners([view[start:stop] for view in views]) for start, stop in [(0, 7), (7, 48), (48, 80)]]
+    for index in range(len(views)):
+        for axis in (0, 1):
+            np.testing.assert_array_equal(np.concatenate([run[index][axis] for run in runs]), whole[index][axis])
+    assert np.ptp(whole[0][0]) > 4 and np.ptp(whole[0][1]) > 1  # it followed
+
+
+def test_a_video_stream_that_does_not_end_as_announced_leaves_nothing(tmp_path):
+    joints = walking_joints(30)
+    stream = video.VideoStream(tmp_path / "short.mp4", 40, FPS, progress=False)
+    stream.add(joints)
+    with pytest.raises(ExportError, match="30 of the 40 frames"):
+        stream.close()
+    stream = video.VideoStream(tmp_path / "long.mp4", 20, FPS, progress=False)
+    with pytest.raises(ExportError, match="more than the 20 frames"):
+        stream.add(joints)
+    with pytest.raises(ExportError, match="NaN or infinity"):
+        with video.VideoStream(tmp_path / "nan.mp4", 30, FPS, progress=False) as stream:
+            stream.add(np.full((30, 24, 3), np.nan))
+    with pytest.raises(RuntimeError):
+        with video.VideoStream(tmp_path / "failed.mp4", 30, FPS, progress=False) as stream:
+            stream.add(joints[:25])
+            raise RuntimeError("the rollout failed")
+    stream = video.VideoStream(tmp_path / "aborted.mp4", 30, FPS, progress=False)
+    stream.add(joints)
+    stream.abort()
+    with pytest.raises(ExportError, match="num_frames must be a positive integer"):
+        video.VideoStream(tmp_path / "none.mp4", 0, FPS)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_no_audio_stream_without_music(tmp_path):

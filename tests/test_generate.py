@@ -112,13 +112,13 @@ def test_generate_hands_the_rollout_the_motion_exemplar_it_asks_for(
     the flag the tiny checkpoint's rollout config (the `tiny` preset's "style_dance") takes the
     stored exemplar of another dance of the style, as before."""
     from rd_jax.generation import rollout as rollout_lib
-    real, seen = rollout_lib.rollout, []
+    real, seen = rollout_lib.prepare_rollout, []
 
     def recording(model, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar, *args, **kwargs):
         seen.append((np.array(seed_frames), np.array(motion_exemplar)))
         return real(model, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar, *args, **kwargs)
 
-    monkeypatch.setattr(rollout_lib, "rollout", recording)
+    monkeypatch.setattr(rollout_lib, "prepare_rollout", recording)
     stored_seeds, stored_exemplars = seeds.load_style_seeds(tiny_checkpoint / seeds.STYLE_SEEDS_FILE).for_genre("HO")
     assert np.abs(stored_seeds[:2] - stored_exemplars[:2]).max() > 0.1  # two different choices
     song = aist_tree.music_dir / "mHO4.wav"

@@ -1,5 +1,6 @@
 """`python -m rd_jax generate`: dances for music files from a trained checkpoint
-(rd_jax.api.generate, then rd_jax.api.save).
+(rd_jax.api.generate_and_save: rd_jax.api.generate, then rd_jax.api.save, the mp4s drawn
+during the rollout).
 
 Per song: music features and beats over the whole track (onsets by default, SPEC §1.4 / §4),
 repeated end to end when `--seconds` asks for more than the song; a 40-frame seed; one
@@ -66,8 +67,8 @@ def run(args):
     _, formats = api.check_save(args.out, [part.strip() for part in args.formats.split(",") if part.strip()])
     model = api.load_model(args.checkpoint, args.step)
     rollout = options.apply_rollout_overrides(model.rollout, model.config, options.rollout_overrides(args))
-    dances = api.generate(model, args.music, seconds=args.seconds, style=style, seed_motion=args.seed_motion,
-                          samples=args.samples, rollout_config=rollout, per_song_batches=True)
-    api.save(dances, args.out, formats)
+    dances, _ = api.generate_and_save(model, args.music, args.out, formats, seconds=args.seconds, style=style,
+                                      seed_motion=args.seed_motion, samples=args.samples, rollout_config=rollout,
+                                      per_song_batches=True)
     print(f"{plural(len(dances.names), 'dance')} of {plural(len(args.music), 'song')} -> {args.out}")
     return 0

@@ -17,9 +17,15 @@ coverage is its distance field, computed in a small window around it for a chunk
 at once, and composited over what is drawn before it in the order matplotlib used. Chunks
 are piped by a writer thread as raw yuv420p to the ffmpeg binary that ships with
 imageio-ffmpeg while the next chunk is drawn, so no image files are written.
+
+Everything drawn depends only on the frames so far (the camera follows causally, the floor is
+the first second's), so a video can be written while its dance is still being generated
+(VideoStream: the demo draws during the rollout); the music is encoded as AAC by a second
+ffmpeg meanwhile and the two streams are muxed, without encoding again, at the end.
 """
 from __future__ import annotations
 
+import contextlib
 import queue
 import re
 import subprocess
@@ -79,31 +85,39 @@ def body_height() -> float:
     return float(rest[HEAD, 1] + HEAD_RADIUS - rest[:, 1].min())
 
 
-def follow(positions: np.ndarray, dead_zone: float) -> np.ndarray:
-    """(T,) pelvis coordinate -> (T,) camera centre that starts on it and moves only when the
-    pelvis would be more than `dead_zone` from the centre, just enough to keep it there."""
+def follow(positions: np.ndarray, dead_zone: float, start: float | None = None) -> np.ndarray:
+    """(T,) pelvis coordinate -> (T,) camera centre that starts at `start` (None: on the first
+    position) and moves only when the pelvis would be more than `dead_zone` from the centre,
+    just enough to keep it there. Causal: a dance followed chunk by chunk, each chunk starting
+    where the last one ended, is followed as it would be whole."""
     values = np.asarray(positions, dtype=np.float64).tolist()  # Python floats: 20x numpy scalars
     centres = []
-    centre = values[0] if values else 0.0
+    centre = start if start is not None else values[0] if values else 0.0
     for position in values:
         centre = min(max(centre, position - dead_zone), position + dead_zone)
         centres.append(centre)
     return np.asarray(centres, dtype=np.float64).reshape(np.shape(positions))
 
 
-def _camera_limits(views: list[np.ndarray], floor: float):
-    """Per view (T, 24, 2) points -> per view (x0 (T,), y0 (T,)) lower-left panel corners and
-    the panel size (m): one fixed scale for every view and frame."""
-    size = 2.0 * VIEW_SCALE * body_height()
-    dead_zone = DEAD_ZONE * size / 2.0
-    corners = []
-    for points in views:
-        x = follow(points[:, 0, 0], dead_zone) - size / 2.0
+class _Camera:
+    """Per view, the lower-left corner of its panel (metres), following the pelvis chunk by
+    chunk; one panel size for every view and frame."""
+
+    def __init__(self, floor: float):
+        self.size = 2.0 * VIEW_SCALE * body_height()
+        self.dead_zone = DEAD_ZONE * self.size / 2.0
         # the floor sits a fifth up the panel while the pelvis stays in the vertical dead zone
-        resting = floor - 0.2 * size + size / 2.0
-        y = follow(np.concatenate([[resting], points[:, 0, 1]]), dead_zone)[1:] - size / 2.0
-        corners.append((x, y))
-    return corners, size
+        resting = floor - 0.2 * self.size + self.size / 2.0
+        self.centres = [[None, resting] for _ in VIEWS]  # per view (horizontal, vertical); None: on the pelvis
+
+    def corners(self, views: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per view (F, 24, 2) points of the next F frames -> per view (x0 (F,), y0 (F,))."""
+        corners = []
+        for points, centre in zip(views, self.centres):
+            x, y = (follow(points[:, 0, axis], self.dead_zone, centre[axis]) for axis in (0, 1))
+            centre[:] = x[-1], y[-1]
+            corners.append((x - self.size / 2.0, y - self.size / 2.0))
+        return corners
 
 
 def rgb_to_yuv(rgb) -> np.ndarray:
@@ -333,21 +347,21 @@ class _Clock:
 
 class _StickFigureVideo:
     """The still background drawn once by matplotlib and every moving part drawn per chunk of
-    frames with numpy; `render(first, count)` gives (count, frame bytes) uint8 yuv420p."""
+    frames with numpy; `render(first, joints)` gives the (F, frame bytes) uint8 yuv420p of
+    frames [first, first + F) from their (F, 24, 3) joints, the chunks in order."""
 
-    def __init__(self, joints: np.ndarray, fps: float, title: str | None):
+    def __init__(self, floor: float, fps: float, num_frames: int, title: str | None):
         self.fps = fps
-        self.views = _projections(joints)
-        # the floor: the lowest joint over the first second (the seed stands on it)
-        self.floor = float(joints[:max(1, int(round(fps))), :, 1].min())
-        self.corners, self.size = _camera_limits(self.views, self.floor)
+        self.floor = floor
+        self.camera = _Camera(floor)
+        self.size = self.camera.size
         self.scale = PANEL / self.size  # pixels per metre
         self.parents = np.asarray(skeleton.SMPL_PARENTS[1:])
         self.colours = [_hex_yuv(colour) for colour in _bone_colours()]
         self.grey, self.dark = _hex_yuv(_FLOOR), _hex_yuv(_CENTRE)
         # the most floor marks a panel can hold
         self.num_marks = int(np.floor(self.size / FLOOR_SPACING)) + 2
-        self.clock = _Clock(fps, len(joints))
+        self.clock = _Clock(fps, num_frames)
         self.background = self._background(title)
 
     def _background(self, title: str | None) -> np.ndarray:
@@ -383,26 +397,27 @@ class _StickFigureVideo:
         chroma = np.clip(np.rint(chroma), 0, 255).astype(np.uint8)
         return np.concatenate([luma.reshape(-1), chroma[..., 0].reshape(-1), chroma[..., 1].reshape(-1)])
 
-    def render(self, first: int, count: int) -> np.ndarray:
+    def render(self, first: int, joints: np.ndarray) -> np.ndarray:
+        count = len(joints)
         frames = _Frames(self.background, count)
-        index = np.arange(first, first + count)
         bottom = PANEL_TOP + PANEL
-        for panel_left, points, (x0, y0) in zip(PANEL_LEFTS, self.views, self.corners):
-            corner_x, corner_y = x0[index, None], y0[index, None]
+        views = _projections(joints)
+        for panel_left, points, (x0, y0) in zip(PANEL_LEFTS, views, self.camera.corners(views)):
+            corner_x, corner_y = x0[:, None], y0[:, None]
             # metres in the panel -> pixels: column from the panel's left, row up from its bottom
-            columns = panel_left + (points[index, :, 0] - corner_x) * self.scale
-            rows = bottom - (points[index, :, 1] - corner_y) * self.scale
+            columns = panel_left + (points[:, :, 0] - corner_x) * self.scale
+            rows = bottom - (points[:, :, 1] - corner_y) * self.scale
             pixels = np.stack([columns, rows], axis=-1)  # (F, 24, 2)
             # horizontal and vertical lines snapped to pixel centres, as matplotlib snaps them
             floor_row = np.floor(bottom - (self.floor - corner_y[:, 0]) * self.scale) + 0.5
             # under the figure: the floor line across the panel and the marks below it
             line = np.stack([np.full(count, panel_left - 2.0), floor_row], axis=-1)
             draw_segments(frames, line, line + [PANEL + 4.0, 0.0], FLOOR_WIDTH, self.grey, panel_left, chroma=False)
-            first_mark = np.ceil(x0[index] / FLOOR_SPACING) * FLOOR_SPACING
+            first_mark = np.ceil(x0 / FLOOR_SPACING) * FLOOR_SPACING
             for k in range(self.num_marks):
                 mark = first_mark + k * FLOOR_SPACING
-                visible = mark <= x0[index] + self.size + 1e-9
-                column = np.floor(panel_left + (mark - x0[index]) * self.scale) + 0.5
+                visible = mark <= x0 + self.size + 1e-9
+                column = np.floor(panel_left + (mark - x0) * self.scale) + 0.5
                 top = np.stack([np.where(visible, column, -1e6), floor_row], -1)
                 draw_segments(frames, top, top + [0.0, 0.04 * PANEL], FLOOR_WIDTH, self.grey, panel_left,
                               chroma=False)
@@ -434,36 +449,19 @@ def _ffmpeg_failed(output, music_path, stderr: str, status: int) -> ExportError:
     return ExportError(f"{output}: ffmpeg failed{where}: {lines[-1] if lines else f'exit {status}'}")
 
 
-def encode_soundtrack(music_path, output, duration: float) -> Path:
-    """`music_path` cut to `duration` seconds, encoded as the mp4's AAC track into the .m4a file
-    `output` (no partial file on failure: ExportError with ffmpeg's message). A video given it
-    as its music muxes it without encoding again: the demo encodes it while the rollout leaves
-    a core idle, a few CPU-seconds fewer when the video's encoder sets the pace."""
-    output = Path(output)
-    with atomic_path(output, keep_suffix=True) as temporary:
-        result = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-y",
-                                 "-i", str(music_path), "-map", "0:a:0", *AAC, "-t", f"{duration:.6f}",
-                                 "-f", "mp4", str(temporary)], capture_output=True, text=True, errors="replace")
-        if result.returncode != 0:
-            raise _ffmpeg_failed(output, music_path, result.stderr, result.returncode)
-    return output
+def _ffmpeg(*arguments: str) -> list[str]:
+    return [imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-y", *arguments]
 
 
-def _ffmpeg_command(output: Path, fps: float, duration: float, music_path: Path | None) -> list[str]:
-    command = [imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-y",
-               "-f", "rawvideo", "-pix_fmt", "yuv420p", "-s", f"{WIDTH}x{HEIGHT}", "-framerate", f"{fps}",
-               "-i", "pipe:0"]
-    if music_path is not None:
-        command += ["-i", str(music_path), "-map", "0:v:0", "-map", "1:a:0",
-                    *(["-c:a", "copy"] if holds_aac(music_path) else AAC)]
-    # -t trims the music to the dance; the video stream has exactly that length already.
+def _encoder_command(output: Path, fps: float, faststart: bool) -> list[str]:
+    """ffmpeg reading raw yuv420p frames from its stdin and writing them as H.264 into `output`."""
     # the frames are BT.601 limited range (rgb_to_yuv): said in the stream, so that players
     # that would guess BT.709 do not shift the colours
     # subme=1 (veryfast's is 2): 15 % less encoder CPU for 2 % more bytes on these figures
-    command += ["-c:v", "libx264", "-preset", "veryfast", "-x264-params", "subme=1", "-crf", "23",
-                "-pix_fmt", "yuv420p", "-colorspace", "smpte170m", "-color_range", "tv",
-                "-t", f"{duration:.6f}", "-movflags", "+faststart", "-f", "mp4", str(output)]
-    return command
+    return _ffmpeg("-f", "rawvideo", "-pix_fmt", "yuv420p", "-s", f"{WIDTH}x{HEIGHT}", "-framerate", f"{fps}",
+                   "-i", "pipe:0", "-c:v", "libx264", "-preset", "veryfast", "-x264-params", "subme=1",
+                   "-crf", "23", "-pix_fmt", "yuv420p", "-colorspace", "smpte170m", "-color_range", "tv",
+                   *(["-movflags", "+faststart"] if faststart else []), "-f", "mp4", str(output))
 
 
 class _Writer(threading.Thread):
@@ -485,12 +483,182 @@ class _Writer(threading.Thread):
                     self.broken = True
 
 
+class VideoStream:
+    """A stick-figure mp4 written while its dance is still being made: `add` each next run of
+    (F, 24, 3) FK joints (metres, y up) at `fps`, in order, and `close` when all `num_frames`
+    have come. Frames are drawn as they arrive and piped to an ffmpeg encoder, a process of its
+    own, so the drawing and the encoding overlap the work that makes the next frames (the
+    rollout). The music (`music_path`) is encoded as AAC by a second ffmpeg from the start (an
+    AAC file is taken as it is) and muxed in by `close`, cut to the dance's num_frames / fps.
+
+    The mp4 appears at `path` only when `close` succeeds: an error, an interruption, `abort`,
+    or leaving a `with` block on an exception leaves no file (ExportError naming `path` for bad
+    joints, too many or too few frames, a missing music file or an ffmpeg failure).
+    """
+
+    def __init__(self, path, num_frames: int, fps: float, music_path=None, title: str | None = None,
+                 progress: bool = True):
+        self.path = Path(path)
+        if not fps > 0:
+            raise ExportError(f"{self.path}: fps must be positive, got {fps}")
+        if isinstance(num_frames, bool) or int(num_frames) != num_frames or num_frames < 1:
+            raise ExportError(f"{self.path}: num_frames must be a positive integer, got {num_frames!r}")
+        self.music = None if music_path is None else Path(music_path)
+        if self.music is not None and not self.music.is_file():
+            raise ExportError(f"{self.music}: music file not found")
+        self.fps, self.num_frames, self.title = fps, int(num_frames), title
+        self.pending: list[np.ndarray] = []  # joints not drawn yet (the floor needs the first second)
+        self.received = self.drawn = 0
+        self.video = None
+        self.stack = contextlib.ExitStack()
+        self.processes: list[subprocess.Popen] = []
+        try:
+            self.temporary = self.stack.enter_context(atomic_path(self.path, keep_suffix=True))
+            self.bar = self.stack.enter_context(progress_bar(total=self.num_frames, enabled=progress,
+                                                             desc=f"video {self.path.name}", unit="frame",
+                                                             leave=False))
+            self.log = self.stack.enter_context(tempfile.TemporaryFile())
+            if self.music is None:
+                self.soundtrack, encoded = None, self.temporary
+            else:
+                folder = Path(self.stack.enter_context(tempfile.TemporaryDirectory(prefix="rd_jax_video_")))
+                encoded = folder / "video.mp4"
+                self.soundtrack = self.music
+                if not holds_aac(self.music):
+                    self.soundtrack = folder / "soundtrack.m4a"
+                    self.audio_log = self.stack.enter_context(tempfile.TemporaryFile())
+                    self.audio = self._start(_ffmpeg("-i", str(self.music), "-map", "0:a:0", *AAC,
+                                                     "-t", f"{self.duration:.6f}", "-f", "mp4", str(self.soundtrack)),
+                                             stdin=subprocess.DEVNULL, stderr=self.audio_log)
+            self.encoded = encoded
+            self.encoder = self._start(_encoder_command(encoded, fps, faststart=self.music is None),
+                                       stdin=subprocess.PIPE, stderr=self.log)
+            self.writer = _Writer(self.encoder.stdin)
+            self.writer.start()
+        except BaseException:
+            self.abort()
+            raise
+
+    @property
+    def duration(self) -> float:
+        return self.num_frames / self.fps
+
+    def _start(self, command, **pipes) -> subprocess.Popen:
+        process = subprocess.Popen(command, **pipes)
+        self.processes.append(process)
+        return process
+
+    def add(self, joints) -> None:
+        """Draw and queue the next (F, 24, 3) joints (F may be 0)."""
+        try:
+            joints = np.asarray(joints, dtype=np.float64)
+            if joints.ndim != 3 or joints.shape[1:] != (skeleton.NUM_JOINTS, 3):
+                raise ExportError(f"{self.path}: expected joints of shape (T, 24, 3), got {joints.shape}")
+            if not np.isfinite(joints).all():
+                raise ExportError(f"{self.path}: joints contain NaN or infinity")
+            if self.received + len(joints) > self.num_frames:
+                raise ExportError(f"{self.path}: more than the {self.num_frames} frames announced")
+            self.received += len(joints)
+            self.pending.append(joints)
+            self._draw(final=self.received == self.num_frames)
+        except BaseException:
+            self.abort()
+            raise
+
+    def _draw(self, final: bool) -> None:
+        """Draw what has come in chunks of CHUNK frames counted from the first (the last one
+        shorter): the frames come out as they would from the whole dance at once."""
+        waiting = self.received - self.drawn
+        if self.video is None:
+            first_second = max(1, int(round(self.fps)))
+            if waiting < min(first_second, self.num_frames):
+                return
+            joints = np.concatenate(self.pending)
+            # the floor: the lowest joint over the first second (the seed stands on it)
+            self.video = _StickFigureVideo(float(joints[:first_second, :, 1].min()), self.fps, self.num_frames,
+                                           self.title)
+        if waiting < CHUNK and not (final and waiting):
+            return
+        joints = np.concatenate(self.pending)
+        count = len(joints) if final else len(joints) // CHUNK * CHUNK
+        for first in range(0, count, CHUNK):
+            if self.writer.broken:
+                raise self._failure()  # ffmpeg stopped early
+            chunk = joints[first:min(first + CHUNK, count)]
+            self.writer.chunks.put(self.video.render(self.drawn, chunk))
+            self.drawn += len(chunk)
+            self.bar.update(len(chunk))
+        self.pending = [joints[count:]]
+
+    def _failure(self) -> ExportError:
+        """ffmpeg's error of the encoder (after it stopped)."""
+        status = self.encoder.wait()
+        self.log.seek(0)
+        return _ffmpeg_failed(self.path, self.music, self.log.read().decode(errors="replace"), status)
+
+    def close(self) -> Path:
+        """Finish the encoding, mux the music and move the mp4 into place -> its path."""
+        try:
+            if self.received != self.num_frames:
+                raise ExportError(f"{self.path}: {self.received} of the {self.num_frames} frames announced came")
+            self._stop_writer()
+            if self.encoder.wait() != 0:
+                raise self._failure()
+            if self.music is not None:
+                if self.soundtrack != self.music and self.audio.wait() != 0:
+                    self.audio_log.seek(0)
+                    raise _ffmpeg_failed(self.path, self.music, self.audio_log.read().decode(errors="replace"),
+                                         self.audio.returncode)
+                # -t trims the music to the dance; the video stream has exactly that length already
+                mux = subprocess.run(_ffmpeg("-i", str(self.encoded), "-i", str(self.soundtrack), "-map", "0:v:0",
+                                             "-map", "1:a:0", "-c", "copy", "-t", f"{self.duration:.6f}",
+                                             "-movflags", "+faststart", "-f", "mp4", str(self.temporary)),
+                                     capture_output=True, text=True, errors="replace")
+                if mux.returncode != 0:
+                    raise _ffmpeg_failed(self.path, self.music, mux.stderr, mux.returncode)
+        except BaseException:
+            self.abort()
+            raise
+        self.stack.close()  # the temporary becomes `path`
+        return self.path
+
+    def _stop_writer(self) -> None:
+        writer = getattr(self, "writer", None)
+        if writer is not None and writer.is_alive():
+            writer.chunks.put(None)
+            writer.join()
+        encoder = getattr(self, "encoder", None)
+        if encoder is not None:
+            try:
+                encoder.stdin.close()
+            except (BrokenPipeError, OSError):
+                pass
+
+    def abort(self) -> None:
+        """Stop the encoders and remove every file written so far (nothing is left)."""
+        for process in self.processes:
+            process.kill()  # no use encoding what is queued
+        if getattr(self, "writer", None) is not None and self.writer.is_alive():
+            self.writer.broken = True  # drop what is queued
+        self._stop_writer()
+        for process in self.processes:
+            process.wait()
+        self.stack.__exit__(ExportError, ExportError("aborted"), None)  # the temporary is removed
+
+    def __enter__(self) -> "VideoStream":
+        return self
+
+    def __exit__(self, kind, value, traceback) -> None:
+        if kind is not None:
+            self.abort()
+
+
 def write_stick_figure_video(path, joints, fps: float, music_path=None, title: str | None = None,
                              progress: bool = True) -> Path:
     """Render (T, 24, 3) FK joints (metres, y up) at `fps` to an H.264 mp4 at `path`.
 
-    With `music_path` the audio is encoded as AAC (muxed as it is when it is AAC already, e.g.
-    from encode_soundtrack) and cut to the dance length T / fps.
+    With `music_path` the audio is encoded as AAC (muxed as it is when it is AAC already) and
+    cut to the dance length T / fps: a VideoStream given every frame at once.
     Raises ExportError naming the file for bad joints, a missing music file or an ffmpeg failure
     (which includes music ffmpeg cannot decode); no partial mp4 is left behind.
     """
@@ -500,39 +668,6 @@ def write_stick_figure_video(path, joints, fps: float, music_path=None, title: s
         raise ExportError(f"{path}: expected joints of shape (T, 24, 3) with T > 0, got {joints.shape}")
     if not np.isfinite(joints).all():
         raise ExportError(f"{path}: joints contain NaN or infinity")
-    if not fps > 0:
-        raise ExportError(f"{path}: fps must be positive, got {fps}")
-    music = None if music_path is None else Path(music_path)
-    if music is not None and not music.is_file():
-        raise ExportError(f"{music}: music file not found")
-
-    video = _StickFigureVideo(joints, fps, title)
-    with atomic_path(path, keep_suffix=True) as temporary, tempfile.TemporaryFile() as log:
-        command = _ffmpeg_command(temporary, fps, len(joints) / fps, music)
-        encoder = subprocess.Popen(command, stdin=subprocess.PIPE, stderr=log)
-        writer = _Writer(encoder.stdin)
-        writer.start()
-        try:
-            with progress_bar(total=len(joints), enabled=progress, desc=f"video {path.name}", unit="frame",
-                              leave=False) as bar:
-                for first in range(0, len(joints), CHUNK):
-                    if writer.broken:
-                        break  # ffmpeg stopped early; its exit status and log below say why
-                    count = min(CHUNK, len(joints) - first)
-                    writer.chunks.put(video.render(first, count))
-                    bar.update(count)
-        except BaseException:
-            encoder.kill()  # interrupted: no use encoding what is queued
-            raise
-        finally:
-            writer.chunks.put(None)
-            writer.join()
-            try:
-                encoder.stdin.close()
-            except (BrokenPipeError, OSError):
-                pass
-            status = encoder.wait()
-        if status != 0:
-            log.seek(0)
-            raise _ffmpeg_failed(path, music, log.read().decode(errors="replace"), status)
-    return path
+    stream = VideoStream(path, len(joints), fps, music_path=music_path, title=title, progress=progress)
+    stream.add(joints)
+    return stream.close()

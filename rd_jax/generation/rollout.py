@@ -154,19 +154,38 @@ def _check(name, array, shape):
 
 
 class RolloutRun(NamedTuple):
-    """A prepared rollout: call `run_chunk(params, state, inputs, t)` for each t in chunk_starts."""
+    """A prepared rollout: call `run_chunk(params, state, inputs, t)` for each t in chunk_starts
+    (or iterate `frames`)."""
     run_chunk: Callable
     state: dict
     inputs: dict
     chunk_starts: tuple
     steps: int
     lengths: np.ndarray  # (B,) frames of each dance
+    chunk_steps: int
 
-    def finish(self, state) -> np.ndarray:
-        """Final state -> (B, max(lengths), 221) frames, zeros past each dance's length."""
-        out_frames = int(self.lengths.max())
-        frames = np.array(state["frames"])[:, :out_frames]  # cut on the host: no program per length
-        frames[np.arange(out_frames)[None] >= self.lengths[:, None]] = 0.0
+    def frames(self, params, progress: bool = False):
+        """Run every chunk, yielding (first, (B, F, 221) frames [first, first + F)) on the host:
+        the seed, then each chunk's new frames (up to the longest dance; zeros past each dance's
+        length). Each chunk's frames are yielded while the next chunk runs, so what the caller
+        does with them (drawing, encoding) overlaps the rollout."""
+        end = int(self.lengths.max())
+        bounds = self.chunk_starts + (end,)
+        state = self.state
+        ready = (0, self._host_frames(state, 0, bounds[0]))
+        with progress_bar(total=self.steps, enabled=progress, desc="rollout", unit="step") as bar:
+            for chunk, first_t in enumerate(self.chunk_starts):
+                state = self.run_chunk(params, state, self.inputs, jnp.int32(first_t))  # dispatched, not waited for
+                yield ready
+                ready = (first_t, self._host_frames(state, first_t, min(bounds[chunk + 1], end)))
+                bar.update(min(self.chunk_steps, self.steps - chunk * self.chunk_steps))
+        yield ready
+
+    def _host_frames(self, state, start: int, stop: int) -> np.ndarray:
+        """(B, stop - start, 221) frames of the state (waiting for its chunk), cut on the host
+        (no program per length) and copied before the next chunk reuses the buffer."""
+        frames = np.asarray(state["frames"])[:, start:stop].copy()
+        frames[np.arange(start, stop)[None] >= self.lengths[:, None]] = 0.0
         return frames
 
 
@@ -223,7 +242,7 @@ def prepare_rollout(model: RobustDancer, params, seed_frames, music_features, fr
     chunk_starts = tuple(w + chunk * chunk_steps * stride for chunk in range(bucket_steps // chunk_steps))
     program = _chunk_program(config, stride, chunk_steps, rng is not None, fixed_music,
                              settings.program_settings(rng is not None))
-    return RolloutRun(program, state, inputs, chunk_starts, steps, lengths)
+    return RolloutRun(program, state, inputs, chunk_starts, steps, lengths, chunk_steps)
 
 
 def compile_rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_next_beat,
@@ -266,9 +285,4 @@ def rollout(model: RobustDancer, params, seed_frames, music_features, frames_to_
     run = prepare_rollout(model, params, seed_frames, music_features, frames_to_next_beat, motion_exemplar,
                           num_frames, stride=stride, rng=rng, music_exemplar=music_exemplar, chunk_steps=chunk_steps,
                           settings=settings)
-    state = run.state
-    with progress_bar(total=run.steps, enabled=progress, desc="rollout", unit="step") as bar:
-        for chunk, first_t in enumerate(run.chunk_starts):
-            state = jax.block_until_ready(run.run_chunk(params, state, run.inputs, jnp.int32(first_t)))
-            bar.update(min(chunk_steps, run.steps - chunk * chunk_steps))
-    return run.finish(state)
+    return np.concatenate([frames for _, frames in run.frames(params, progress)], axis=1)
