@@ -15,6 +15,12 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
     os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
 
+# LLVM's optimisation passes are most of each compilation, and the suite compiles far more than it
+# runs: at level 0 the same programs compile in about half the time (what is computed is the same;
+# float rounding may differ, as between CPUs). Inherited by subprocesses; a given XLA_FLAGS wins.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
+
 # A suite started in the background (`cmd &`, nohup) inherits SIGINT ignored, and so would the
 # commands the interrupt tests start (an ignored signal stays ignored across exec, and Python then
 # raises no KeyboardInterrupt): Python's own handler here is reset to the default in each child.

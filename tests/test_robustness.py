@@ -342,13 +342,17 @@ def test_a_signal_while_python_still_imports_the_command_is_one_line(signum, lin
 
 def test_sigterm_while_the_mp4_is_written_is_one_line_and_leaves_nothing(tiny_checkpoint, aist_tree, tmp_path):
     """Before: SIGTERM during the mp4 write ended the process with no message and left the hidden
-    temporary. Now it is Ctrl-C's path: one line, exit 143, temporaries removed."""
-    out = tmp_path / "out"
+    temporary. Now it is Ctrl-C's path: one line, exit 143, temporaries removed. The mp4 is
+    encoded while the dance is generated (a video stream in the temp folder until it is muxed):
+    the signal comes once the encoder has written some of it."""
+    out, temp = tmp_path / "out", tmp_path / "temp"
+    temp.mkdir()
     process = subprocess.Popen([sys.executable, "-m", "rd_jax", "generate", "--checkpoint", str(tiny_checkpoint),
                                 "--music", str(aist_tree.music_dir / "mBR0.wav"), "--out", str(out),
-                                "--formats", "npy,mp4"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                "--formats", "npy,mp4"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               env={**os.environ, "TMPDIR": str(temp)})
     deadline = time.monotonic() + 180
-    while not list(out.glob(".mBR0.mp4.*.tmp.mp4")):
+    while not any(path.stat().st_size for path in temp.glob("rd_jax_video_*/video.mp4")):
         assert process.poll() is None, process.communicate()
         assert time.monotonic() < deadline, "no mp4 was being written"
         time.sleep(0.02)
@@ -358,7 +362,10 @@ def test_sigterm_while_the_mp4_is_written_is_one_line_and_leaves_nothing(tiny_ch
     assert "Traceback" not in err
     assert [line for line in err.splitlines() if line.strip() and not line.startswith(("note:", "video"))] == \
         ["terminated"]
-    assert sorted(p.name for p in out.iterdir()) == ["mBR0.npy"]  # the finished file; no temporary, no lock
+    # only finished files (the npy, if it was written before the signal); no temporary, no lock
+    left = sorted(p.name for p in out.iterdir()) if out.exists() else []
+    assert left in ([], ["mBR0.npy"])
+    assert not list(temp.glob("rd_jax_video_*"))  # the video stream's folder went with it
 
 
 def test_a_second_generate_into_a_folder_in_use_is_refused(tiny_checkpoint, aist_tree, tmp_path, capsys):
