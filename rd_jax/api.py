@@ -227,7 +227,8 @@ def generate_and_save(model: Model, music, out_dir, formats=FORMATS, *, seconds:
                       progress: bool = True) -> tuple[Dances, list[dict[str, pathlib.Path]]]:
     """`generate(model, music, ...)` then `save(dances, out_dir, formats)`, with each dance's mp4
     drawn and encoded while the rollout makes its frames (rd_jax.export.video.VideoStream, its
-    music encoded beside it): on 2 cores the video costs little more than the rollout alone.
+    music encoded beside it), sharing the CPU with it (on 2 cores drawing, H.264 and AAC take about
+    twice the rollout's own time: a 288-s dance's frames in about 5 s alone, 15 s with its mp4).
     The files are those `save` writes; the other formats are written after the rollout, while
     the last videos finish. Arguments as for `generate` and `save` -> (Dances, per dance:
     format -> path written). Nothing is written before every argument is checked; an error or

@@ -106,7 +106,7 @@ def make_demo(model=BUNDLED_MODEL, *, music=None, clip: str = DEFAULT_CLIP, styl
                 api.compile_generate(loaded, seconds, rollout_config=settings)
             finally:
                 looped, source_seconds, song = analysed.result()  # the music's error, if any, first
-        # the mp4 is drawn and encoded (its music too) while the rollout runs, on the core it leaves idle
+        # the mp4 is drawn and encoded (its music too) while the rollout runs
         dances, (paths,) = api.generate_and_save(loaded, song, out, formats, seconds=seconds, style=style,
                                                  rollout_config=settings)
         joints = dances.joints[0, :dances.lengths[0]]

@@ -7,7 +7,8 @@ dance in place is shot by a still camera and one that travels 100 m stays in vie
 marks every FLOOR_SPACING metres move under the dancer as the camera follows, and the head
 is drawn as a circle.
 
-How it is fast (well over 1,000 frames/s for the drawing; the H.264 encoder sets the pace):
+How it is fast (about 1,000 frames/s for the drawing on one core, 961 for a 288-s dance on a
+2-core AMD EPYC; the H.264 encoder takes more CPU, 9 s for those 5,760 frames):
 matplotlib draws only the still parts once (white page, panel frames, titles); the clock's
 digits are drawn once per digit and slot with matplotlib's own font rasteriser. The moving
 parts are drawn with numpy straight into the encoder's picture format (YUV 4:2:0, BT.601
