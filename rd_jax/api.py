@@ -239,6 +239,7 @@ def generate_and_save(model: Model, music, out_dir, formats=FORMATS, *, seconds:
                            per_song_batches, progress)
     names, titles, music_paths = _names(plan), _titles(plan), plan.per_dance(lambda song: song.music.path)
     streams: dict[int, video.VideoStream] = {}
+    joints = np.zeros((len(plan.lengths), plan.lengths.max(), 24, 3), np.float32)  # as _dances keeps them
     with contextlib.ExitStack() as open_streams:
 
         def on_frames(rows, first, frames):
@@ -248,10 +249,13 @@ def generate_and_save(model: Model, music, out_dir, formats=FORMATS, *, seconds:
                     streams[row] = open_streams.enter_context(video.VideoStream(
                         output_paths(out_dir / names[row], ("mp4",))["mp4"], length, motion.FPS,
                         music_path=music_paths[row], title=titles[row], progress=False))
-                streams[row].add(_joints(dance[:max(0, length - first)]))
+                chunk = _joints(dance[:max(0, length - first)])  # FK is per frame: as of the whole dance
+                joints[row, first:first + len(chunk)] = chunk
+                streams[row].add(chunk)
 
-        dances = _dances(plan, _roll_out(model, plan, settings, key, progress,
-                                         on_frames if "mp4" in formats else None))
+        mp4 = "mp4" in formats
+        dances = _dances(plan, _roll_out(model, plan, settings, key, progress, on_frames if mp4 else None),
+                         joints if mp4 else None)
         others = [name for name in formats if name != "mp4"]
         with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="rd_jax_outputs") as pool:
             written = pool.submit(save, dances, out_dir, others, progress=False) if others else None
@@ -331,12 +335,14 @@ def _title(song: str, style) -> str:
     return f"{song} ({style or 'seed style'})"
 
 
-def _dances(plan: planning.Plan, generated: np.ndarray) -> Dances:
-    """Rolled-out frames (N, T, 221) of a plan -> Dances, with the joints write_outputs computes."""
+def _dances(plan: planning.Plan, generated: np.ndarray, joints: np.ndarray | None = None) -> Dances:
+    """Rolled-out frames (N, T, 221) of a plan -> Dances, with the joints write_outputs computes
+    (`joints`: those (N, T, 24, 3) already computed from the frames, as generate_and_save has)."""
     lengths = plan.lengths
-    joints = np.zeros(generated.shape[:2] + (24, 3), np.float32)
-    for index, length in enumerate(lengths):
-        joints[index, :length] = _joints(generated[index, :length])
+    if joints is None:
+        joints = np.zeros(generated.shape[:2] + (24, 3), np.float32)
+        for index, length in enumerate(lengths):
+            joints[index, :length] = _joints(generated[index, :length])
     return Dances(generated[..., :motion.POSE_DIM], generated[..., motion.POSE_DIM:], joints, lengths,
                   tuple(_names(plan)), plan.per_dance(lambda song: song.music.name),
                   plan.per_dance(lambda song: song.style), plan.per_dance(lambda song: song.music.path))
