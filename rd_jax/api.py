@@ -239,7 +239,9 @@ def generate_and_save(model: Model, music, out_dir, formats=FORMATS, *, seconds:
                            per_song_batches, progress)
     names, titles, music_paths = _names(plan), _titles(plan), plan.per_dance(lambda song: song.music.path)
     streams: dict[int, video.VideoStream] = {}
-    joints = np.zeros((len(plan.lengths), plan.lengths.max(), 24, 3), np.float32)  # as _dances keeps them
+    mp4 = "mp4" in formats
+    # the joints each mp4 is drawn from, kept for the Dances (as _dances would compute them)
+    joints = np.zeros((len(plan.lengths), plan.lengths.max(), 24, 3), np.float32) if mp4 else None
     with contextlib.ExitStack() as open_streams:
 
         def on_frames(rows, first, frames):
@@ -253,9 +255,7 @@ def generate_and_save(model: Model, music, out_dir, formats=FORMATS, *, seconds:
                 joints[row, first:first + len(chunk)] = chunk
                 streams[row].add(chunk)
 
-        mp4 = "mp4" in formats
-        dances = _dances(plan, _roll_out(model, plan, settings, key, progress, on_frames if mp4 else None),
-                         joints if mp4 else None)
+        dances = _dances(plan, _roll_out(model, plan, settings, key, progress, on_frames if mp4 else None), joints)
         others = [name for name in formats if name != "mp4"]
         with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="rd_jax_outputs") as pool:
             written = pool.submit(save, dances, out_dir, others, progress=False) if others else None
