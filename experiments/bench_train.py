@@ -40,10 +40,6 @@ PYTORCH_TRAIN = {"AMD EPYC": 3.82}
 TARGETS = "targets (issue 28): released and paper at batch 8 >= 70 % of the peak; released >= 1.5 x PyTorch"
 
 
-
-
-
-
 def random_batch(config: config_lib.TrainConfig, batch_size: int, seed: int = 0) -> dict:
     """A sampler-shaped batch of random values (throughput does not depend on the data)."""
     rng = np.random.default_rng(seed)
@@ -55,7 +51,9 @@ def random_batch(config: config_lib.TrainConfig, batch_size: int, seed: int = 0)
     return batch
 
 
-def bench_case(preset: str, batch_size: int, steps: int, overrides=()) -> dict:
+def compile_case(preset: str, batch_size: int, overrides=()):
+    """-> (compiled train step, train state, batch, rng, compile seconds) of a preset at a batch
+    size, with the preset's own objective, on a random batch (also experiments/profile_train.py)."""
     config = config_lib.apply_overrides(config_lib.get_preset(preset), [*overrides, f"batch_size={batch_size}"])
     mesh = parallel.make_mesh(jax.devices()[:1])
     model = RobustDancer(config.model)
@@ -69,7 +67,11 @@ def bench_case(preset: str, batch_size: int, steps: int, overrides=()) -> dict:
     base_rng = jax.random.key(1)
     start = time.perf_counter()
     compiled = train_step.lower(train_state, batch, base_rng).compile()
-    compile_s = time.perf_counter() - start
+    return compiled, train_state, batch, base_rng, time.perf_counter() - start
+
+
+def bench_case(preset: str, batch_size: int, steps: int, overrides=()) -> dict:
+    compiled, train_state, batch, base_rng, compile_s = compile_case(preset, batch_size, overrides)
     flops_per_step = benchlib.flops_of(compiled)
     train_state, metrics = compiled(train_state, batch, base_rng)  # warm-up step
     jax.block_until_ready(metrics)

@@ -59,10 +59,13 @@ class MultiHeadSelfAttention(nn.Module):
         head_dim = self.head_dim or dim // self.num_heads
         width = self.num_heads * head_dim
         qkv = nn.Dense(3 * width, dtype=self.dtype, name="qkv")(x)
-        q, k, v = jnp.moveaxis(qkv.reshape(batch, length, 3, self.num_heads, head_dim), 2, 0)
+        # (3, B, heads, T, head_dim): heads ahead of time, so both products are plain batched
+        # matmuls; contracting against time-major values ("bhqk,bkhc->bqhc") ran at 5 GFLOP/s
+        # on CPU, a fifth of the bundled model's training step (experiments/profile_train.py).
+        q, k, v = jnp.transpose(qkv.reshape(batch, length, 3, self.num_heads, head_dim), (2, 0, 3, 1, 4))
         # A true division by √head_dim (in float32), as the release computes it.
-        scores = jnp.einsum("bqhc,bkhc->bhqk", q, k) / np.sqrt(head_dim)
+        scores = jnp.einsum("bhqc,bhkc->bhqk", q, k) / np.sqrt(head_dim)
         mask = None if key_mask is None else key_mask[:, None, None, :]
         weights = masked_softmax(scores, mask).astype(v.dtype)
-        out = jnp.einsum("bhqk,bkhc->bqhc", weights, v).reshape(batch, length, width)
-        return nn.Dense(dim, dtype=self.dtype, name="out")(out)
+        out = jnp.einsum("bhqk,bhkc->bhqc", weights, v)
+        return nn.Dense(dim, dtype=self.dtype, name="out")(jnp.swapaxes(out, 1, 2).reshape(batch, length, width))
