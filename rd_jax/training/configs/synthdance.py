@@ -1,7 +1,7 @@
 """The SynthDance experiments on CPU (experiments/synthdance/) and the bundled model: the `tiny`
 model with velocity channels and a 4-dimensional latent (a checkpoint of about 3.6 MB without
-optimiser state) and a short run at batch 16: one training takes about 40 minutes on 2 CPU
-cores (best-of-16 scoring, see below).
+optimiser state) and a short run at batch 16: one training took 26 minutes on 2 CPU cores
+(AMD EPYC; best-of-16 scoring, see below).
 Adam with the paper's clipping and a higher learning rate than the paper's, 5e-4, dropped
 tenfold at step 1200 of 2500.
 
