@@ -5,9 +5,10 @@ trace of a few steps, grouped by what each operation computes.
     .venv/bin/python experiments/profile_train.py --case synthdance:16 --top 30
 
 The step is experiments/bench_train.py's (the preset's own objective, a random batch). Each XLA
-CPU operation (a "thunk": a fused loop, a YNNPACK or Eigen matmul) is one event of the trace; its HLO metadata says which JAX operation it came from, so each falls
-into the self-fed steps (inside the objective's scan), the forward pass, the backward pass
-(`transpose(...)`) or the optimiser update (neither). Matmul events come with their FLOPs (from
+CPU operation (a "thunk": a fused loop, a YNNPACK or Eigen matmul) is one event of the trace;
+its HLO metadata says which JAX operation it came from, so each falls into the self-fed steps
+(inside the objective's scan), the forward pass, the backward pass (`transpose(...)`) or the
+optimiser update (neither). Matmul events come with their FLOPs (from
 the HLO's shapes) and rate. Operations may run two at a time on the two cores, so the times add
 up to more than the step's wall time (the profiler slows the step too); and a matmul that XLA
 hands to Eigen rather than YNNPACK (most of the backward's weight gradients) ends its event
@@ -32,6 +33,7 @@ import jax
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 import bench_train  # noqa: E402
+import benchlib  # noqa: E402
 
 NOT_OPERATIONS = ("ThunkExecutor", "$", "Pjit", "Slinky", "PjRt", "Common", "Threadpool", "Python", "Parse",
                   "Allocate")
@@ -59,7 +61,7 @@ def hlo_facts(hlo_text: str):
         meta = re.search(r'op_name="([^"]*)"', rest)
         op_names[name] = meta.group(1) if meta else ""
         called = re.search(r"calls=%([\w.\-]+)", rest)
-        if " dot(" in f" {rest}":
+        if " dot(" in rest:
             flops[name] = dot_flops(m.group(0))
         elif called and "dot(" in bodies.get(called.group(1), ""):
             flops[name] = dot_flops(bodies[called.group(1)])
@@ -105,7 +107,7 @@ def main(argv=None):
         wall = (time.perf_counter() - start) / args.steps
         events = trace_events(pathlib.Path(folder))
     per_step = lambda microseconds: microseconds / args.steps / 1e3  # -> ms per step
-    print(f"{bench_train.benchlib.describe_machine()} | {args.case}: {wall:.3f} s a step while traced, "
+    print(f"{benchlib.describe_machine()} | {args.case}: {wall:.3f} s a step while traced, "
           f"{len(events) // args.steps} operations a step")
     groups = collections.defaultdict(lambda: [0.0, 0, 0])
     by_operation = collections.defaultdict(lambda: [0.0, 0])
